@@ -1,0 +1,16 @@
+# Stages run in order by `dvc repro`; the active profile is `profile:` in params.yaml.
+stages:
+  scenes:
+    cmd: python -m pipeline generate --out datasets/scenes
+    deps:
+      - pipeline/sim
+      - pipeline/config.py
+      - pipeline/constants.py
+    params:
+      - profile
+      - scenes
+      - render
+      - visibility
+      - profiles.${profile}
+    outs:
+      - datasets/scenes

@@ -1,0 +1,45 @@
+# Settings of every stage. The sections below hold the paper's scale; a profile overrides
+# single keys of them. Choose the profile here (`profile:`), or per run with
+#   dvc exp run -S profile=tiny        (or: python -m pipeline ... --profile tiny)
+profile: default
+
+scenes:
+  seed: 0
+  room_types: [kitchen, living_room, bedroom, bathroom]
+  train_per_room_type: 20
+  val_per_room_type: 5
+  test_per_room_type: 5
+  agent_radius: 0.2
+  size_scale: 1.0
+  max_attempts: 50
+
+render:
+  width: 224
+  height: 224
+  fov_deg: 90.0
+  camera_height: 1.5
+
+visibility:
+  resolution: 96
+  min_pixels: 6
+  max_distance: 1.0
+
+episodes:
+  seed: 0
+  per_room_type: 250
+  split: test
+
+profiles:
+  # Seconds: what the tests run.
+  tiny:
+    scenes: {train_per_room_type: 1, val_per_room_type: 1, test_per_room_type: 1, size_scale: 0.7}
+    render: {width: 64, height: 64}
+    visibility: {resolution: 64, min_pixels: 4}
+    episodes: {per_room_type: 8}
+  # `dvc repro` end to end on a 2-core machine within an hour.
+  default:
+    scenes: {train_per_room_type: 4, val_per_room_type: 1, test_per_room_type: 1, size_scale: 0.85}
+    render: {width: 128, height: 128}
+    episodes: {per_room_type: 50}
+  # The paper's scale: 4 room types x 30 scenes (20/5/5), 224x224, 250 episodes per room type.
+  paper: {}

@@ -1,0 +1,1 @@
+"""MVV-IN pipeline."""

@@ -1,0 +1,1 @@
+"""The graph-based room simulator: scenes, state graph, renderer, visibility, episodes."""

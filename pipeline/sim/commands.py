@@ -1,0 +1,232 @@
+"""Simulator sub-commands: generate, scenes, info, render, topdown, export-savn, episodes."""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.cli import UserError, add_profile_args
+from pipeline.config import load_config
+from pipeline.constants import CLASSES
+from pipeline.provenance import provenance
+from pipeline.sim.scene import parse_scene_id, scene_ids
+from pipeline.sim.store import DEFAULT_STORE, get_scene, save_scene
+
+
+def register(sub) -> None:
+    p = sub.add_parser("generate", help="generate the profile's scenes into a folder")
+    add_profile_args(p)
+    p.add_argument("--out", type=Path, default=DEFAULT_STORE)
+    p.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
+    p.set_defaults(func=cmd_generate)
+
+    p = sub.add_parser("scenes", help="list the profile's scene ids with split and room type")
+    add_profile_args(p)
+    p.add_argument("--json", action="store_true", help="print a JSON list of {id, room_type, split}")
+    p.set_defaults(func=cmd_scenes)
+
+    p = sub.add_parser("info", help="print a scene's figures (size, states, objects, path lengths)")
+    add_profile_args(p)
+    p.add_argument("scene")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_info)
+
+    p = sub.add_parser("render", help="render a state to a PNG: RGB, depth and segmentation side by side")
+    add_profile_args(p)
+    p.add_argument("scene")
+    p.add_argument("--state", help="state key x|z|rotation|horizon (default: see --target)")
+    p.add_argument("--target", help="pick a state from which this target is visible")
+    p.add_argument("--out", type=Path, default=None, help="PNG path (default: out/render_SCENE.png)")
+    p.add_argument("--width", type=int)
+    p.add_argument("--height", type=int)
+    p.set_defaults(func=cmd_render)
+
+    p = sub.add_parser("topdown", help="draw a scene from above: grid, furniture, objects, a path")
+    add_profile_args(p)
+    p.add_argument("scene")
+    p.add_argument("--target", help="mark where this target is visible")
+    p.add_argument("--path-from", metavar="KEY", help="draw the shortest path from this state to --target")
+    p.add_argument("--out", type=Path, default=None)
+    p.set_defaults(func=cmd_topdown)
+
+    p = sub.add_parser("export-savn", help="write SAVN's graph.json, grid.json, visible_object_map.json")
+    add_profile_args(p)
+    p.add_argument("scene")
+    p.add_argument("out_dir", type=Path)
+    p.set_defaults(func=cmd_export_savn)
+
+    p = sub.add_parser("episodes", help="the seeded evaluation episodes (SAVN's protocol) as JSONL")
+    add_profile_args(p)
+    p.add_argument("--split", default=None)
+    p.add_argument("--out", type=Path, default=None, help="JSONL path (default: stdout)")
+    p.set_defaults(func=cmd_episodes)
+
+
+def _generate_one(args: tuple[str, str, str, str]) -> dict:
+    scene_id, profile, params, out = args
+    cfg = load_config(profile, params)
+    from pipeline.sim.scene import generate_scene
+
+    scene = generate_scene(scene_id, cfg)
+    save_scene(scene, Path(out), cfg)
+    return scene.figures()
+
+
+def cmd_generate(args) -> int:
+    from tqdm import tqdm
+
+    cfg = load_config(args.profile, args.params)
+    ids = [s.id for s in scene_ids(cfg.scenes)]
+    args.out.mkdir(parents=True, exist_ok=True)
+    jobs = [(i, cfg.profile, args.params, str(args.out)) for i in ids]
+    figures = []
+    if args.workers > 1:
+        with ProcessPoolExecutor(args.workers) as pool:
+            figures = list(tqdm(pool.map(_generate_one, jobs), total=len(jobs), desc="scenes", file=sys.stderr))
+    else:
+        figures = [_generate_one(j) for j in tqdm(jobs, desc="scenes", file=sys.stderr)]
+    manifest = {"scenes": figures, "provenance": provenance(cfg, stage="scenes")}
+    tmp = args.out / "manifest.json.tmp"
+    tmp.write_text(json.dumps(manifest, indent=1))
+    tmp.replace(args.out / "manifest.json")
+    retried = [f["id"] for f in figures if f["attempts"] > 1]
+    print(f"{len(figures)} scenes in {args.out} ({len(retried)} needed more than one seed: {retried})")
+    return 0
+
+
+def cmd_scenes(args) -> int:
+    cfg = load_config(args.profile, args.params)
+    rows = [{"id": s.id, "room_type": s.room_type, "split": s.split} for s in scene_ids(cfg.scenes)]
+    if args.json:
+        print(json.dumps(rows))
+    else:
+        for r in rows:
+            print(f"{r['id']:<14} {r['split']:<6} {r['room_type']}")
+    return 0
+
+
+def _scene(args):
+    cfg = load_config(args.profile, args.params)
+    parse_scene_id(args.scene)
+    return cfg, get_scene(args.scene, cfg)
+
+
+def cmd_info(args) -> int:
+    _, scene = _scene(args)
+    fig = scene.figures()
+    if args.json:
+        print(json.dumps(fig))
+    else:
+        for k, v in fig.items():
+            print(f"{k:>20}: {v}")
+    return 0
+
+
+def colorize_depth(depth: np.ndarray, max_depth: float = 6.0) -> np.ndarray:
+    import cv2
+
+    d = np.clip(depth / max_depth, 0, 1)
+    return cv2.applyColorMap((255 * (1 - d)).astype(np.uint8), cv2.COLORMAP_TURBO)[..., ::-1]
+
+
+def colorize_labels(labels: np.ndarray) -> np.ndarray:
+    rng = np.random.default_rng(7)
+    palette = rng.integers(40, 255, size=(max(len(CLASSES), int(labels.max()) + 1), 3)).astype(np.uint8)
+    palette[0] = 0
+    return palette[labels]
+
+
+def pick_state(scene, state: str | None, target: str | None) -> int:
+    if state:
+        return scene.graph.index(state)
+    if target:
+        vis = np.nonzero(scene.target_visible(target))[0]
+        # The state that sees the target with the most pixels reads best in a picture.
+        return int(vis[len(vis) // 2])
+    return 0
+
+
+def cmd_render(args) -> int:
+    import cv2
+
+    cfg, scene = _scene(args)
+    s = pick_state(scene, args.state, args.target)
+    renderer = scene.renderer(cfg.render)
+    frame = renderer.render(*scene.graph.pose(s), width=args.width, height=args.height)
+    seg = colorize_labels(frame.semantic)
+    for (x0, y0, x1, y1), iid in zip(frame.boxes, frame.box_instances, strict=True):
+        inst = scene.instances[iid - 1]
+        if inst.category in ("target", "distractor"):
+            cv2.rectangle(seg, (int(x0), int(y0)), (int(x1), int(y1)), (255, 255, 255), 1)
+    panel = np.concatenate([frame.rgb, colorize_depth(frame.depth), seg], 1)
+    scale = max(1, 384 // frame.rgb.shape[0])
+    panel = cv2.resize(panel, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
+    out = args.out or Path("out") / f"render_{scene.id}.png"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(out), panel[..., ::-1])
+    seen = sorted({scene.instances[i - 1].cls for i in frame.box_instances if scene.instances[i - 1].category != "structure"})
+    print(f"{out}: {scene.id} state {scene.graph.key(s)}; in view: {', '.join(seen)}")
+    return 0
+
+
+def cmd_topdown(args) -> int:
+    from pipeline.sim.topdown import draw_topdown
+
+    _, scene = _scene(args)
+    path = None
+    if args.path_from:
+        if not args.target:
+            raise UserError("--path-from needs --target")
+        path = shortest_path(scene, scene.graph.index(args.path_from), args.target)
+    fig = draw_topdown(scene, path_states=path, target=args.target)
+    out = args.out or Path("out") / f"topdown_{scene.id}.png"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out)
+    print(f"{out}: {scene.id}" + (f", path of {len(path)} states" if path else ""))
+    return 0
+
+
+def shortest_path(scene, start: int, target: str) -> list[int]:
+    """States along one shortest path from ``start`` to a state where ``target`` is visible."""
+    lengths = scene.optimal[target]
+    if lengths[start] < 0:
+        raise UserError(f"{target} cannot be reached from {scene.graph.key(start)}")
+    path = [start]
+    while lengths[path[-1]] > 1:
+        s = path[-1]
+        path.append(next(int(t) for t in scene.graph.next_state[s, :5] if lengths[t] == lengths[s] - 1))
+    return path
+
+
+def cmd_export_savn(args) -> int:
+    _, scene = _scene(args)
+    for p in scene.export_savn(args.out_dir):
+        print(p)
+    return 0
+
+
+def cmd_episodes(args) -> int:
+    cfg = load_config(args.profile, args.params)
+    from pipeline.sim.episodes import sample_episodes
+
+    split = args.split or cfg.episodes.split
+    scenes = [get_scene(s.id, cfg) for s in scene_ids(cfg.scenes) if s.split == split]
+    if not scenes:
+        raise UserError(f"profile {cfg.profile!r} has no {split} scenes")
+    episodes = sample_episodes(scenes, cfg.episodes.per_room_type, cfg.episodes.seed)
+    lines = "\n".join(json.dumps(e.to_dict()) for e in episodes) + "\n"
+    if args.out:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = args.out.with_suffix(".tmp")
+        tmp.write_text(lines)
+        tmp.replace(args.out)
+        hard = sum(e.hard for e in episodes)
+        print(f"{args.out}: {len(episodes)} episodes, {hard} with L >= 5")
+    else:
+        sys.stdout.write(lines)
+    return 0
