@@ -20,8 +20,8 @@ render:
   camera_height: 1.5
 
 visibility:
-  resolution: 96
-  min_pixels: 6
+  resolution: 64
+  min_pixels: 4
   max_distance: 1.0
 
 episodes:
@@ -34,7 +34,6 @@ profiles:
   tiny:
     scenes: {train_per_room_type: 1, val_per_room_type: 1, test_per_room_type: 1, size_scale: 0.7}
     render: {width: 64, height: 64}
-    visibility: {resolution: 64, min_pixels: 4}
     episodes: {per_room_type: 8}
   # `dvc repro` end to end on a 2-core machine within an hour.
   default:

@@ -29,7 +29,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def add_profile_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--profile", default=None, help="profile in params.yaml (default: its `profile:`)")
+    p.add_argument(
+        "--profile", default=None, help="profile in params.yaml (default: its `profile:`)"
+    )
     p.add_argument("--params", default="params.yaml", help="path of params.yaml")
 
 

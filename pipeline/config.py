@@ -58,7 +58,9 @@ class ScenesConfig:
             if not 0 <= n <= cap:
                 raise ConfigError(f"scenes.{split}_per_room_type must be in 0..{cap}, got {n}")
         if not 0.05 <= self.agent_radius <= 0.4:
-            raise ConfigError(f"scenes.agent_radius must be in [0.05, 0.4] m, got {self.agent_radius}")
+            raise ConfigError(
+                f"scenes.agent_radius must be in [0.05, 0.4] m, got {self.agent_radius}"
+            )
         if not 0.5 <= self.size_scale <= 1.5:
             raise ConfigError(f"scenes.size_scale must be in [0.5, 1.5], got {self.size_scale}")
 
@@ -87,9 +89,9 @@ class RenderConfig:
 class VisibilityConfig:
     """When an object counts as visible (AI2-THOR: in view and within 1.0 m)."""
 
-    resolution: int = 96
+    resolution: int = 64
     """Square render size used to compute the visibility map."""
-    min_pixels: int = 6
+    min_pixels: int = 4
     """Pixels of the instance that must be in view, at ``resolution``."""
     max_distance: float = 1.0
     """The nearest of those pixels must be within this ray length (metres)."""
@@ -112,7 +114,9 @@ class EpisodesConfig:
 
     def __post_init__(self) -> None:
         if self.split not in SPLIT_CAPACITY:
-            raise ConfigError(f"episodes.split must be one of {list(SPLIT_CAPACITY)}, got {self.split!r}")
+            raise ConfigError(
+                f"episodes.split must be one of {list(SPLIT_CAPACITY)}, got {self.split!r}"
+            )
         if self.per_room_type < 1:
             raise ConfigError("episodes.per_room_type must be at least 1")
 
@@ -201,7 +205,9 @@ def resolve(params: Mapping[str, Any], profile: str | None = None) -> dict[str, 
     return {"profile": profile, **resolved}
 
 
-def load_config(profile: str | None = None, params_path: Path | str = DEFAULT_PARAMS) -> PipelineConfig:
+def load_config(
+    profile: str | None = None, params_path: Path | str = DEFAULT_PARAMS
+) -> PipelineConfig:
     resolved = resolve(read_params(params_path), profile)
     typed = {name: build(cls, resolved.get(name), name) for name, cls in TYPED_SECTIONS.items()}
     sections = {k: v for k, v in resolved.items() if k != "profile"}

@@ -39,7 +39,12 @@ TARGETS: dict[str, tuple[str, ...]] = {
     "bathroom": ("Sink", "ToiletPaper", "SoapBottle", "LightSwitch"),
 }
 # AI2-THOR numbers its floor plans by room type; we keep that so SAVN tooling parses our ids.
-SCENE_NUMBER_BASE: dict[str, int] = {"kitchen": 0, "living_room": 200, "bedroom": 300, "bathroom": 400}
+SCENE_NUMBER_BASE: dict[str, int] = {
+    "kitchen": 0,
+    "living_room": 200,
+    "bedroom": 300,
+    "bathroom": 400,
+}
 SCENES_PER_ROOM_TYPE = 30  # FloorPlan{base+1} .. FloorPlan{base+30}
 # SAVN's split by index within a room type: 1-20 train, 21-25 val, 26-30 test.
 SPLIT_FIRST_INDEX: dict[str, int] = {"train": 1, "val": 21, "test": 26}

@@ -14,7 +14,16 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from pipeline.sim.geometry import CHECKER, PLAIN, SPECKLE, STRIPES, TILES, WOOD, Material, pitch_matrix
+from pipeline.sim.geometry import (
+    CHECKER,
+    PLAIN,
+    SPECKLE,
+    STRIPES,
+    TILES,
+    WOOD,
+    Material,
+    pitch_matrix,
+)
 
 
 @dataclass
@@ -85,13 +94,21 @@ def material(rng: np.random.Generator, family: str) -> Material:
         c2 = hsv(u(), u(0.1, 0.7), u(0.3, 0.95)) if u() < 0.5 else _shade(c, 0.7)
         return Material(c, c2, pattern, u(4, 16))
     if family == "ceramic":
-        c = hsv(u(), u(0.0, 0.35), u(0.75, 1.0)) if u() < 0.7 else hsv(u(), u(0.3, 0.8), u(0.4, 0.9))
+        c = (
+            hsv(u(), u(0.0, 0.35), u(0.75, 1.0))
+            if u() < 0.7
+            else hsv(u(), u(0.3, 0.8), u(0.4, 0.9))
+        )
         return Material(c, _shade(c, 0.85), PLAIN if u() < 0.8 else STRIPES, u(10, 30))
     if family == "glass":
         c = hsv(u(0.5, 0.7), u(0.1, 0.4), u(0.1, 0.3))
         return Material(c, _shade(c, 1.3), PLAIN)
     if family == "paper":
-        c = hsv(u(0.07, 0.11), u(0.3, 0.6), u(0.55, 0.85)) if u() < 0.6 else hsv(u(), u(0, 0.6), u(0.4, 1))
+        c = (
+            hsv(u(0.07, 0.11), u(0.3, 0.6), u(0.55, 0.85))
+            if u() < 0.6
+            else hsv(u(), u(0, 0.6), u(0.4, 1))
+        )
         return Material(c, _shade(c, 0.8), STRIPES if u() < 0.3 else PLAIN, u(6, 12))
     if family == "plant":
         c = hsv(u(0.22, 0.4), u(0.45, 0.9), u(0.25, 0.7))
@@ -101,7 +118,13 @@ def material(rng: np.random.Generator, family: str) -> Material:
         return Material(c, _shade(c, 0.7), SPECKLE, 60)
     if family == "screen":
         c = hsv(u(0.55, 0.7), u(0.2, 0.6), u(0.05, 0.2))
-        return Material(c, hsv(u(), u(0.2, 0.7), u(0.3, 0.8)), SPECKLE if u() < 0.5 else PLAIN, u(8, 20), u(0.1, 0.4))
+        return Material(
+            c,
+            hsv(u(), u(0.2, 0.7), u(0.3, 0.8)),
+            SPECKLE if u() < 0.5 else PLAIN,
+            u(8, 20),
+            u(0.1, 0.4),
+        )
     if family == "light":
         c = hsv(u(0.08, 0.16), u(0.05, 0.4), u(0.85, 1.0))
         return Material(c, c, PLAIN, 1, u(0.4, 0.7))
@@ -132,7 +155,9 @@ def material(rng: np.random.Generator, family: str) -> Material:
 
 
 def box(size, center, mat, rotation=None) -> LocalPart:
-    return LocalPart("box", tuple(size), tuple(center), mat, np.eye(3) if rotation is None else rotation)
+    return LocalPart(
+        "box", tuple(size), tuple(center), mat, np.eye(3) if rotation is None else rotation
+    )
 
 
 def cyl(radius, height, center, mat, taper=1.0, rz=None) -> LocalPart:
@@ -156,20 +181,41 @@ def counter(rng, width=None) -> Asset:
     w = width or rng.uniform(0.8, 2.0)
     d, h = rng.uniform(0.55, 0.65), rng.uniform(0.88, 0.95)
     body, top, handle = material(rng, "wood"), material(rng, "ceramic"), material(rng, "metal")
-    parts = [box((w, h - 0.04, d - 0.03), (0, (h - 0.04) / 2, -0.015), body), box((w, 0.04, d), (0, h - 0.02, 0), top)]
+    parts = [
+        box((w, h - 0.04, d - 0.03), (0, (h - 0.04) / 2, -0.015), body),
+        box((w, 0.04, d), (0, h - 0.02, 0), top),
+    ]
     n_doors = max(1, int(round(w / 0.5)))
     for i in range(n_doors):
         x = -w / 2 + (i + 0.5) * w / n_doors
         parts.append(box((0.1, 0.02, 0.02), (x, h - 0.16, d / 2 - 0.02), handle))
-        parts.append(box((0.01, h - 0.2, 0.005), (x + w / n_doors / 2, (h - 0.04) / 2, d / 2 - 0.03), material(rng, "dark")))
-    return Asset("CounterTop", parts, w, h, d, [Surface(-w / 2 + 0.03, w / 2 - 0.03, -d / 2 + 0.05, d / 2 - 0.03, h)])
+        parts.append(
+            box(
+                (0.01, h - 0.2, 0.005),
+                (x + w / n_doors / 2, (h - 0.04) / 2, d / 2 - 0.03),
+                material(rng, "dark"),
+            )
+        )
+    return Asset(
+        "CounterTop",
+        parts,
+        w,
+        h,
+        d,
+        [Surface(-w / 2 + 0.03, w / 2 - 0.03, -d / 2 + 0.05, d / 2 - 0.03, h)],
+    )
 
 
 def stove(rng) -> Asset:
     w, d, h = rng.uniform(0.6, 0.8), rng.uniform(0.58, 0.65), rng.uniform(0.88, 0.95)
     body, dark = material(rng, "metal"), material(rng, "dark")
-    parts = [box((w, h - 0.02, d), (0, (h - 0.02) / 2, 0), body), box((w, 0.02, d), (0, h - 0.01, 0), dark)]
-    parts.append(box((w * 0.8, h * 0.45, 0.01), (0, h * 0.35, d / 2 + 0.005), material(rng, "glass")))
+    parts = [
+        box((w, h - 0.02, d), (0, (h - 0.02) / 2, 0), body),
+        box((w, 0.02, d), (0, h - 0.01, 0), dark),
+    ]
+    parts.append(
+        box((w * 0.8, h * 0.45, 0.01), (0, h * 0.35, d / 2 + 0.005), material(rng, "glass"))
+    )
     for dx in (-w / 4, w / 4):
         for dz in (-d / 4, d / 4):
             parts.append(cyl(0.08, 0.012, (dx, h + 0.005, dz), material(rng, "metal")))
@@ -180,10 +226,15 @@ def fridge(rng) -> Asset:
     w, d, h = rng.uniform(0.65, 0.9), rng.uniform(0.65, 0.75), rng.uniform(1.65, 1.95)
     body, handle = material(rng, "metal"), material(rng, "metal")
     split = h * rng.uniform(0.55, 0.7)
-    parts = [box((w, h, d), (0, h / 2, 0), body), box((w, 0.012, 0.01), (0, split, d / 2 + 0.005), material(rng, "dark"))]
+    parts = [
+        box((w, h, d), (0, h / 2, 0), body),
+        box((w, 0.012, 0.01), (0, split, d / 2 + 0.005), material(rng, "dark")),
+    ]
     hx = w / 2 - 0.07 if rng.uniform() < 0.5 else -w / 2 + 0.07
     parts.append(box((0.03, split * 0.5, 0.04), (hx, split * 0.55, d / 2 + 0.02), handle))
-    parts.append(box((0.03, (h - split) * 0.6, 0.04), (hx, split + (h - split) * 0.4, d / 2 + 0.02), handle))
+    parts.append(
+        box((0.03, (h - split) * 0.6, 0.04), (hx, split + (h - split) * 0.4, d / 2 + 0.02), handle)
+    )
     return Asset("Fridge", parts, w, h, d)
 
 
@@ -194,8 +245,16 @@ def _table(rng, cls, h_range, w_range, d_range) -> Asset:
     parts = [box((w, t, d), (0, h - t / 2, 0), wood)]
     for sx in (-1, 1):
         for sz in (-1, 1):
-            parts.append(box((0.05, h - t, 0.05), (sx * (w / 2 - 0.06), (h - t) / 2, sz * (d / 2 - 0.06)), leg))
-    return Asset(cls, parts, w, h, d, [Surface(-w / 2 + 0.04, w / 2 - 0.04, -d / 2 + 0.04, d / 2 - 0.04, h)])
+            parts.append(
+                box(
+                    (0.05, h - t, 0.05),
+                    (sx * (w / 2 - 0.06), (h - t) / 2, sz * (d / 2 - 0.06)),
+                    leg,
+                )
+            )
+    return Asset(
+        cls, parts, w, h, d, [Surface(-w / 2 + 0.04, w / 2 - 0.04, -d / 2 + 0.04, d / 2 - 0.04, h)]
+    )
 
 
 def dining_table(rng) -> Asset:
@@ -213,10 +272,15 @@ def desk(rng) -> Asset:
 def chair(rng) -> Asset:
     w, d, seat = rng.uniform(0.4, 0.5), rng.uniform(0.4, 0.5), rng.uniform(0.43, 0.48)
     m, leg = material(rng, "wood" if rng.uniform() < 0.6 else "plastic"), material(rng, "metal")
-    parts = [box((w, 0.04, d), (0, seat, 0), m), box((w, 0.45, 0.04), (0, seat + 0.24, -d / 2 + 0.02), m)]
+    parts = [
+        box((w, 0.04, d), (0, seat, 0), m),
+        box((w, 0.45, 0.04), (0, seat + 0.24, -d / 2 + 0.02), m),
+    ]
     for sx in (-1, 1):
         for sz in (-1, 1):
-            parts.append(box((0.035, seat, 0.035), (sx * (w / 2 - 0.03), seat / 2, sz * (d / 2 - 0.03)), leg))
+            parts.append(
+                box((0.035, seat, 0.035), (sx * (w / 2 - 0.03), seat / 2, sz * (d / 2 - 0.03)), leg)
+            )
     return Asset("Chair", parts, w, seat + 0.47, d)
 
 
@@ -231,7 +295,9 @@ def _seat(rng, cls, w_range) -> Asset:
     for sx in (-1, 1):
         parts.append(box((arm, 0.22, d), (sx * (w / 2 - arm / 2), seat_h + 0.11, 0), fabric))
         for sz in (-1, 1):
-            parts.append(box((0.05, 0.08, 0.05), (sx * (w / 2 - 0.05), 0.04, sz * (d / 2 - 0.05)), leg))
+            parts.append(
+                box((0.05, 0.08, 0.05), (sx * (w / 2 - 0.05), 0.04, sz * (d / 2 - 0.05)), leg)
+            )
     surface = Surface(-w / 2 + arm + 0.02, w / 2 - arm - 0.02, -d / 2 + 0.21, -d / 2 + 0.45, seat_h)
     return Asset(cls, parts, w, back_h, d, [surface])
 
@@ -247,8 +313,18 @@ def armchair(rng) -> Asset:
 def tv_stand(rng) -> Asset:
     w, d, h = rng.uniform(1.1, 1.8), rng.uniform(0.38, 0.48), rng.uniform(0.45, 0.6)
     m = material(rng, "wood")
-    parts = [box((w, h, d), (0, h / 2, 0), m), box((w * 0.96, 0.01, 0.005), (0, h * 0.5, d / 2 + 0.003), material(rng, "dark"))]
-    return Asset("TVStand", parts, w, h, d, [Surface(-w / 2 + 0.03, w / 2 - 0.03, -d / 2 + 0.03, d / 2 - 0.03, h)])
+    parts = [
+        box((w, h, d), (0, h / 2, 0), m),
+        box((w * 0.96, 0.01, 0.005), (0, h * 0.5, d / 2 + 0.003), material(rng, "dark")),
+    ]
+    return Asset(
+        "TVStand",
+        parts,
+        w,
+        h,
+        d,
+        [Surface(-w / 2 + 0.03, w / 2 - 0.03, -d / 2 + 0.03, d / 2 - 0.03, h)],
+    )
 
 
 def shelf(rng) -> Asset:
@@ -261,7 +337,9 @@ def shelf(rng) -> Asset:
     surfaces = []
     for y in levels:
         parts.append(box((w, t, d), (0, y - t / 2, 0), m))
-        surfaces.append(Surface(-w / 2 + t + 0.01, w / 2 - t - 0.01, -d / 2 + 0.04, d / 2 - 0.01, float(y)))
+        surfaces.append(
+            Surface(-w / 2 + t + 0.01, w / 2 - t - 0.01, -d / 2 + 0.04, d / 2 - 0.01, float(y))
+        )
     # Keep objects below the shelf above: leave the clearance to the placement code.
     for s, y_next in zip(surfaces, list(levels[1:]) + [3.0], strict=True):
         s.__dict__["clearance"] = float(y_next - s.y - t)
@@ -278,7 +356,14 @@ def bed(rng) -> Asset:
         box((w + 0.04, rng.uniform(0.9, 1.2), 0.06), (0, 0.5, -d / 2 + 0.03), head),
     ]
     # Objects stand on the bed only at its head (pillows).
-    return Asset("Bed", parts, w, top, d, [Surface(-w / 2 + 0.08, w / 2 - 0.08, -d / 2 + 0.1, -d / 2 + 0.55, top)])
+    return Asset(
+        "Bed",
+        parts,
+        w,
+        top,
+        d,
+        [Surface(-w / 2 + 0.08, w / 2 - 0.08, -d / 2 + 0.1, -d / 2 + 0.55, top)],
+    )
 
 
 def _cabinet(rng, cls, w_range, d_range, h_range, drawers) -> Asset:
@@ -289,7 +374,9 @@ def _cabinet(rng, cls, w_range, d_range, h_range, drawers) -> Asset:
         parts.append(box((w * 0.96, 0.008, 0.005), (0, h * i / drawers, d / 2 + 0.003), dark))
     for i in range(drawers):
         parts.append(box((0.12, 0.02, 0.02), (0, h * (i + 0.6) / drawers, d / 2 + 0.01), handle))
-    return Asset(cls, parts, w, h, d, [Surface(-w / 2 + 0.03, w / 2 - 0.03, -d / 2 + 0.03, d / 2 - 0.03, h)])
+    return Asset(
+        cls, parts, w, h, d, [Surface(-w / 2 + 0.03, w / 2 - 0.03, -d / 2 + 0.03, d / 2 - 0.03, h)]
+    )
 
 
 def nightstand(rng) -> Asset:
@@ -318,14 +405,20 @@ def toilet(rng) -> Asset:
 def bathtub(rng) -> Asset:
     w, d, h = rng.uniform(1.5, 1.7), rng.uniform(0.7, 0.8), rng.uniform(0.5, 0.6)
     outer, inner = material(rng, "white"), material(rng, "ceramic")
-    parts = [box((w, h, d), (0, h / 2, 0), outer), box((w - 0.12, 0.02, d - 0.12), (0, h + 0.002, 0), inner)]
+    parts = [
+        box((w, h, d), (0, h / 2, 0), outer),
+        box((w - 0.12, 0.02, d - 0.12), (0, h + 0.002, 0), inner),
+    ]
     return Asset("Bathtub", parts, w, h, d)
 
 
 def floor_lamp(rng) -> Asset:
     h = rng.uniform(1.4, 1.7)
     metal, shade = material(rng, "metal"), material(rng, "light")
-    parts = [cyl(0.15, 0.03, (0, 0.015, 0), metal), cyl(0.015, h - 0.3, (0, (h - 0.3) / 2, 0), metal)]
+    parts = [
+        cyl(0.15, 0.03, (0, 0.015, 0), metal),
+        cyl(0.015, h - 0.3, (0, (h - 0.3) / 2, 0), metal),
+    ]
     parts.append(cyl(0.2, 0.3, (0, h - 0.15, 0), shade, taper=0.6))
     return Asset("FloorLamp", parts, 0.4, h, 0.4)
 
@@ -341,7 +434,10 @@ def rug(rng) -> Asset:
 def television(rng) -> Asset:
     w = rng.uniform(0.8, 1.3)
     h = w * rng.uniform(0.55, 0.6)
-    frame, screen = material(rng, "dark" if rng.uniform() < 0.7 else "metal"), material(rng, "screen")
+    frame, screen = (
+        material(rng, "dark" if rng.uniform() < 0.7 else "metal"),
+        material(rng, "screen"),
+    )
     lift = 0.08
     parts = [
         box((0.3, 0.02, 0.2), (0, 0.01, 0), frame),
@@ -354,7 +450,10 @@ def television(rng) -> Asset:
 
 def microwave(rng) -> Asset:
     w, h, d = rng.uniform(0.45, 0.55), rng.uniform(0.27, 0.32), rng.uniform(0.33, 0.4)
-    body, glass = material(rng, "metal" if rng.uniform() < 0.5 else "plastic"), material(rng, "glass")
+    body, glass = (
+        material(rng, "metal" if rng.uniform() < 0.5 else "plastic"),
+        material(rng, "glass"),
+    )
     parts = [
         box((w, h, d), (0, h / 2, 0), body),
         box((w * 0.62, h * 0.7, 0.01), (-w * 0.12, h / 2, d / 2 + 0.005), glass),
@@ -375,7 +474,10 @@ def toaster(rng) -> Asset:
 
 def coffee_maker(rng) -> Asset:
     w, h, d = rng.uniform(0.2, 0.28), rng.uniform(0.32, 0.4), rng.uniform(0.22, 0.3)
-    body, glass = material(rng, "plastic" if rng.uniform() < 0.6 else "metal"), material(rng, "glass")
+    body, glass = (
+        material(rng, "plastic" if rng.uniform() < 0.6 else "metal"),
+        material(rng, "glass"),
+    )
     parts = [
         box((w, 0.05, d), (0, 0.025, 0), body),
         box((w, h, d * 0.4), (0, h / 2, -d * 0.3), body),
@@ -390,10 +492,16 @@ def garbage_can(rng) -> Asset:
     m = material(rng, "metal" if rng.uniform() < 0.5 else "plastic")
     if rng.uniform() < 0.6:
         r = rng.uniform(0.14, 0.2)
-        parts = [cyl(r, h, (0, h / 2, 0), m, taper=rng.uniform(1.0, 1.15)), cyl(r * 1.05, 0.03, (0, h, 0), material(rng, "dark"))]
+        parts = [
+            cyl(r, h, (0, h / 2, 0), m, taper=rng.uniform(1.0, 1.15)),
+            cyl(r * 1.05, 0.03, (0, h, 0), material(rng, "dark")),
+        ]
         return Asset("GarbageCan", parts, 2 * r, h, 2 * r)
     w, d = rng.uniform(0.28, 0.4), rng.uniform(0.25, 0.35)
-    parts = [box((w, h, d), (0, h / 2, 0), m), box((w + 0.02, 0.03, d + 0.02), (0, h, 0), material(rng, "dark"))]
+    parts = [
+        box((w, h, d), (0, h / 2, 0), m),
+        box((w + 0.02, 0.03, d + 0.02), (0, h, 0), material(rng, "dark")),
+    ]
     return Asset("GarbageCan", parts, w, h, d)
 
 
@@ -401,7 +509,10 @@ def cardboard_box(rng) -> Asset:
     w, h, d = rng.uniform(0.25, 0.5), rng.uniform(0.18, 0.4), rng.uniform(0.2, 0.4)
     m = material(rng, "paper")
     tape = material(rng, "plastic")
-    parts = [box((w, h, d), (0, h / 2, 0), m), box((0.06, 0.004, d + 0.002), (0, h + 0.001, 0), tape)]
+    parts = [
+        box((w, h, d), (0, h / 2, 0), m),
+        box((0.06, 0.004, d + 0.002), (0, h + 0.001, 0), tape),
+    ]
     parts.append(box((0.06, h * 0.3, 0.004), (0, h * 0.85, d / 2 + 0.001), tape))
     return Asset("Box", parts, w, h, d)
 
@@ -409,7 +520,10 @@ def cardboard_box(rng) -> Asset:
 def bowl(rng) -> Asset:
     r, h = rng.uniform(0.08, 0.14), rng.uniform(0.06, 0.1)
     m, inner = material(rng, "ceramic"), material(rng, "ceramic")
-    parts = [cyl(r * 0.6, h, (0, h / 2, 0), m, taper=1.0 / 0.6), cyl(r * 0.88, 0.004, (0, h - 0.008, 0), inner)]
+    parts = [
+        cyl(r * 0.6, h, (0, h / 2, 0), m, taper=1.0 / 0.6),
+        cyl(r * 0.88, 0.004, (0, h - 0.008, 0), inner),
+    ]
     return Asset("Bowl", parts, 2 * r, h, 2 * r)
 
 
@@ -417,7 +531,9 @@ def pillow(rng) -> Asset:
     w, h, d = rng.uniform(0.4, 0.6), rng.uniform(0.3, 0.42), rng.uniform(0.12, 0.18)
     m = material(rng, "fabric")
     # Pillows lean back a little against whatever is behind them.
-    return Asset("Pillow", [LocalPart("sphere", (w, h, d), (0, h / 2, 0), m, pitch_matrix(-12))], w, h, d)
+    return Asset(
+        "Pillow", [LocalPart("sphere", (w, h, d), (0, h / 2, 0), m, pitch_matrix(-12))], w, h, d
+    )
 
 
 def bed_pillow(rng) -> Asset:
@@ -427,10 +543,16 @@ def bed_pillow(rng) -> Asset:
 
 def laptop(rng) -> Asset:
     w, d = rng.uniform(0.3, 0.38), rng.uniform(0.21, 0.26)
-    body, screen = material(rng, "metal" if rng.uniform() < 0.6 else "dark"), material(rng, "screen")
+    body, screen = (
+        material(rng, "metal" if rng.uniform() < 0.6 else "dark"),
+        material(rng, "screen"),
+    )
     lid = pitch_matrix(-rng.uniform(95, 115) + 90)  # lid tilted back from vertical
     hinge_z = -d / 2
-    parts = [box((w, 0.02, d), (0, 0.01, 0), body), box((w * 0.8, 0.002, d * 0.4), (0, 0.021, -d * 0.05), material(rng, "dark"))]
+    parts = [
+        box((w, 0.02, d), (0, 0.01, 0), body),
+        box((w * 0.8, 0.002, d * 0.4), (0, 0.021, -d * 0.05), material(rng, "dark")),
+    ]
     up = lid @ np.array([0.0, 1.0, 0.0])
     c = np.array([0.0, 0.02, hinge_z]) + up * (d / 2)
     fwd = lid @ np.array([0.0, 0.0, 1.0])
@@ -442,20 +564,41 @@ def laptop(rng) -> Asset:
 def house_plant(rng) -> Asset:
     pot_r, pot_h = rng.uniform(0.12, 0.2), rng.uniform(0.22, 0.38)
     pot, soil, leaves = material(rng, "ceramic"), material(rng, "soil"), material(rng, "plant")
-    parts = [cyl(pot_r * 0.8, pot_h, (0, pot_h / 2, 0), pot, taper=1.25), cyl(pot_r * 0.95, 0.01, (0, pot_h, 0), soil)]
+    parts = [
+        cyl(pot_r * 0.8, pot_h, (0, pot_h / 2, 0), pot, taper=1.25),
+        cyl(pot_r * 0.95, 0.01, (0, pot_h, 0), soil),
+    ]
     top = pot_h + rng.uniform(0.35, 0.75)
     for _ in range(int(rng.integers(3, 6))):
         s = rng.uniform(0.18, 0.32)
         cy = rng.uniform(pot_h + 0.1, top - s / 2)
-        parts.append(ball((s, s * rng.uniform(1.0, 1.8), s), (rng.uniform(-0.08, 0.08), cy, rng.uniform(-0.08, 0.08)), leaves))
-    parts.append(cyl(0.015, top - pot_h - 0.1, (0, (top + pot_h) / 2 - 0.05, 0), material(rng, "wood")))
+        parts.append(
+            ball(
+                (s, s * rng.uniform(1.0, 1.8), s),
+                (rng.uniform(-0.08, 0.08), cy, rng.uniform(-0.08, 0.08)),
+                leaves,
+            )
+        )
+    parts.append(
+        cyl(0.015, top - pot_h - 0.1, (0, (top + pot_h) / 2 - 0.05, 0), material(rng, "wood"))
+    )
     return Asset("HousePlant", parts, 2 * pot_r + 0.15, top, 2 * pot_r + 0.15)
 
 
 def small_plant(rng) -> Asset:
     a = house_plant(rng)
     k = rng.uniform(0.5, 0.65)
-    parts = [LocalPart(p.kind, tuple(np.array(p.size) * k), tuple(np.array(p.center) * k), p.material, p.rotation, p.taper) for p in a.parts]
+    parts = [
+        LocalPart(
+            p.kind,
+            tuple(np.array(p.size) * k),
+            tuple(np.array(p.center) * k),
+            p.material,
+            p.rotation,
+            p.taper,
+        )
+        for p in a.parts
+    ]
     return Asset("HousePlant", parts, a.width * k, a.height * k, a.depth * k)
 
 
@@ -463,15 +606,24 @@ def table_lamp(rng) -> Asset:
     h = rng.uniform(0.35, 0.55)
     base, shade = material(rng, rng.choice(["ceramic", "metal", "wood"])), material(rng, "light")
     r = rng.uniform(0.1, 0.16)
-    parts = [cyl(r * 0.6, h * 0.45, (0, h * 0.225, 0), base, taper=rng.uniform(0.5, 1.0)), cyl(0.01, h * 0.3, (0, h * 0.55, 0), base)]
+    parts = [
+        cyl(r * 0.6, h * 0.45, (0, h * 0.225, 0), base, taper=rng.uniform(0.5, 1.0)),
+        cyl(0.01, h * 0.3, (0, h * 0.55, 0), base),
+    ]
     parts.append(cyl(r, h * 0.35, (0, h * 0.825, 0), shade, taper=rng.uniform(0.55, 0.8)))
     return Asset("Lamp", parts, 2 * r, h, 2 * r)
 
 
 def book(rng) -> Asset:
     w, h, d = rng.uniform(0.025, 0.05), rng.uniform(0.18, 0.28), rng.uniform(0.13, 0.2)
-    cover, pages = material(rng, "fabric" if rng.uniform() < 0.5 else "plastic"), material(rng, "white")
-    parts = [box((w, h, d), (0, h / 2, 0), cover), box((w * 0.8, h * 0.94, 0.004), (0, h / 2, -d / 2 - 0.001), pages)]
+    cover, pages = (
+        material(rng, "fabric" if rng.uniform() < 0.5 else "plastic"),
+        material(rng, "white"),
+    )
+    parts = [
+        box((w, h, d), (0, h / 2, 0), cover),
+        box((w * 0.8, h * 0.94, 0.004), (0, h / 2, -d / 2 - 0.001), pages),
+    ]
     return Asset("Book", parts, w, h, d)
 
 
@@ -479,26 +631,39 @@ def lying_book(rng) -> Asset:
     a = book(rng)
     w, h, d = a.depth, a.width, a.height
     cover, pages = a.parts[0].material, a.parts[1].material
-    parts = [box((w, h, d), (0, h / 2, 0), cover), box((0.004, h * 0.8, d * 0.94), (w / 2 + 0.001, h / 2, 0), pages)]
+    parts = [
+        box((w, h, d), (0, h / 2, 0), cover),
+        box((0.004, h * 0.8, d * 0.94), (w / 2 + 0.001, h / 2, 0), pages),
+    ]
     return Asset("Book", parts, w + 0.002, h, d)
 
 
 def alarm_clock(rng) -> Asset:
     w, h, d = rng.uniform(0.1, 0.16), rng.uniform(0.08, 0.12), rng.uniform(0.05, 0.08)
     body, face = material(rng, "plastic"), material(rng, "white")
-    parts = [box((w, h, d), (0, h / 2, 0), body), cyl(h * 0.35, 0.004, (0, h / 2, d / 2 + 0.002), face)]
+    parts = [
+        box((w, h, d), (0, h / 2, 0), body),
+        cyl(h * 0.35, 0.004, (0, h / 2, d / 2 + 0.002), face),
+    ]
     parts[-1].rotation = pitch_matrix(90)
     if rng.uniform() < 0.5:
         for sx in (-1, 1):
-            parts.append(ball((0.035, 0.03, 0.035), (sx * w * 0.3, h + 0.012, 0), material(rng, "metal")))
+            parts.append(
+                ball((0.035, 0.03, 0.035), (sx * w * 0.3, h + 0.012, 0), material(rng, "metal"))
+            )
     else:
-        parts.append(box((w * 0.7, 0.004, h * 0.25), (0, h * 0.5, d / 2 + 0.003), material(rng, "screen")))
+        parts.append(
+            box((w * 0.7, 0.004, h * 0.25), (0, h * 0.5, d / 2 + 0.003), material(rng, "screen"))
+        )
     return Asset("AlarmClock", parts, w, h + 0.03, d)
 
 
 def sink(rng, width=0.5, depth=0.42) -> Asset:
     w, d = min(width, rng.uniform(0.42, 0.55)), min(depth, rng.uniform(0.36, 0.42))
-    white, metal = material(rng, "white" if rng.uniform() < 0.7 else "ceramic"), material(rng, "metal")
+    white, metal = (
+        material(rng, "white" if rng.uniform() < 0.7 else "ceramic"),
+        material(rng, "metal"),
+    )
     parts = [
         box((w, 0.03, d), (0, 0.015, 0), white),
         box((w - 0.08, 0.004, d - 0.1), (0, 0.031, 0.02), material(rng, "glass")),
@@ -514,7 +679,11 @@ def toilet_paper(rng) -> Asset:
     # A wall-mounted roll: the holder's arm runs along the roll's axis (x).
     roll = cyl(r, h, (0, 0, 0.08), paper)
     roll.rotation = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
-    parts = [roll, box((h + 0.06, 0.012, 0.012), (0, 0, 0.08), arm), box((0.012, 0.012, 0.08), (-(h + 0.06) / 2, 0, 0.04), arm)]
+    parts = [
+        roll,
+        box((h + 0.06, 0.012, 0.012), (0, 0, 0.08), arm),
+        box((0.012, 0.012, 0.08), (-(h + 0.06) / 2, 0, 0.04), arm),
+    ]
     return Asset("ToiletPaper", parts, h + 0.06, 2 * r, 0.08 + r)
 
 
@@ -530,9 +699,15 @@ def soap_bottle(rng) -> Asset:
 
 
 def light_switch(rng) -> Asset:
-    plate, toggle = material(rng, "white" if rng.uniform() < 0.7 else "plastic"), material(rng, "plastic")
+    plate, toggle = (
+        material(rng, "white" if rng.uniform() < 0.7 else "plastic"),
+        material(rng, "plastic"),
+    )
     w, h = rng.uniform(0.08, 0.1), rng.uniform(0.11, 0.13)
-    parts = [box((w, h, 0.012), (0, 0, 0.006), plate), box((0.02, 0.035, 0.015), (0, 0, 0.015), toggle)]
+    parts = [
+        box((w, h, 0.012), (0, 0, 0.006), plate),
+        box((0.02, 0.035, 0.015), (0, 0, 0.015), toggle),
+    ]
     return Asset("LightSwitch", parts, w, h, 0.025)
 
 
@@ -542,18 +717,33 @@ def light_switch(rng) -> Asset:
 def mug(rng) -> Asset:
     r, h = rng.uniform(0.04, 0.05), rng.uniform(0.08, 0.11)
     m = material(rng, "ceramic")
-    return Asset("Mug", [cyl(r, h, (0, h / 2, 0), m), box((0.015, h * 0.6, 0.04), (r + 0.01, h / 2, 0), m)], 2 * r + 0.03, h, 2 * r)
+    return Asset(
+        "Mug",
+        [cyl(r, h, (0, h / 2, 0), m), box((0.015, h * 0.6, 0.04), (r + 0.01, h / 2, 0), m)],
+        2 * r + 0.03,
+        h,
+        2 * r,
+    )
 
 
 def plate(rng) -> Asset:
     r = rng.uniform(0.1, 0.14)
-    return Asset("Plate", [cyl(r, 0.02, (0, 0.01, 0), material(rng, "ceramic"), taper=1.2)], 2.4 * r, 0.02, 2.4 * r)
+    return Asset(
+        "Plate",
+        [cyl(r, 0.02, (0, 0.01, 0), material(rng, "ceramic"), taper=1.2)],
+        2.4 * r,
+        0.02,
+        2.4 * r,
+    )
 
 
 def bottle(rng) -> Asset:
     r, h = rng.uniform(0.03, 0.045), rng.uniform(0.2, 0.3)
     m = material(rng, "glass" if rng.uniform() < 0.5 else "plastic")
-    parts = [cyl(r, h * 0.65, (0, h * 0.325, 0), m), cyl(r, h * 0.15, (0, h * 0.725, 0), m, taper=0.35)]
+    parts = [
+        cyl(r, h * 0.65, (0, h * 0.325, 0), m),
+        cyl(r, h * 0.15, (0, h * 0.725, 0), m, taper=0.35),
+    ]
     parts.append(cyl(r * 0.35, h * 0.2, (0, h * 0.9, 0), m))
     return Asset("Bottle", parts, 2 * r, h, 2 * r)
 
@@ -567,14 +757,23 @@ def apple(rng) -> Asset:
 def kettle(rng) -> Asset:
     r, h = rng.uniform(0.08, 0.1), rng.uniform(0.2, 0.25)
     m = material(rng, rng.choice(["metal", "plastic"]))
-    parts = [cyl(r, h, (0, h / 2, 0), m, taper=0.75), box((0.02, 0.12, 0.1), (0, h * 0.6, -r - 0.03), m)]
+    parts = [
+        cyl(r, h, (0, h / 2, 0), m, taper=0.75),
+        box((0.02, 0.12, 0.1), (0, h * 0.6, -r - 0.03), m),
+    ]
     parts.append(box((0.03, 0.03, 0.08), (0, h * 0.65, r + 0.02), m))
     return Asset("Kettle", parts, 2 * r, h, 2 * r + 0.1)
 
 
 def vase(rng) -> Asset:
     r, h = rng.uniform(0.05, 0.09), rng.uniform(0.18, 0.35)
-    return Asset("Vase", [cyl(r, h, (0, h / 2, 0), material(rng, "ceramic"), taper=rng.uniform(0.4, 1.4))], 2 * r * 1.4, h, 2 * r * 1.4)
+    return Asset(
+        "Vase",
+        [cyl(r, h, (0, h / 2, 0), material(rng, "ceramic"), taper=rng.uniform(0.4, 1.4))],
+        2 * r * 1.4,
+        h,
+        2 * r * 1.4,
+    )
 
 
 def candle(rng) -> Asset:
@@ -583,23 +782,38 @@ def candle(rng) -> Asset:
 
 
 def remote(rng) -> Asset:
-    return Asset("RemoteControl", [box((0.05, 0.02, 0.17), (0, 0.01, 0), material(rng, "dark"))], 0.05, 0.02, 0.17)
+    return Asset(
+        "RemoteControl",
+        [box((0.05, 0.02, 0.17), (0, 0.01, 0), material(rng, "dark"))],
+        0.05,
+        0.02,
+        0.17,
+    )
 
 
 def cell_phone(rng) -> Asset:
-    parts = [box((0.07, 0.01, 0.14), (0, 0.005, 0), material(rng, "plastic")), box((0.06, 0.002, 0.12), (0, 0.011, 0), material(rng, "screen"))]
+    parts = [
+        box((0.07, 0.01, 0.14), (0, 0.005, 0), material(rng, "plastic")),
+        box((0.06, 0.002, 0.12), (0, 0.011, 0), material(rng, "screen")),
+    ]
     return Asset("CellPhone", parts, 0.07, 0.012, 0.14)
 
 
 def painting(rng) -> Asset:
     w, h = rng.uniform(0.4, 1.0), rng.uniform(0.3, 0.8)
-    parts = [box((w, h, 0.03), (0, 0, 0.015), material(rng, "wood")), box((w - 0.06, h - 0.06, 0.004), (0, 0, 0.032), material(rng, "fabric"))]
+    parts = [
+        box((w, h, 0.03), (0, 0, 0.015), material(rng, "wood")),
+        box((w - 0.06, h - 0.06, 0.004), (0, 0, 0.032), material(rng, "fabric")),
+    ]
     return Asset("Painting", parts, w, h, 0.035)
 
 
 def mirror(rng) -> Asset:
     w, h = rng.uniform(0.5, 0.8), rng.uniform(0.6, 0.9)
-    parts = [box((w, h, 0.02), (0, 0, 0.01), material(rng, "metal")), box((w - 0.04, h - 0.04, 0.004), (0, 0, 0.022), material(rng, "glass"))]
+    parts = [
+        box((w, h, 0.02), (0, 0, 0.01), material(rng, "metal")),
+        box((w - 0.04, h - 0.04, 0.004), (0, 0, 0.022), material(rng, "glass")),
+    ]
     return Asset("Mirror", parts, w, h, 0.025)
 
 
@@ -611,8 +825,17 @@ def towel(rng) -> Asset:
 def window(rng) -> Asset:
     w, h = rng.uniform(0.8, 1.4), rng.uniform(0.9, 1.3)
     frame = material(rng, "white" if rng.uniform() < 0.6 else "wood")
-    sky = Material(hsv(rng.uniform(0.52, 0.62), rng.uniform(0.2, 0.5), rng.uniform(0.8, 1.0)), (1, 1, 1), SPECKLE, 3, 0.8)
-    parts = [box((w, h, 0.03), (0, 0, 0.015), frame), box((w - 0.1, h - 0.1, 0.004), (0, 0, 0.032), sky)]
+    sky = Material(
+        hsv(rng.uniform(0.52, 0.62), rng.uniform(0.2, 0.5), rng.uniform(0.8, 1.0)),
+        (1, 1, 1),
+        SPECKLE,
+        3,
+        0.8,
+    )
+    parts = [
+        box((w, h, 0.03), (0, 0, 0.015), frame),
+        box((w - 0.1, h - 0.1, 0.004), (0, 0, 0.032), sky),
+    ]
     parts.append(box((0.04, h - 0.1, 0.01), (0, 0, 0.036), frame))
     return Asset("Window", parts, w, h, 0.04)
 
@@ -620,7 +843,10 @@ def window(rng) -> Asset:
 def door(rng) -> Asset:
     w, h = rng.uniform(0.8, 0.95), rng.uniform(2.0, 2.1)
     m, knob = material(rng, "wood"), material(rng, "metal")
-    parts = [box((w, h, 0.04), (0, h / 2, 0.02), m), box((w + 0.08, 0.06, 0.02), (0, h + 0.03, 0.01), m)]
+    parts = [
+        box((w, h, 0.04), (0, h / 2, 0.02), m),
+        box((w + 0.08, 0.06, 0.02), (0, h + 0.03, 0.01), m),
+    ]
     parts.append(ball((0.06, 0.06, 0.06), (w / 2 - 0.08, 1.0, 0.06), knob))
     return Asset("Door", parts, w, h, 0.06)
 

@@ -27,7 +27,9 @@ def register(sub) -> None:
 
     p = sub.add_parser("scenes", help="list the profile's scene ids with split and room type")
     add_profile_args(p)
-    p.add_argument("--json", action="store_true", help="print a JSON list of {id, room_type, split}")
+    p.add_argument(
+        "--json", action="store_true", help="print a JSON list of {id, room_type, split}"
+    )
     p.set_defaults(func=cmd_scenes)
 
     p = sub.add_parser("info", help="print a scene's figures (size, states, objects, path lengths)")
@@ -36,12 +38,16 @@ def register(sub) -> None:
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_info)
 
-    p = sub.add_parser("render", help="render a state to a PNG: RGB, depth and segmentation side by side")
+    p = sub.add_parser(
+        "render", help="render a state to a PNG: RGB, depth and segmentation side by side"
+    )
     add_profile_args(p)
     p.add_argument("scene")
     p.add_argument("--state", help="state key x|z|rotation|horizon (default: see --target)")
     p.add_argument("--target", help="pick a state from which this target is visible")
-    p.add_argument("--out", type=Path, default=None, help="PNG path (default: out/render_SCENE.png)")
+    p.add_argument(
+        "--out", type=Path, default=None, help="PNG path (default: out/render_SCENE.png)"
+    )
     p.add_argument("--width", type=int)
     p.add_argument("--height", type=int)
     p.set_defaults(func=cmd_render)
@@ -50,11 +56,15 @@ def register(sub) -> None:
     add_profile_args(p)
     p.add_argument("scene")
     p.add_argument("--target", help="mark where this target is visible")
-    p.add_argument("--path-from", metavar="KEY", help="draw the shortest path from this state to --target")
+    p.add_argument(
+        "--path-from", metavar="KEY", help="draw the shortest path from this state to --target"
+    )
     p.add_argument("--out", type=Path, default=None)
     p.set_defaults(func=cmd_topdown)
 
-    p = sub.add_parser("export-savn", help="write SAVN's graph.json, grid.json, visible_object_map.json")
+    p = sub.add_parser(
+        "export-savn", help="write SAVN's graph.json, grid.json, visible_object_map.json"
+    )
     add_profile_args(p)
     p.add_argument("scene")
     p.add_argument("out_dir", type=Path)
@@ -87,7 +97,9 @@ def cmd_generate(args) -> int:
     figures = []
     if args.workers > 1:
         with ProcessPoolExecutor(args.workers) as pool:
-            figures = list(tqdm(pool.map(_generate_one, jobs), total=len(jobs), desc="scenes", file=sys.stderr))
+            figures = list(
+                tqdm(pool.map(_generate_one, jobs), total=len(jobs), desc="scenes", file=sys.stderr)
+            )
     else:
         figures = [_generate_one(j) for j in tqdm(jobs, desc="scenes", file=sys.stderr)]
     manifest = {"scenes": figures, "provenance": provenance(cfg, stage="scenes")}
@@ -95,7 +107,9 @@ def cmd_generate(args) -> int:
     tmp.write_text(json.dumps(manifest, indent=1))
     tmp.replace(args.out / "manifest.json")
     retried = [f["id"] for f in figures if f["attempts"] > 1]
-    print(f"{len(figures)} scenes in {args.out} ({len(retried)} needed more than one seed: {retried})")
+    print(
+        f"{len(figures)} scenes in {args.out} ({len(retried)} needed more than one seed: {retried})"
+    )
     return 0
 
 
@@ -136,7 +150,9 @@ def colorize_depth(depth: np.ndarray, max_depth: float = 6.0) -> np.ndarray:
 
 def colorize_labels(labels: np.ndarray) -> np.ndarray:
     rng = np.random.default_rng(7)
-    palette = rng.integers(40, 255, size=(max(len(CLASSES), int(labels.max()) + 1), 3)).astype(np.uint8)
+    palette = rng.integers(40, 255, size=(max(len(CLASSES), int(labels.max()) + 1), 3)).astype(
+        np.uint8
+    )
     palette[0] = 0
     return palette[labels]
 
@@ -169,7 +185,13 @@ def cmd_render(args) -> int:
     out = args.out or Path("out") / f"render_{scene.id}.png"
     out.parent.mkdir(parents=True, exist_ok=True)
     cv2.imwrite(str(out), panel[..., ::-1])
-    seen = sorted({scene.instances[i - 1].cls for i in frame.box_instances if scene.instances[i - 1].category != "structure"})
+    seen = sorted(
+        {
+            scene.instances[i - 1].cls
+            for i in frame.box_instances
+            if scene.instances[i - 1].category != "structure"
+        }
+    )
     print(f"{out}: {scene.id} state {scene.graph.key(s)}; in view: {', '.join(seen)}")
     return 0
 
@@ -199,7 +221,9 @@ def shortest_path(scene, start: int, target: str) -> list[int]:
     path = [start]
     while lengths[path[-1]] > 1:
         s = path[-1]
-        path.append(next(int(t) for t in scene.graph.next_state[s, :5] if lengths[t] == lengths[s] - 1))
+        path.append(
+            next(int(t) for t in scene.graph.next_state[s, :5] if lengths[t] == lengths[s] - 1)
+        )
     return path
 
 

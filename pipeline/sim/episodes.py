@@ -49,5 +49,16 @@ def sample_episodes(scenes: list, per_room_type: int, seed: int) -> list[Episode
             starts = np.nonzero((scene.graph.horizon == HORIZONS[0]) & (lengths > 0))[0]
             s = int(starts[int(rng.integers(len(starts)))])
             L = int(lengths[s])
-            episodes.append(Episode(f"{room_type}-{k:04d}", scene.id, room_type, target, scene.graph.key(s), s, L, L >= HARD_MIN_LENGTH))
+            episodes.append(
+                Episode(
+                    f"{room_type}-{k:04d}",
+                    scene.id,
+                    room_type,
+                    target,
+                    scene.graph.key(s),
+                    s,
+                    L,
+                    L >= HARD_MIN_LENGTH,
+                )
+            )
     return episodes

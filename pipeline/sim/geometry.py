@@ -89,7 +89,9 @@ def _sphere(rings: int = 7, segments: int = 12) -> tuple[np.ndarray, np.ndarray]
         phi = np.pi * r / rings
         for s in range(segments):
             th = 2 * np.pi * s / segments
-            v.append([0.5 * np.sin(phi) * np.cos(th), 0.5 * np.cos(phi), 0.5 * np.sin(phi) * np.sin(th)])
+            v.append(
+                [0.5 * np.sin(phi) * np.cos(th), 0.5 * np.cos(phi), 0.5 * np.sin(phi) * np.sin(th)]
+            )
     v.append([0.0, -0.5, 0.0])
     last = len(v) - 1
     f = []

@@ -95,7 +95,9 @@ class StateGraph:
                 raise ValueError(f"unknown action {action!r}; valid: {list(ACTIONS)}")
             action = ACTIONS.index(action)
         if not 0 <= action < len(ACTIONS):
-            raise ValueError(f"action index {action} out of range; valid: 0..{len(ACTIONS) - 1} ({list(ACTIONS)})")
+            raise ValueError(
+                f"action index {action} out of range; valid: 0..{len(ACTIONS) - 1} ({list(ACTIONS)})"
+            )
         return int(self.next_state[s, action])
 
     def edges(self) -> list[tuple[int, int, int]]:
@@ -112,17 +114,31 @@ def clearance(points: np.ndarray, rects: np.ndarray) -> np.ndarray:
     """Distance from each point (N, 2) to the nearest axis-aligned rectangle (M, 4: x0 z0 x1 z1)."""
     if len(rects) == 0:
         return np.full(len(points), np.inf)
-    dx = np.maximum(np.maximum(rects[None, :, 0] - points[:, None, 0], points[:, None, 0] - rects[None, :, 2]), 0)
-    dz = np.maximum(np.maximum(rects[None, :, 1] - points[:, None, 1], points[:, None, 1] - rects[None, :, 3]), 0)
+    dx = np.maximum(
+        np.maximum(rects[None, :, 0] - points[:, None, 0], points[:, None, 0] - rects[None, :, 2]),
+        0,
+    )
+    dz = np.maximum(
+        np.maximum(rects[None, :, 1] - points[:, None, 1], points[:, None, 1] - rects[None, :, 3]),
+        0,
+    )
     return np.sqrt(dx * dx + dz * dz).min(1)
 
 
-def build_graph(cells: np.ndarray, origin: np.ndarray, obstacles: list[tuple[float, float, float, float]], radius: float) -> StateGraph:
+def build_graph(
+    cells: np.ndarray,
+    origin: np.ndarray,
+    obstacles: list[tuple[float, float, float, float]],
+    radius: float,
+) -> StateGraph:
     """States at grid points whose footprint (a disc of ``radius``) is clear, in the largest
     connected region; MoveAhead is legal when the footprint stays clear along the whole step."""
     g = GRID_SIZE
     nx, nz = cells.shape
-    outside = [(origin[0] + i * g, origin[1] + j * g, origin[0] + (i + 1) * g, origin[1] + (j + 1) * g) for i, j in zip(*np.nonzero(~cells), strict=True)]
+    outside = [
+        (origin[0] + i * g, origin[1] + j * g, origin[0] + (i + 1) * g, origin[1] + (j + 1) * g)
+        for i, j in zip(*np.nonzero(~cells), strict=True)
+    ]
     rects = np.array(outside + list(obstacles), dtype=np.float64).reshape(-1, 4)
     ii, jj = np.meshgrid(np.arange(nx + 1), np.arange(nz + 1), indexing="ij")
     grid_pts = np.stack([origin[0] + ii * g, origin[1] + jj * g], -1).reshape(-1, 2)
@@ -140,7 +156,10 @@ def build_graph(cells: np.ndarray, origin: np.ndarray, obstacles: list[tuple[flo
 
     moves: dict[tuple[int, int], list[tuple[int, int] | None]] = {}
     for i, j in zip(*np.nonzero(free), strict=True):
-        moves[(int(i), int(j))] = [(int(i + STEP[r][0]), int(j + STEP[r][1])) if legal(i, j, r) else None for r in range(NUM_ROT)]
+        moves[(int(i), int(j))] = [
+            (int(i + STEP[r][0]), int(j + STEP[r][1])) if legal(i, j, r) else None
+            for r in range(NUM_ROT)
+        ]
     # Largest connected region (moves are symmetric, so components are well defined).
     seen: set[tuple[int, int]] = set()
     best: list[tuple[int, int]] = []

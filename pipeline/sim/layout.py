@@ -12,7 +12,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from pipeline.constants import DISTRACTOR_CLASSES, FURNITURE_CLASSES, GRID_SIZE, STRUCTURE_CLASSES, TARGETS
+from pipeline.constants import (
+    DISTRACTOR_CLASSES,
+    FURNITURE_CLASSES,
+    GRID_SIZE,
+    STRUCTURE_CLASSES,
+    TARGETS,
+)
 from pipeline.sim import assets as A
 from pipeline.sim.geometry import IDENTITY, Material, Part, part_aabb, yaw_matrix
 
@@ -199,7 +205,9 @@ class RoomBuilder:
 
     def new_instance(self, cls: str, parent: int | None = None) -> int:
         iid = len(self.instances) + 1
-        self.instances.append(Instance(iid, cls, category_of(cls), (0, 0, 0), (0, 0, 0), (0, 0, 0), parent))
+        self.instances.append(
+            Instance(iid, cls, category_of(cls), (0, 0, 0), (0, 0, 0), (0, 0, 0), parent)
+        )
         return iid
 
     def _finish_instance(self, iid: int) -> None:
@@ -219,11 +227,21 @@ class RoomBuilder:
         rng, g, (ox, oz) = self.rng, self.cells, self.origin
         ext = np.array(g.shape) * G
         floor = self.new_instance("Floor")
-        self.add_box(floor, (ox, -0.05, oz), (ox + ext[0], 0.0, oz + ext[1]), self.material(A.material(rng, "floor")))
+        self.add_box(
+            floor,
+            (ox, -0.05, oz),
+            (ox + ext[0], 0.0, oz + ext[1]),
+            self.material(A.material(rng, "floor")),
+        )
         self._finish_instance(floor)
         ceiling = self.new_instance("Ceiling")
         cm = A.material(rng, "white")
-        self.add_box(ceiling, (ox, WALL_HEIGHT, oz), (ox + ext[0], WALL_HEIGHT + 0.05, oz + ext[1]), self.material(cm))
+        self.add_box(
+            ceiling,
+            (ox, WALL_HEIGHT, oz),
+            (ox + ext[0], WALL_HEIGHT + 0.05, oz + ext[1]),
+            self.material(cm),
+        )
         self._finish_instance(ceiling)
         wall = self.new_instance("Wall")
         wm = self.material(A.material(rng, "wall"))
@@ -240,7 +258,12 @@ class RoomBuilder:
                     k = i
                     while k + 1 < g.shape[0] and border[k + 1, j]:
                         k += 1
-                    self.add_box(wall, (ox + i * G, 0.0, oz + j * G), (ox + (k + 1) * G, WALL_HEIGHT, oz + (j + 1) * G), wm)
+                    self.add_box(
+                        wall,
+                        (ox + i * G, 0.0, oz + j * G),
+                        (ox + (k + 1) * G, WALL_HEIGHT, oz + (j + 1) * G),
+                        wm,
+                    )
                     i = k + 1
                 else:
                     i += 1
@@ -249,22 +272,38 @@ class RoomBuilder:
 
     # --- placing assets -----------------------------------------------------------------------
 
-    def add_asset(self, asset: A.Asset, position, yaw: float, parent: int | None = None, block: bool = True) -> int:
+    def add_asset(
+        self, asset: A.Asset, position, yaw: float, parent: int | None = None, block: bool = True
+    ) -> int:
         iid = self.new_instance(asset.cls, parent)
         rot = yaw_matrix(yaw)
         pos = np.asarray(position, float)
         for lp in asset.parts:
             center = rot @ np.asarray(lp.center) + pos
             r = rot @ lp.rotation
-            self.parts.append(Part(lp.kind, lp.size, tuple(map(float, center)), tuple(map(float, r.ravel())), self.material(lp.material), iid, lp.taper))
+            self.parts.append(
+                Part(
+                    lp.kind,
+                    lp.size,
+                    tuple(map(float, center)),
+                    tuple(map(float, r.ravel())),
+                    self.material(lp.material),
+                    iid,
+                    lp.taper,
+                )
+            )
         self._finish_instance(iid)
         inst = self.instances[iid - 1]
         if block:
-            self.blocking.append((inst.aabb_min[0], inst.aabb_min[2], inst.aabb_max[0], inst.aabb_max[2]))
+            self.blocking.append(
+                (inst.aabb_min[0], inst.aabb_min[2], inst.aabb_max[0], inst.aabb_max[2])
+            )
         return iid
 
     @staticmethod
-    def footprint(center: np.ndarray, yaw: float, w: float, d: float) -> tuple[float, float, float, float]:
+    def footprint(
+        center: np.ndarray, yaw: float, w: float, d: float
+    ) -> tuple[float, float, float, float]:
         if round(yaw) % 180 == 90:
             w, d = d, w
         return (center[0] - w / 2, center[1] - d / 2, center[0] + w / 2, center[1] + d / 2)
@@ -274,14 +313,24 @@ class RoomBuilder:
         if not self.inside(x0, z0, x1, z1):
             return False
         others = self.blocking + (self.reserved if reserved else [])
-        return all(x1 + margin <= a0 or a1 <= x0 - margin or z1 + margin <= b0 or b1 <= z0 - margin for a0, b0, a1, b1 in others)
+        return all(
+            x1 + margin <= a0 or a1 <= x0 - margin or z1 + margin <= b0 or b1 <= z0 - margin
+            for a0, b0, a1, b1 in others
+        )
 
     def wall_slot(self, run: WallRun, offset: float, w: float, d: float, gap: float = 0.0):
         """Centre (x, z) and footprint of a w x d item whose back is ``gap`` off the wall."""
         c = run.p0 + run.direction * (offset + w / 2) + run.normal * (gap + d / 2)
         return c, self.footprint(c, run.yaw, w, d)
 
-    def place_against_wall(self, asset: A.Asset, runs: list[WallRun] | None = None, gap: float = 0.01, margin: float = 0.05, tries: int = 60) -> Placed | None:
+    def place_against_wall(
+        self,
+        asset: A.Asset,
+        runs: list[WallRun] | None = None,
+        gap: float = 0.01,
+        margin: float = 0.05,
+        tries: int = 60,
+    ) -> Placed | None:
         runs = [r for r in (runs or self.runs) if r.length >= asset.width + 0.1]
         for _ in range(tries if runs else 0):
             run = runs[int(self.rng.integers(len(runs)))]
@@ -293,7 +342,13 @@ class RoomBuilder:
                 return Placed(iid, pos, run.yaw, asset, run, offset)
         return None
 
-    def find_row_slot(self, widths_depths: list[tuple[float, float]], runs: list[WallRun] | None = None, gap: float = 0.01, tries: int = 60):
+    def find_row_slot(
+        self,
+        widths_depths: list[tuple[float, float]],
+        runs: list[WallRun] | None = None,
+        gap: float = 0.01,
+        tries: int = 60,
+    ):
         """A free wall stretch for items side by side: (run, [(centre, offset), ...]) or None."""
         total = sum(w for w, _ in widths_depths) + 0.01 * (len(widths_depths) - 1)
         runs = [r for r in (runs or self.runs) if r.length >= total + 0.1]
@@ -310,7 +365,9 @@ class RoomBuilder:
                 return run, slots
         return None
 
-    def place_row(self, items: list[A.Asset], runs: list[WallRun] | None = None, gap: float = 0.01) -> list[Placed] | None:
+    def place_row(
+        self, items: list[A.Asset], runs: list[WallRun] | None = None, gap: float = 0.01
+    ) -> list[Placed] | None:
         """Items side by side against one wall (a counter run, a bed between nightstands)."""
         found = self.find_row_slot([(a.width, a.depth) for a in items], runs, gap)
         if found is None:
@@ -322,14 +379,21 @@ class RoomBuilder:
             placed.append(Placed(self.add_asset(a, pos, run.yaw), pos, run.yaw, a, run, off))
         return placed
 
-    def place_free(self, asset: A.Asset, margin: float = 0.6, tries: int = 80, near=None) -> Placed | None:
+    def place_free(
+        self, asset: A.Asset, margin: float = 0.6, tries: int = 80, near=None
+    ) -> Placed | None:
         g, (ox, oz) = self.cells, self.origin
         for _ in range(tries):
             yaw = float(self.rng.choice([0, 90, 180, 270]))
             if near is not None:
                 c = np.asarray(near, float)
             else:
-                c = np.array([ox + self.rng.uniform(0, g.shape[0] * G), oz + self.rng.uniform(0, g.shape[1] * G)])
+                c = np.array(
+                    [
+                        ox + self.rng.uniform(0, g.shape[0] * G),
+                        oz + self.rng.uniform(0, g.shape[1] * G),
+                    ]
+                )
             rect = self.footprint(c, yaw, asset.width, asset.depth)
             if self.free(rect, margin):
                 pos = np.array([c[0], 0.0, c[1]])
@@ -338,7 +402,14 @@ class RoomBuilder:
                 return None
         return None
 
-    def place_on(self, host: Placed, asset: A.Asset, surface: int | None = None, tries: int = 30, centre: bool = False) -> int | None:
+    def place_on(
+        self,
+        host: Placed,
+        asset: A.Asset,
+        surface: int | None = None,
+        tries: int = 30,
+        centre: bool = False,
+    ) -> int | None:
         """Stand ``asset`` on one of ``host``'s surfaces, near its front edge."""
         surfaces = host.asset.surfaces
         if not surfaces:
@@ -358,8 +429,21 @@ class RoomBuilder:
                     x = self.rng.uniform(s.x0 + asset.width / 2, s.x1 - asset.width / 2)
                 room = s.z1 - s.z0 - asset.depth
                 z = s.z1 - asset.depth / 2 - self.rng.uniform(0, min(0.12, room))
-                rect = (x - asset.width / 2, z - asset.depth / 2, x + asset.width / 2, z + asset.depth / 2)
-                if any(not (rect[2] + 0.02 <= a0 or a1 <= rect[0] - 0.02 or rect[3] + 0.02 <= b0 or b1 <= rect[1] - 0.02) for a0, b0, a1, b1 in taken):
+                rect = (
+                    x - asset.width / 2,
+                    z - asset.depth / 2,
+                    x + asset.width / 2,
+                    z + asset.depth / 2,
+                )
+                if any(
+                    not (
+                        rect[2] + 0.02 <= a0
+                        or a1 <= rect[0] - 0.02
+                        or rect[3] + 0.02 <= b0
+                        or b1 <= rect[1] - 0.02
+                    )
+                    for a0, b0, a1, b1 in taken
+                ):
                     continue
                 taken.append(rect)
                 local = np.array([x, s.y, z])
@@ -374,12 +458,23 @@ class RoomBuilder:
                 return iid
         return None
 
-    def hang(self, asset: A.Asset, height: float, run: WallRun | None = None, offset: float | None = None, tries: int = 40) -> int | None:
+    def hang(
+        self,
+        asset: A.Asset,
+        height: float,
+        run: WallRun | None = None,
+        offset: float | None = None,
+        tries: int = 40,
+    ) -> int | None:
         """Mount a flat asset on a wall, its centre ``height`` above the floor."""
         runs = [run] if run is not None else [r for r in self.runs if r.length >= asset.width + 0.2]
         for _ in range(tries if runs else 0):
             r = runs[int(self.rng.integers(len(runs)))]
-            off = offset if offset is not None else self.rng.uniform(0.1, r.length - asset.width - 0.1)
+            off = (
+                offset
+                if offset is not None
+                else self.rng.uniform(0.1, r.length - asset.width - 0.1)
+            )
             if off < 0.02 or off + asset.width > r.length - 0.02:
                 return None
             c, rect = self.wall_slot(r, off, asset.width, asset.depth, 0.0)
@@ -396,7 +491,14 @@ class RoomBuilder:
             if inst.category == "structure" and inst.cls != "Door":
                 continue
             a, b = inst.aabb_min, inst.aabb_max
-            if rect[2] <= a[0] or b[0] <= rect[0] or rect[3] <= a[2] or b[2] <= rect[1] or y1 <= a[1] or b[1] <= y0:
+            if (
+                rect[2] <= a[0]
+                or b[0] <= rect[0]
+                or rect[3] <= a[2]
+                or b[2] <= rect[1]
+                or y1 <= a[1]
+                or b[1] <= y0
+            ):
                 continue
             return True
         return False
@@ -425,8 +527,18 @@ class RoomBuilder:
             raise PlacementError("no room for the light switch beside the door")
 
     def decorate(self, kinds: list[str]) -> None:
-        builders = {"Window": A.window, "Painting": A.painting, "Mirror": A.mirror, "Towel": A.towel}
-        heights = {"Window": (1.4, 1.6), "Painting": (1.5, 1.8), "Mirror": (1.5, 1.7), "Towel": (1.1, 1.3)}
+        builders = {
+            "Window": A.window,
+            "Painting": A.painting,
+            "Mirror": A.mirror,
+            "Towel": A.towel,
+        }
+        heights = {
+            "Window": (1.4, 1.6),
+            "Painting": (1.5, 1.8),
+            "Mirror": (1.5, 1.7),
+            "Towel": (1.1, 1.3),
+        }
         for k in kinds:
             self.hang(builders[k](self.rng), self.rng.uniform(*heights[k]))
 
@@ -453,7 +565,11 @@ def _floor_item(b: RoomBuilder, asset: A.Asset, what: str) -> Placed:
 def furnish_kitchen(b: RoomBuilder) -> None:
     rng = b.rng
     b.door_and_switch()
-    row = [A.counter(rng, rng.uniform(0.8, 1.5)), A.stove(rng), A.counter(rng, rng.uniform(0.8, 1.5))]
+    row = [
+        A.counter(rng, rng.uniform(0.8, 1.5)),
+        A.stove(rng),
+        A.counter(rng, rng.uniform(0.8, 1.5)),
+    ]
     counters = _need(b.place_row(row), "the counter run")
     hosts = [counters[0], counters[2]]
     if rng.uniform() < 0.6:
@@ -470,7 +586,11 @@ def furnish_kitchen(b: RoomBuilder) -> None:
             tables.append(t)
             for _ in range(int(rng.integers(2, 5))):
                 side = rng.choice([-1, 1])
-                c = t.position[[0, 2]] + yaw_matrix(t.yaw)[[0, 2]][:, 2] * side * (t.asset.depth / 2 + 0.2) + rng.uniform(-0.3, 0.3, 2) * yaw_matrix(t.yaw)[[0, 2]][:, 0]
+                c = (
+                    t.position[[0, 2]]
+                    + yaw_matrix(t.yaw)[[0, 2]][:, 2] * side * (t.asset.depth / 2 + 0.2)
+                    + rng.uniform(-0.3, 0.3, 2) * yaw_matrix(t.yaw)[[0, 2]][:, 0]
+                )
                 b.place_free(A.chair(rng), margin=0.02, near=c)
     surfaces = hosts + tables
     for _ in range(int(rng.integers(1, 3))):
@@ -489,7 +609,9 @@ def furnish_living_room(b: RoomBuilder) -> None:
     for _ in range(int(rng.integers(0, 3))):
         b.place_on(sofa, A.pillow(rng), surface=0)
     opposite = [r for r in b.runs if np.dot(r.normal, sofa.run.normal) < -0.5]
-    stand = b.place_against_wall(A.tv_stand(rng), runs=opposite or None) or b.place_against_wall(A.tv_stand(rng))
+    stand = b.place_against_wall(A.tv_stand(rng), runs=opposite or None) or b.place_against_wall(
+        A.tv_stand(rng)
+    )
     stand = _need(stand, "the TV stand")
     _need(b.place_on(stand, A.television(rng), centre=True), "the television")
     hosts = [stand]
@@ -497,7 +619,9 @@ def furnish_living_room(b: RoomBuilder) -> None:
     ct = b.place_free(A.coffee_table(rng), margin=0.3, near=front)
     if ct:
         _scatter(b, [ct], ["RemoteControl", "Candle", "Plate", "CellPhone"], (1, 2))
-    table = b.place_against_wall(A.desk(rng) if rng.uniform() < 0.5 else A.dining_table(rng), margin=0.1)
+    table = b.place_against_wall(
+        A.desk(rng) if rng.uniform() < 0.5 else A.dining_table(rng), margin=0.1
+    )
     table = _need(table, "a table for the laptop")
     _need(b.place_on(table, A.laptop(rng)), "the laptop")
     shelf = b.place_against_wall(A.shelf(rng))
@@ -585,7 +709,12 @@ def furnish_bathroom(b: RoomBuilder) -> None:
     _need(b.place_on(vanity, sink, centre=True), "the sink")
     _need(b.place_on(vanity, A.soap_bottle(rng)), "the soap bottle")
     _scatter(b, [vanity], ["Bottle", "Candle", "Mug"], (0, 2))
-    b.hang(A.mirror(rng), rng.uniform(1.5, 1.7), vanity.run, max(0.02, vanity.offset + vanity.asset.width / 2 - 0.3))
+    b.hang(
+        A.mirror(rng),
+        rng.uniform(1.5, 1.7),
+        vanity.run,
+        max(0.02, vanity.offset + vanity.asset.width / 2 - 0.3),
+    )
     if rng.uniform() < 0.7:
         b.place_against_wall(A.bathtub(rng), margin=0.05)
     if rng.uniform() < 0.6:

@@ -20,6 +20,7 @@ from pipeline.sim.geometry import CHECKER, PLAIN, SPECKLE, STRIPES, TILES, WOOD,
 
 AMBIENT = 0.38
 DIFFUSE = 0.75
+SHADE_CHUNK = 8192
 
 
 @dataclass
@@ -44,7 +45,9 @@ class Frame:
     """(K,) ray length in metres to the instance's nearest pixel."""
 
 
-def camera_directions(rotation: float, horizon: float, width: int, height: int, fov_deg: float) -> np.ndarray:
+def camera_directions(
+    rotation: float, horizon: float, width: int, height: int, fov_deg: float
+) -> np.ndarray:
     """Un-normalised ray directions (H*W, 3) with unit forward component."""
     yaw, pitch = np.deg2rad(rotation), np.deg2rad(horizon)
     f0 = np.array([np.sin(yaw), 0.0, np.cos(yaw)])
@@ -64,7 +67,14 @@ def camera_directions(rotation: float, horizon: float, width: int, height: int, 
 class Renderer:
     """Renders a scene from agent poses. Build once per scene and process (Embree is not picklable)."""
 
-    def __init__(self, parts, materials, instance_classes: np.ndarray, light: np.ndarray, config: RenderConfig):
+    def __init__(
+        self,
+        parts,
+        materials,
+        instance_classes: np.ndarray,
+        light: np.ndarray,
+        config: RenderConfig,
+    ):
         self.config = config
         tris, owner = scene_triangles(parts)
         self._embree = rtcore_scene.EmbreeScene()
@@ -85,6 +95,20 @@ class Renderer:
         self.tri_scale = np.array([m.scale for m in materials], np.float32)[mat]
         self.tri_emissive = np.array([m.emissive for m in materials], np.float32)[mat]
         self.light = np.asarray(light, np.float32)
+        # Everything shading needs per triangle, packed so one gather fetches it per pixel:
+        # normal (3), colour (3), colour2 - colour (3), pattern scale, emissive.
+        self.tri_pack = np.concatenate(
+            [
+                self.tri_normal,
+                self.tri_color,
+                self.tri_color2 - self.tri_color,
+                self.tri_scale[:, None],
+                self.tri_emissive[:, None],
+            ],
+            1,
+        ).astype(np.float32)
+        self.patterns_present = [int(k) for k in np.unique(self.tri_pattern) if k != PLAIN]
+        self._origins: dict[int, np.ndarray] = {}
         self._dirs: dict[tuple, np.ndarray] = {}
         self.num_triangles = len(tris)
 
@@ -96,13 +120,23 @@ class Renderer:
     def directions(self, rotation: int, horizon: int, width: int, height: int) -> np.ndarray:
         key = (rotation, horizon, width, height)
         if key not in self._dirs:
-            self._dirs[key] = camera_directions(rotation, horizon, width, height, self.config.fov_deg)
+            self._dirs[key] = camera_directions(
+                rotation, horizon, width, height, self.config.fov_deg
+            )
         return self._dirs[key]
 
     def eye(self, x: float, z: float) -> np.ndarray:
         return np.array([x, self.config.camera_height, z], np.float32)
 
-    def cast(self, x: float, z: float, rotation: int, horizon: int, width: int | None = None, height: int | None = None):
+    def cast(
+        self,
+        x: float,
+        z: float,
+        rotation: int,
+        horizon: int,
+        width: int | None = None,
+        height: int | None = None,
+    ):
         """Bare first-hit ray casting: (primitive ids, z-depth), each (H*W,)."""
         w, h = width or self.config.width, height or self.config.height
         d = self.directions(rotation, horizon, w, h)
@@ -113,67 +147,105 @@ class Renderer:
     def cast_many(self, poses: list[tuple[float, float, int, int]], width: int, height: int):
         """Ray cast several poses in one Embree call: instance ids and ray lengths, (N, H*W)."""
         dirs = np.concatenate([self.directions(r, hz, width, height) for _, _, r, hz in poses])
-        eyes = np.repeat(np.array([[x, self.config.camera_height, z] for x, z, _, _ in poses], np.float32), width * height, 0)
+        norms = np.concatenate(
+            [self.direction_norms(r, hz, width, height) for _, _, r, hz in poses]
+        )
+        eyes = np.repeat(
+            np.array([[x, self.config.camera_height, z] for x, z, _, _ in poses], np.float32),
+            width * height,
+            0,
+        )
         hit = self._embree.run(eyes, dirs, output=1)
         prim, tfar = hit["primID"], hit["tfar"]
         inst = np.where(prim >= 0, self.tri_instance[np.maximum(prim, 0)], 0)
-        length = tfar * np.linalg.norm(dirs, axis=1)
         n = len(poses)
-        return inst.reshape(n, -1), length.reshape(n, -1)
+        return inst.reshape(n, -1), (tfar * norms).reshape(n, -1)
 
-    def render(self, x: float, z: float, rotation: int, horizon: int, width: int | None = None, height: int | None = None) -> Frame:
+    def direction_norms(self, rotation: int, horizon: int, width: int, height: int) -> np.ndarray:
+        key = ("norm", rotation, horizon, width, height)
+        if key not in self._dirs:
+            d = self.directions(rotation, horizon, width, height)
+            self._dirs[key] = np.sqrt(np.einsum("ij,ij->i", d, d))
+        return self._dirs[key]
+
+    def render(
+        self,
+        x: float,
+        z: float,
+        rotation: int,
+        horizon: int,
+        width: int | None = None,
+        height: int | None = None,
+    ) -> Frame:
         w, h = width or self.config.width, height or self.config.height
         d = self.directions(rotation, horizon, w, h)
         eye = self.eye(x, z)
-        hit = self._embree.run(np.ascontiguousarray(np.broadcast_to(eye, d.shape)), d, output=1)
+        origins = self._origins.get(len(d))
+        if origins is None:
+            origins = self._origins[len(d)] = np.empty_like(d)
+        origins[:] = eye
+        hit = self._embree.run(origins, d, output=1)
         prim, tfar = hit["primID"], hit["tfar"]
         miss = prim < 0
         tri = np.maximum(prim, 0)
-        tfar = np.where(miss, 0.0, tfar).astype(np.float32)
-        inst = np.where(miss, 0, self.tri_instance[tri]).astype(np.uint16)
-        rgb = self._shade(eye, d, tri, tfar)
+        if miss.any():  # only possible if a ray escapes the room
+            tfar = np.where(miss, 0.0, tfar).astype(np.float32)
+        inst = np.take(self.tri_instance, tri)
+        inst[miss] = 0
+        rgb = np.empty((len(tri), 3), np.uint8)
+        # Shade in chunks that stay in cache: at 224x224 this is markedly faster than one pass.
+        for a in range(0, len(tri), SHADE_CHUNK):
+            b = a + SHADE_CHUNK
+            rgb[a:b] = self._shade(eye, d[a:b], tri[a:b], tfar[a:b])
         rgb[miss] = 0
-        length = tfar * np.sqrt(np.einsum("ij,ij->i", d, d))
-        boxes, ids, pixels, dist = instance_boxes(inst.reshape(h, w), length.reshape(h, w), self.num_instances)
+        length = tfar * self.direction_norms(rotation, horizon, w, h)
+        inst = inst.reshape(h, w)
+        boxes, ids, pixels, dist = instance_boxes(inst, length.reshape(h, w), self.num_instances)
         return Frame(
             rgb=rgb.reshape(h, w, 3),
             depth=tfar.reshape(h, w),
-            instance=inst.reshape(h, w),
-            semantic=self.instance_class[inst].reshape(h, w),
+            instance=inst,
+            semantic=np.take(self.instance_class, inst),
             boxes=boxes,
             box_instances=ids,
             pixels=pixels,
             distance=dist,
         )
 
-    def _shade(self, eye: np.ndarray, d: np.ndarray, tri: np.ndarray, tfar: np.ndarray) -> np.ndarray:
-        p = eye + d * tfar[:, None]
-        n = self.tri_normal[tri]
-        # Face the camera whatever the winding.
-        flip = np.einsum("ij,ij->i", n, d) > 0
-        n[flip] *= -1
-        axis = self.tri_axis[tri]
-        # Texture plane of the face's dominant axis: x-faces use (z, y), y-faces (x, z), z-faces (x, y).
-        u = np.where(axis == 0, p[:, 2], p[:, 0])
-        v = np.where(axis == 1, p[:, 2], p[:, 1])
-        scale = self.tri_scale[tri]
-        pattern = self.tri_pattern[tri]
-        t = np.zeros(len(tri), np.float32)
-        for kind in np.unique(pattern):
-            if kind == PLAIN:
-                continue
-            m = pattern == kind
-            su, sv = u[m] * scale[m], v[m] * scale[m]
-            t[m] = _pattern(int(kind), su, sv)
-        c1, c2 = self.tri_color[tri], self.tri_color2[tri]
-        albedo = c1 + (c2 - c1) * t[:, None]
+    def _shade(
+        self, eye: np.ndarray, d: np.ndarray, tri: np.ndarray, tfar: np.ndarray
+    ) -> np.ndarray:
+        """Lambert shading from a ceiling point light plus ambient, on a procedural texture."""
+        g = np.take(self.tri_pack, tri, axis=0)
+        p = d * tfar[:, None]
+        p += eye
         to_light = self.light - p
         dist2 = np.einsum("ij,ij->i", to_light, to_light)
-        lambert = np.maximum(np.einsum("ij,ij->i", n, to_light), 0) / np.sqrt(dist2 + 1e-6)
-        light = AMBIENT + DIFFUSE * lambert / (1.0 + 0.04 * dist2) + 0.08 * np.abs(n[:, 1])
-        light = light + self.tri_emissive[tri] * (1.2 - light)
-        out = albedo * light[:, None]
-        return np.clip(out * 255.0, 0, 255).astype(np.uint8)
+        # |n . l|: faces are lit from whichever side the camera sees them (winding-free).
+        ndl = np.abs(np.einsum("ij,ij->i", g[:, 0:3], to_light))
+        light = ndl / (np.sqrt(dist2) * (1.0 + 0.04 * dist2))
+        light *= DIFFUSE
+        light += AMBIENT
+        light += 0.08 * np.abs(g[:, 1])
+        emissive = g[:, 10]
+        light += emissive * (1.2 - light)
+        albedo = g[:, 3:6]
+        if self.patterns_present:
+            t = np.zeros(len(tri), np.float32)
+            pattern = np.take(self.tri_pattern, tri)
+            axis = np.take(self.tri_axis, tri)
+            # Texture plane of the face's dominant axis: x-faces use (z, y), y-faces (x, z), z-faces (x, y).
+            u = np.where(axis == 0, p[:, 2], p[:, 0])
+            v = np.where(axis == 1, p[:, 2], p[:, 1])
+            for kind in self.patterns_present:
+                idx = np.flatnonzero(pattern == kind)
+                if len(idx):
+                    sc = np.take(g[:, 9], idx)
+                    t[idx] = _pattern(kind, np.take(u, idx) * sc, np.take(v, idx) * sc)
+            albedo = albedo + g[:, 6:9] * t[:, None]
+        out = albedo * (light * 255.0)[:, None]
+        np.minimum(out, 255.0, out=out)
+        return out.astype(np.uint8)
 
 
 def _pattern(kind: int, u: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -201,7 +273,9 @@ def instance_boxes(inst: np.ndarray, length: np.ndarray, num_instances: int):
     counts = np.bincount(flat, minlength=n)
     ids = np.nonzero(counts[1:])[0] + 1
     cols = np.bincount(flat * w + np.tile(np.arange(w), h), minlength=n * w).reshape(n, w)[ids] > 0
-    rows = np.bincount(flat * h + np.repeat(np.arange(h), w), minlength=n * h).reshape(n, h)[ids] > 0
+    rows = (
+        np.bincount(flat * h + np.repeat(np.arange(h), w), minlength=n * h).reshape(n, h)[ids] > 0
+    )
     x0, x1 = cols.argmax(1), w - 1 - cols[:, ::-1].argmax(1)
     y0, y1 = rows.argmax(1), h - 1 - rows[:, ::-1].argmax(1)
     nearest = np.full(n, np.inf, np.float32)

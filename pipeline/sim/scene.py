@@ -52,7 +52,11 @@ def parse_scene_id(scene_id: str) -> SceneInfo:
     for room_type, base in SCENE_NUMBER_BASE.items():
         index = number - base
         if 1 <= index <= SCENES_PER_ROOM_TYPE:
-            split = next(s for s, first in SPLIT_FIRST_INDEX.items() if first <= index < first + SPLIT_CAPACITY[s])
+            split = next(
+                s
+                for s, first in SPLIT_FIRST_INDEX.items()
+                if first <= index < first + SPLIT_CAPACITY[s]
+            )
             return SceneInfo(scene_id, room_type, split, index)
     raise UnknownSceneError(f"unknown scene {scene_id!r}; valid ids: {valid}")
 
@@ -112,14 +116,18 @@ class Scene:
     def target_visible(self, target: str) -> np.ndarray:
         """(S,) bool: some instance of ``target`` is visible."""
         if target not in self.targets:
-            raise ValueError(f"{target!r} is not a target of a {self.room_type}; valid: {list(self.targets)}")
+            raise ValueError(
+                f"{target!r} is not a target of a {self.room_type}; valid: {list(self.targets)}"
+            )
         cols = [i.id for i in self.instances_of(target)]
         return self.visible[:, cols].any(1) if cols else np.zeros(self.graph.num_states, bool)
 
     @cached_property
     def optimal(self) -> dict[str, np.ndarray]:
         """Per target class, SAVN's optimal episode length from every state (-1: unreachable)."""
-        return {t: optimal_lengths(self.graph.next_state, self.target_visible(t)) for t in self.targets}
+        return {
+            t: optimal_lengths(self.graph.next_state, self.target_visible(t)) for t in self.targets
+        }
 
     def visible_object_map(self) -> dict[str, list[str]]:
         keys = self.graph.keys()
@@ -170,7 +178,9 @@ class Scene:
         out_dir.mkdir(parents=True, exist_ok=True)
         files = {
             "graph.json": nx.node_link_data(self.networkx_graph(), edges="links"),
-            "grid.json": [{"x": float(x), "y": 0.0, "z": float(z)} for x, z in self.graph.positions],
+            "grid.json": [
+                {"x": float(x), "y": 0.0, "z": float(z)} for x, z in self.graph.positions
+            ],
             "visible_object_map.json": self.visible_object_map(),
         }
         written = []
@@ -188,7 +198,9 @@ def scene_seed(base_seed: int, scene_id: str, attempt: int) -> int:
     return int.from_bytes(h[:8], "little")
 
 
-def compute_visibility(renderer: Renderer, graph: StateGraph, n_instances: int, cfg: VisibilityConfig, batch: int = 64) -> np.ndarray:
+def compute_visibility(
+    renderer: Renderer, graph: StateGraph, n_instances: int, cfg: VisibilityConfig, batch: int = 64
+) -> np.ndarray:
     """Instance visible from state: at least ``min_pixels`` pixels in view and the nearest of
     them within ``max_distance`` (ray length), measured on a ``resolution`` render."""
     res = cfg.resolution
@@ -196,17 +208,23 @@ def compute_visibility(renderer: Renderer, graph: StateGraph, n_instances: int, 
     for start in range(0, graph.num_states, batch):
         states = range(start, min(start + batch, graph.num_states))
         inst, length = renderer.cast_many([graph.pose(s) for s in states], res, res)
-        visible[start : start + len(states)] = visibility_from_render(inst, length, n_instances, cfg)
+        visible[start : start + len(states)] = visibility_from_render(
+            inst, length, n_instances, cfg
+        )
     visible[:, 0] = False
     return visible
 
 
-def visibility_from_render(inst: np.ndarray, length: np.ndarray, n_instances: int, cfg: VisibilityConfig) -> np.ndarray:
+def visibility_from_render(
+    inst: np.ndarray, length: np.ndarray, n_instances: int, cfg: VisibilityConfig
+) -> np.ndarray:
     """(N, I + 1) visibility from per-pixel instance ids and ray lengths of N renders."""
     n = inst.shape[0]
     offs = (np.arange(n)[:, None] * (n_instances + 1) + inst.reshape(n, -1)).ravel()
     counts = np.bincount(offs, minlength=n * (n_instances + 1)).reshape(n, -1)
-    near = np.bincount(offs[length.reshape(-1) <= cfg.max_distance], minlength=n * (n_instances + 1)).reshape(n, -1)
+    near = np.bincount(
+        offs[length.reshape(-1) <= cfg.max_distance], minlength=n * (n_instances + 1)
+    ).reshape(n, -1)
     return (counts >= cfg.min_pixels) & (near > 0)
 
 
@@ -231,14 +249,30 @@ def generate_scene(scene_id: str, cfg: PipelineConfig) -> Scene:
             continue
         graph = build_graph(room.cells, room.origin, room.blocking, sc.agent_radius)
         if len(graph.positions) < 0.35 * room.cells.sum():
-            rejected.append({"attempt": attempt, "seed": seed, "reason": f"only {len(graph.positions)} reachable positions"})
+            rejected.append(
+                {
+                    "attempt": attempt,
+                    "seed": seed,
+                    "reason": f"only {len(graph.positions)} reachable positions",
+                }
+            )
             continue
         classes = np.array([0] + [_class_index(i.cls) for i in room.instances])
         renderer = Renderer(room.parts, room.materials, classes, room.light, cfg.render)
         visible = compute_visibility(renderer, graph, len(room.instances), cfg.visibility)
-        unseen = [t for t in TARGETS[info.room_type] if not visible[:, [i.id for i in room.instances if i.cls == t]].any()]
+        unseen = [
+            t
+            for t in TARGETS[info.room_type]
+            if not visible[:, [i.id for i in room.instances if i.cls == t]].any()
+        ]
         if unseen:
-            rejected.append({"attempt": attempt, "seed": seed, "reason": f"not visible from any reachable state: {unseen}"})
+            rejected.append(
+                {
+                    "attempt": attempt,
+                    "seed": seed,
+                    "reason": f"not visible from any reachable state: {unseen}",
+                }
+            )
             continue
         generation = {
             "attempts": attempt + 1,
@@ -247,8 +281,23 @@ def generate_scene(scene_id: str, cfg: PipelineConfig) -> Scene:
             "generator_version": GENERATOR_VERSION,
             "config_fingerprint": scene_config_fingerprint(cfg),
         }
-        return Scene(info, seed, room.cells, room.origin, room.parts, room.materials, room.instances, room.blocking, room.light, graph, visible, generation)
-    raise RuntimeError(f"{scene_id}: no valid layout in {sc.max_attempts} attempts; last reasons: {[r['reason'] for r in rejected[-3:]]}")
+        return Scene(
+            info,
+            seed,
+            room.cells,
+            room.origin,
+            room.parts,
+            room.materials,
+            room.instances,
+            room.blocking,
+            room.light,
+            graph,
+            visible,
+            generation,
+        )
+    raise RuntimeError(
+        f"{scene_id}: no valid layout in {sc.max_attempts} attempts; last reasons: {[r['reason'] for r in rejected[-3:]]}"
+    )
 
 
 def _class_index(cls: str) -> int:

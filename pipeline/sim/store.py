@@ -68,7 +68,9 @@ def load_scene(path: Path, cfg: PipelineConfig | None = None) -> Scene:
     meta_path, tables_path = path / "scene.json", path / "tables.npz"
     for p in (meta_path, tables_path):
         if not p.exists():
-            raise FileNotFoundError(f"{p} is missing: the scene folder is incomplete; re-run `dvc repro scenes`")
+            raise FileNotFoundError(
+                f"{p} is missing: the scene folder is incomplete; re-run `dvc repro scenes`"
+            )
     meta = json.loads(meta_path.read_text())
     if cfg is not None:
         want, have = scene_config_fingerprint(cfg), meta["generation"]["config_fingerprint"]
@@ -79,15 +81,52 @@ def load_scene(path: Path, cfg: PipelineConfig | None = None) -> Scene:
             )
     t = np.load(tables_path)
     info = parse_scene_id(meta["info"]["id"])
-    parts = [Part(**{**p, "size": tuple(p["size"]), "center": tuple(p["center"]), "rotation": tuple(p["rotation"])}) for p in meta["parts"]]
-    materials = [Material(**{**m, "color": tuple(m["color"]), "color2": tuple(m["color2"])}) for m in meta["materials"]]
+    parts = [
+        Part(
+            **{
+                **p,
+                "size": tuple(p["size"]),
+                "center": tuple(p["center"]),
+                "rotation": tuple(p["rotation"]),
+            }
+        )
+        for p in meta["parts"]
+    ]
+    materials = [
+        Material(**{**m, "color": tuple(m["color"]), "color2": tuple(m["color2"])})
+        for m in meta["materials"]
+    ]
     instances = []
     for i in meta["instances"]:
         i = {k: v for k, v in i.items() if k != "object_id"}
-        instances.append(Instance(**{**i, "center": tuple(i["center"]), "aabb_min": tuple(i["aabb_min"]), "aabb_max": tuple(i["aabb_max"])}))
+        instances.append(
+            Instance(
+                **{
+                    **i,
+                    "center": tuple(i["center"]),
+                    "aabb_min": tuple(i["aabb_min"]),
+                    "aabb_max": tuple(i["aabb_max"]),
+                }
+            )
+        )
     graph = StateGraph(positions=t["positions"], next_state=t["next_state"])
-    scene = Scene(info, meta["seed"], t["cells"], t["origin"], parts, materials, instances, [tuple(o) for o in meta["obstacles"]], t["light"], graph, t["visible"], meta["generation"])
-    scene.__dict__["optimal"] = {k[len("optimal_") :]: t[k] for k in t.files if k.startswith("optimal_")}
+    scene = Scene(
+        info,
+        meta["seed"],
+        t["cells"],
+        t["origin"],
+        parts,
+        materials,
+        instances,
+        [tuple(o) for o in meta["obstacles"]],
+        t["light"],
+        graph,
+        t["visible"],
+        meta["generation"],
+    )
+    scene.__dict__["optimal"] = {
+        k[len("optimal_") :]: t[k] for k in t.files if k.startswith("optimal_")
+    }
     return scene
 
 
