@@ -29,16 +29,41 @@ episodes:
   per_room_type: 250
   split: test
 
+# Spoken commands -> target (pipeline/speech/config.py documents every key). Paper scale:
+# 30 clean commands per (room type, target) per split, each also at 20 and 10 dB SNR.
+speech:
+  seed: 0
+  room_types: [kitchen, living_room, bedroom, bathroom]
+  dev_voices: [en-us, en-gb+f3, en-gb-scotland+m3, en-029+f2]
+  test_voices: [en-gb-x-rp, en-us-nyc+f4, en-gb-x-gbclan+m2, en+f1]
+  speeds: [130, 160, 190]
+  pitches: [35, 50, 65]
+  snrs_db: [20.0, 10.0]
+  dev_per_target: 30
+  test_per_target: 30
+  backends: [whisper, pocketsphinx]
+  backend: whisper
+  whisper_model: ""
+  whisper_beam_size: 1
+  whisper_prompt: true
+  pocketsphinx_grammar: true
+  threads: 1
+  min_confidence: 0.72
+  eval_splits: [test]
+  max_eval_per_split: 0
+
 profiles:
   # Seconds: what the tests run.
   tiny:
     scenes: {train_per_room_type: 1, val_per_room_type: 1, test_per_room_type: 1, size_scale: 0.7}
     render: {width: 64, height: 64}
     episodes: {per_room_type: 8}
+    speech: {room_types: [bathroom], dev_per_target: 1, test_per_target: 1, snrs_db: [10.0]}
   # `dvc repro` end to end on a 2-core machine within an hour.
   default:
     scenes: {train_per_room_type: 4, val_per_room_type: 1, test_per_room_type: 1, size_scale: 0.85}
     render: {width: 128, height: 128}
     episodes: {per_room_type: 50}
+    speech: {dev_per_target: 3, test_per_target: 6}
   # The paper's scale: 4 room types x 30 scenes (20/5/5), 224x224, 250 episodes per room type.
   paper: {}

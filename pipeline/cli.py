@@ -12,6 +12,7 @@ import sys
 
 COMMAND_MODULES = [
     "pipeline.sim.commands",
+    "pipeline.speech.commands",
     "pipeline.bench",
 ]
 

@@ -1,0 +1,133 @@
+"""Speech sub-commands: ``speech`` (the DVC stage), ``say`` and ``listen``."""
+
+from __future__ import annotations
+
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from pipeline.cli import add_profile_args
+from pipeline.config import load_config
+from pipeline.constants import ROOM_TYPES
+from pipeline.provenance import provenance
+from pipeline.speech.config import SpeechConfig, speech_config
+
+
+def register(sub) -> None:
+    p = sub.add_parser("speech", help="build the spoken-command corpus and score recognition + extraction")
+    add_profile_args(p)
+    p.add_argument("--corpus", type=Path, default=Path("datasets/speech"))
+    p.add_argument("--metrics", type=Path, default=Path("reports/speech/metrics.json"))
+    p.add_argument("--plot", type=Path, default=Path("reports/speech/confusion.png"))
+    p.add_argument("--results", type=Path, default=Path("reports/speech/results.jsonl"),
+                   help="every clip's transcript, prediction and latency")
+    p.add_argument("--reuse-corpus", action="store_true", help="score the existing corpus")
+    p.set_defaults(func=cmd_speech)
+
+    for name, helptext in (
+        ("say", "synthesise TEXT with espeak-ng, recognise it and extract the target"),
+        ("listen", "recognise a WAV file and extract the target"),
+    ):
+        p = sub.add_parser(name, help=helptext)
+        add_profile_args(p)
+        p.add_argument("text" if name == "say" else "file")
+        p.add_argument("--room-type", choices=ROOM_TYPES, help="only this room type's targets")
+        p.add_argument("--backend", help="recogniser (default: speech.backend)")
+        p.add_argument("--json", action="store_true", help="print one JSON object")
+        if name == "say":
+            p.add_argument("--voice", default="en-us", help="espeak-ng voice")
+            p.add_argument("--save", type=Path, help="also keep the synthesised WAV here")
+        p.set_defaults(func=cmd_say if name == "say" else cmd_listen)
+
+
+def _config(args) -> SpeechConfig:
+    return speech_config(load_config(args.profile, args.params))
+
+
+def cmd_speech(args) -> int:
+    from pipeline.speech.corpus import build_corpus, read_manifest
+    from pipeline.speech.evaluate import evaluate, evaluation_rows, plot_confusion, write_json
+
+    cfg_all = load_config(args.profile, args.params)
+    cfg = speech_config(cfg_all)
+    rows = read_manifest(args.corpus) if args.reuse_corpus else build_corpus(cfg, args.corpus)
+    if not args.reuse_corpus:
+        write_json(args.corpus / "provenance.json", provenance(cfg_all, stage="speech"))
+    metrics, per_clip = evaluate(cfg, args.corpus, rows)
+    primary = cfg.backends[0]
+    report = {
+        "backend": primary,
+        "threads": cfg.threads,
+        "eval_splits": list(cfg.eval_splits),
+        **{k: v for k, v in metrics[primary].items() if k != "by"},
+        "backends": metrics,
+        "provenance": provenance(cfg_all, stage="speech", inputs={"corpus": str(args.corpus)}),
+    }
+    write_json(args.metrics, report)
+    args.results.parent.mkdir(parents=True, exist_ok=True)
+    tmp = args.results.with_name(args.results.name + ".tmp")
+    with tmp.open("w") as f:
+        for results in per_clip.values():
+            for r in results:
+                f.write(json.dumps(r.__dict__) + "\n")
+    tmp.replace(args.results)
+    args.plot.parent.mkdir(parents=True, exist_ok=True)
+    n = len(evaluation_rows(cfg, rows))
+    plot_confusion(per_clip[primary], args.plot, f"{primary}: {n} held-out clips")
+    for b, m in metrics.items():
+        noisy = {k: round(v, 3) for k, v in m.items() if k.startswith("target_accuracy_snr")}
+        print(
+            f"{b}: accuracy {m['target_accuracy']:.3f} (clean {m['target_accuracy_clean']:.3f}, "
+            f"{noisy}), WER {m['wer']:.3f}, {m['latency_s']['mean']:.3f} s/command",
+            file=sys.stderr,
+        )
+    return 0
+
+
+def _report(args, transcript: str, found, seconds: float, backend: str) -> None:
+    if args.json:
+        print(json.dumps({
+            "transcript": transcript,
+            "target": found.target,
+            "confidence": found.confidence,
+            "seconds": round(seconds, 3),
+            "backend": backend,
+            "room_type": args.room_type,
+            "phrase": found.phrase,
+            "method": found.method,
+        }))
+    else:
+        print(f"heard:   {transcript}")
+        print(f"target:  {found.target} (confidence {found.confidence:.2f}, {found.method} "
+              f"'{found.phrase}')")
+        print(f"seconds: {seconds:.2f}")
+
+
+def _listen(args, path: Path) -> int:
+    from pipeline.speech.evaluate import understand
+
+    cfg = _config(args)
+    backend = args.backend or cfg.backend
+    t0 = time.perf_counter()
+    transcript, found = understand(path, cfg, args.room_type, backend)
+    _report(args, transcript, found, time.perf_counter() - t0, backend)
+    return 0
+
+
+def cmd_listen(args) -> int:
+    return _listen(args, Path(args.file))
+
+
+def cmd_say(args) -> int:
+    from pipeline.speech.audio import write_wav
+    from pipeline.speech.synth import synthesize
+
+    x, rate = synthesize(args.text, voice=args.voice)
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(args.save) if args.save else Path(tmp) / "say.wav"
+        write_wav(path, x, rate)
+        if not args.json:
+            print(f"said:    {args.text} ({args.voice}, {len(x) / rate:.2f} s of audio)")
+        return _listen(args, path)

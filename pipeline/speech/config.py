@@ -1,0 +1,86 @@
+"""The ``speech`` section of params.yaml, typed."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from pipeline.config import ConfigError, build
+from pipeline.constants import ROOM_TYPES
+
+
+@dataclass(frozen=True)
+class SpeechConfig:
+    """Corpus, recogniser and extractor settings of the speech stage."""
+
+    seed: int = 0
+    """Seed of the corpus (phrasing, name, voice, speed, pitch and noise draws)."""
+    room_types: tuple[str, ...] = ROOM_TYPES
+    """Room types whose targets are spoken."""
+    dev_voices: tuple[str, ...] = ("en-us", "en-gb+f3", "en-gb-scotland+m3", "en-029+f2")
+    """espeak-ng voices (voice+variant) of the development split."""
+    test_voices: tuple[str, ...] = ("en-gb-x-rp", "en-us-nyc+f4", "en-gb-x-gbclan+m2", "en+f1")
+    """espeak-ng voices of the held-out test split (none shared with development)."""
+    speeds: tuple[int, ...] = (130, 160, 190)
+    """espeak-ng speeds in words per minute."""
+    pitches: tuple[int, ...] = (35, 50, 65)
+    """espeak-ng pitches (0-99)."""
+    snrs_db: tuple[float, ...] = (20.0, 10.0)
+    """Noise levels added to every clean clip (signal-to-noise ratio in dB)."""
+    dev_per_target: int = 30
+    """Clean development commands per (room type, target)."""
+    test_per_target: int = 30
+    """Clean test commands per (room type, target)."""
+    backends: tuple[str, ...] = ("whisper", "pocketsphinx")
+    """Recognisers the stage evaluates; the first one draws the confusion matrix."""
+    backend: str = "whisper"
+    """Recogniser of ``say`` and ``listen``."""
+    whisper_model: str = ""
+    """faster-whisper model folder or cached name; empty: the bundled tiny.en."""
+    whisper_beam_size: int = 1
+    """Beam width (1: greedy, fastest)."""
+    whisper_prompt: bool = True
+    """Prompt Whisper with the object names, biasing it toward them."""
+    pocketsphinx_grammar: bool = True
+    """Constrain pocketsphinx to a JSGF grammar of the command vocabulary."""
+    threads: int = 1
+    """CPU threads of the recogniser (latency is reported for this many)."""
+    min_confidence: float = 0.72
+    """Below this the extractor reports no target rather than a guess."""
+    eval_splits: tuple[str, ...] = ("test",)
+    """Corpus splits the stage evaluates (dev, test)."""
+    max_eval_per_split: int = 0
+    """Evaluate at most this many clips per split (evenly spread); 0: all."""
+
+    def __post_init__(self) -> None:
+        bad = [t for t in self.room_types if t not in ROOM_TYPES]
+        if bad:
+            raise ConfigError(f"speech.room_types: unknown {bad}; valid: {list(ROOM_TYPES)}")
+        shared = set(self.dev_voices) & set(self.test_voices)
+        if shared:
+            raise ConfigError(f"speech: voices {sorted(shared)} are in both dev and test")
+        if not self.dev_voices or not self.test_voices or not self.speeds or not self.pitches:
+            raise ConfigError("speech: voices, speeds and pitches must not be empty")
+        if any(not 80 <= s <= 450 for s in self.speeds):
+            raise ConfigError(f"speech.speeds must be 80..450 wpm, got {self.speeds}")
+        if any(not 0 <= p <= 99 for p in self.pitches):
+            raise ConfigError(f"speech.pitches must be 0..99, got {self.pitches}")
+        if any(not -10 <= s <= 60 for s in self.snrs_db):
+            raise ConfigError(f"speech.snrs_db must be in [-10, 60] dB, got {self.snrs_db}")
+        if self.dev_per_target < 0 or self.test_per_target < 1:
+            raise ConfigError("speech: dev_per_target >= 0 and test_per_target >= 1 needed")
+        from pipeline.speech.asr import RECOGNIZERS
+
+        for b in (*self.backends, self.backend):
+            if b not in RECOGNIZERS:
+                raise ConfigError(f"speech: unknown backend {b!r}; valid: {sorted(RECOGNIZERS)}")
+        if not 0.0 < self.min_confidence <= 1.0:
+            raise ConfigError(f"speech.min_confidence must be in (0, 1], got {self.min_confidence}")
+        if self.threads < 1 or self.whisper_beam_size < 1:
+            raise ConfigError("speech.threads and speech.whisper_beam_size must be >= 1")
+        if bad := [s for s in self.eval_splits if s not in ("dev", "test")]:
+            raise ConfigError(f"speech.eval_splits: unknown {bad}; valid: ['dev', 'test']")
+
+
+def speech_config(cfg) -> SpeechConfig:
+    """The typed ``speech`` section of a loaded :class:`pipeline.config.PipelineConfig`."""
+    return build(SpeechConfig, cfg.section("speech"), "speech")

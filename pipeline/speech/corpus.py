@@ -1,0 +1,138 @@
+"""The spoken-command corpus: WAV + transcript + target, split by phrasing and voice.
+
+For every (room type, target) of the profile, ``dev_per_target`` and ``test_per_target`` clean
+commands are drawn: a template of the split, one of the target's names (cycled, so every name
+people use is spoken), a voice of the split, a speed and a pitch. Each clean clip is also stored
+with pink noise at every ``snrs_db``. Layout under the corpus folder::
+
+    manifest.jsonl        one row per clip (see ``ClipRow``)
+    provenance.json
+    dev/*.wav, test/*.wav 16-bit mono at espeak-ng's rate (recognisers resample)
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import sys
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from pipeline.constants import TARGETS
+from pipeline.speech.audio import add_noise, write_wav
+from pipeline.speech.config import SpeechConfig
+from pipeline.speech.synth import synthesize
+from pipeline.speech.vocabulary import TARGET_NAMES, TEMPLATES, WRITTEN_FORM
+
+MANIFEST = "manifest.jsonl"
+CLEAN = "clean"
+
+
+@dataclass(frozen=True)
+class ClipRow:
+    """One clip of the corpus."""
+
+    id: str
+    split: str
+    path: str
+    """Relative to the corpus folder."""
+    room_type: str
+    target: str
+    transcript: str
+    """What was said, as it would be written (``TV`` rather than espeak-ng's ``tv``)."""
+    name: str
+    template: str
+    voice: str
+    speed: int
+    pitch: int
+    noise: str
+    """``clean`` or ``snrN`` (N dB)."""
+
+
+def condition_name(snr_db: float | None) -> str:
+    return CLEAN if snr_db is None else f"snr{snr_db:g}"
+
+
+def plan(cfg: SpeechConfig) -> list[dict]:
+    """The clean commands to synthesise, drawn with the config's seed (no audio yet)."""
+    rng = np.random.default_rng(cfg.seed)
+    voices = {"dev": cfg.dev_voices, "test": cfg.test_voices}
+    counts = {"dev": cfg.dev_per_target, "test": cfg.test_per_target}
+    out = []
+    for split in ("dev", "test"):
+        templates = TEMPLATES[split]
+        for room_type in cfg.room_types:
+            for target in TARGETS[room_type]:
+                names = TARGET_NAMES[target]
+                offset = int(rng.integers(len(names)))
+                for i in range(counts[split]):
+                    name = names[(offset + i) % len(names)]
+                    template = templates[int(rng.integers(len(templates)))]
+                    out.append(
+                        {
+                            "id": f"{split}_{room_type}_{target}_{i:03d}",
+                            "split": split,
+                            "room_type": room_type,
+                            "target": target,
+                            "name": name,
+                            "template": template,
+                            "spoken": template.format(name),
+                            "transcript": template.format(WRITTEN_FORM.get(name, name)),
+                            "voice": voices[split][int(rng.integers(len(voices[split])))],
+                            "speed": int(rng.choice(cfg.speeds)),
+                            "pitch": int(rng.choice(cfg.pitches)),
+                            "noise_seed": int(rng.integers(2**31)),
+                        }
+                    )
+    return out
+
+
+def build_corpus(cfg: SpeechConfig, out_dir: Path) -> list[ClipRow]:
+    """Synthesise the corpus into ``out_dir`` (replacing what was there) and return its rows."""
+    out_dir = Path(out_dir)
+    tmp = out_dir.with_name(out_dir.name + ".tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    for split in ("dev", "test"):
+        (tmp / split).mkdir(parents=True)
+    rows: list[ClipRow] = []
+    for item in tqdm(plan(cfg), desc="speech corpus", file=sys.stderr, unit="cmd"):
+        clean, rate = synthesize(item["spoken"], item["voice"], item["speed"], item["pitch"])
+        rng = np.random.default_rng(item["noise_seed"])
+        for snr in (None, *cfg.snrs_db):
+            x = clean if snr is None else add_noise(clean, snr, rng, rate)
+            cid = f"{item['id']}_{condition_name(snr)}"
+            rel = f"{item['split']}/{cid}.wav"
+            write_wav(tmp / rel, x, rate)
+            rows.append(
+                ClipRow(
+                    id=cid,
+                    split=item["split"],
+                    path=rel,
+                    room_type=item["room_type"],
+                    target=item["target"],
+                    transcript=item["transcript"],
+                    name=item["name"],
+                    template=item["template"],
+                    voice=item["voice"],
+                    speed=item["speed"],
+                    pitch=item["pitch"],
+                    noise=condition_name(snr),
+                )
+            )
+    with (tmp / MANIFEST).open("w") as f:
+        for r in rows:
+            f.write(json.dumps(asdict(r)) + "\n")
+    shutil.rmtree(out_dir, ignore_errors=True)
+    tmp.replace(out_dir)
+    return rows
+
+
+def read_manifest(corpus_dir: Path) -> list[ClipRow]:
+    path = Path(corpus_dir) / MANIFEST
+    if not path.exists():
+        raise FileNotFoundError(f"{path} not found: build the corpus with `python -m pipeline speech`")
+    with path.open() as f:
+        return [ClipRow(**json.loads(line)) for line in f if line.strip()]

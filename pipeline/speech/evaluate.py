@@ -1,0 +1,189 @@
+"""Recognition + extraction over the corpus: the ``speech`` stage's metrics and confusion plot."""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from collections import defaultdict
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from pipeline.constants import TARGET_CLASSES
+from pipeline.speech.asr import get_recognizer
+from pipeline.speech.audio import load_for_asr
+from pipeline.speech.config import SpeechConfig
+from pipeline.speech.corpus import ClipRow
+from pipeline.speech.extract import edit_distance, extract_target, normalise
+from pipeline.speech.synth import synthesize
+
+NO_TARGET = "none"
+
+
+@dataclass(frozen=True)
+class Result:
+    """One clip through one recogniser."""
+
+    clip: str
+    backend: str
+    target: str
+    predicted: str
+    """Target class, or ``none`` when recognition or extraction refused."""
+    confidence: float
+    transcript: str
+    hypothesis: str
+    seconds: float
+    """Audio check + recognition + extraction (model already loaded)."""
+    error: str
+
+
+def understand(path: Path | str, cfg: SpeechConfig, room_type: str | None, backend: str | None = None):
+    """WAV file -> (transcript, Extraction); raises SpeechError subclasses on bad input."""
+    audio = load_for_asr(path)
+    text = get_recognizer(cfg, backend).transcribe(audio)
+    if not text.strip():
+        from pipeline.speech.errors import NoSpeechError
+
+        raise NoSpeechError("the recogniser heard no words")
+    return text, extract_target(text, room_type, cfg.min_confidence)
+
+
+def warm_up(cfg: SpeechConfig, backend: str, scratch: Path) -> None:
+    """Load the model, WordNet and the CMU dictionary, so latency is per command only."""
+    from pipeline.speech.audio import write_wav
+
+    x, rate = synthesize("go to the daily vision")
+    path = scratch / "warmup.wav"
+    write_wav(path, x, rate)
+    understand(path, cfg, None, backend)
+    path.unlink()
+
+
+def run_clips(cfg: SpeechConfig, corpus_dir: Path, rows: list[ClipRow], backend: str) -> list[Result]:
+    warm_up(cfg, backend, corpus_dir)
+    out = []
+    for row in tqdm(rows, desc=f"speech {backend}", file=sys.stderr, unit="clip"):
+        t0 = time.perf_counter()
+        hyp, predicted, conf, error = "", NO_TARGET, 0.0, ""
+        try:
+            hyp, found = understand(corpus_dir / row.path, cfg, row.room_type, backend)
+            predicted, conf = found.target, found.confidence
+        except ValueError as e:  # SpeechError and friends: a refusal, scored as wrong
+            error = str(e)
+        seconds = time.perf_counter() - t0
+        out.append(
+            Result(row.id, backend, row.target, predicted, conf, row.transcript, hyp, seconds, error)
+        )
+    return out
+
+
+def word_errors(reference: str, hypothesis: str) -> tuple[float, int]:
+    ref, hyp = normalise(reference).split(), normalise(hypothesis).split()
+    return edit_distance(ref, hyp), len(ref)
+
+
+def summarise(rows: list[ClipRow], results: list[Result]) -> dict:
+    """WER, target accuracy overall and by room type, voice, noise and split, latency."""
+    by_id = {r.id: r for r in rows}
+    groups: dict[str, dict[str, list[bool]]] = defaultdict(lambda: defaultdict(list))
+    errors = words = 0.0
+    for res in results:
+        row = by_id[res.clip]
+        ok = res.predicted == res.target
+        for key, value in (
+            ("room_type", row.room_type),
+            ("voice", row.voice),
+            ("noise", row.noise),
+            ("split", row.split),
+            ("target", row.target),
+        ):
+            groups[key][value].append(ok)
+        e, n = word_errors(row.transcript, res.hypothesis)
+        errors, words = errors + e, words + n
+    seconds = np.array([r.seconds for r in results])
+    correct = [r.predicted == r.target for r in results]
+    clean = groups["noise"].get("clean", [])
+    return {
+        "clips": len(results),
+        "target_accuracy": float(np.mean(correct)) if correct else 0.0,
+        "target_accuracy_clean": float(np.mean(clean)) if clean else None,
+        **{
+            f"target_accuracy_{k}": float(np.mean(v))
+            for k, v in groups["noise"].items()
+            if k != "clean"
+        },
+        "wer": errors / words if words else 0.0,
+        "refused": sum(r.predicted == NO_TARGET for r in results),
+        "latency_s": {
+            "mean": float(seconds.mean()),
+            "p50": float(np.percentile(seconds, 50)),
+            "p95": float(np.percentile(seconds, 95)),
+            "max": float(seconds.max()),
+        },
+        "by": {
+            key: {k: {"accuracy": float(np.mean(v)), "clips": len(v)} for k, v in sorted(g.items())}
+            for key, g in groups.items()
+        },
+    }
+
+
+def confusion(results: list[Result]) -> tuple[list[str], list[str], np.ndarray]:
+    true = [t for t in TARGET_CLASSES if any(r.target == t for r in results)]
+    pred = true + [t for t in TARGET_CLASSES if t not in true and any(r.predicted == t for r in results)]
+    pred = pred + [NO_TARGET]
+    m = np.zeros((len(true), len(pred)), int)
+    for r in results:
+        m[true.index(r.target), pred.index(r.predicted)] += 1
+    return true, pred, m
+
+
+def plot_confusion(results: list[Result], path: Path, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    true, pred, m = confusion(results)
+    fig, ax = plt.subplots(figsize=(1.0 + 0.45 * len(pred), 1.0 + 0.4 * len(true)))
+    ax.imshow(m / np.maximum(m.sum(1, keepdims=True), 1), cmap="Blues", vmin=0, vmax=1)
+    for i, j in zip(*np.nonzero(m), strict=True):
+        ax.text(j, i, str(m[i, j]), ha="center", va="center", fontsize=7)
+    ax.set_xticks(range(len(pred)), pred, rotation=60, ha="right", fontsize=8)
+    ax.set_yticks(range(len(true)), true, fontsize=8)
+    ax.set_xlabel("predicted")
+    ax.set_ylabel("spoken")
+    ax.set_title(title, fontsize=9)
+    fig.tight_layout()
+    tmp = path.with_name(path.name + ".tmp.png")
+    fig.savefig(tmp, dpi=120)
+    plt.close(fig)
+    tmp.replace(path)
+
+
+def evaluation_rows(cfg: SpeechConfig, rows: list[ClipRow]) -> list[ClipRow]:
+    chosen = [r for r in rows if r.split in cfg.eval_splits]
+    if cfg.max_eval_per_split and len(chosen) > cfg.max_eval_per_split:
+        keep = np.linspace(0, len(chosen) - 1, cfg.max_eval_per_split).round().astype(int)
+        chosen = [chosen[i] for i in sorted(set(keep))]
+    return chosen
+
+
+def evaluate(cfg: SpeechConfig, corpus_dir: Path, rows: list[ClipRow]) -> tuple[dict, dict]:
+    """Metrics per backend, and the results of every clip (for the results file)."""
+    chosen = evaluation_rows(cfg, rows)
+    metrics, per_clip = {}, {}
+    for backend in cfg.backends:
+        results = run_clips(cfg, Path(corpus_dir), chosen, backend)
+        metrics[backend] = summarise(chosen, results)
+        per_clip[backend] = results
+    return metrics, per_clip
+
+
+def write_json(path: Path, obj) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(obj, indent=2, default=lambda o: asdict(o)) + "\n")
+    tmp.replace(path)
