@@ -43,7 +43,7 @@ def register(sub) -> None:
     )
     add_profile_args(p)
     p.add_argument("scene")
-    p.add_argument("--state", help="state key x|z|rotation|horizon (default: see --target)")
+    p.add_argument("--state", help="state key x|z|rotation|horizon; write --state=KEY when x is negative")
     p.add_argument("--target", help="pick a state from which this target is visible")
     p.add_argument(
         "--out", type=Path, default=None, help="PNG path (default: out/render_SCENE.png)"
@@ -141,11 +141,12 @@ def cmd_info(args) -> int:
     return 0
 
 
-def colorize_depth(depth: np.ndarray, max_depth: float = 6.0) -> np.ndarray:
+def colorize_depth(depth: np.ndarray) -> np.ndarray:
+    """Near is red, far is blue (turbo), scaled to the frame's own depth range."""
     import cv2
 
-    d = np.clip(depth / max_depth, 0, 1)
-    return cv2.applyColorMap((255 * (1 - d)).astype(np.uint8), cv2.COLORMAP_TURBO)[..., ::-1]
+    d = np.clip(depth / max(float(depth.max()), 1e-3), 0, 1)
+    return cv2.applyColorMap((40 + 215 * (1 - d)).astype(np.uint8), cv2.COLORMAP_TURBO)[..., ::-1]
 
 
 def colorize_labels(labels: np.ndarray) -> np.ndarray:
@@ -157,22 +158,36 @@ def colorize_labels(labels: np.ndarray) -> np.ndarray:
     return palette[labels]
 
 
-def pick_state(scene, state: str | None, target: str | None) -> int:
+def pick_state(scene, state: str | None, target: str | None, renderer=None) -> int:
+    """The state to render: the given key, or a good view of ``target``, or state 0."""
     if state:
         return scene.graph.index(state)
-    if target:
-        vis = np.nonzero(scene.target_visible(target))[0]
-        # The state that sees the target with the most pixels reads best in a picture.
-        return int(vis[len(vis) // 2])
-    return 0
+    if not target:
+        return 0
+    if renderer is None:
+        candidates = np.nonzero(scene.target_visible(target))[0]
+        return int(candidates[len(candidates) // 2])
+    # A view that shows the target in its surroundings: it fills a fair part of the picture
+    # but not all of it, from wherever that is (not only from where it counts as visible).
+    ids = [i.id for i in scene.instances_of(target)]
+    objects = np.array([0] + [i.category in ("target", "distractor", "furniture") for i in scene.instances])
+    candidates = np.arange(0, scene.graph.num_states, max(1, scene.graph.num_states // 800))
+    inst, _ = renderer.cast_many([scene.graph.pose(int(s)) for s in candidates], 48, 48)
+    share = np.isin(inst, ids).mean(1)
+    # Score: many objects in view (context), the target clearly there but not filling the frame.
+    in_view = np.array([objects[np.unique(row)].sum() for row in inst])
+    score = np.where((share >= 0.01) & (share <= 0.15), in_view + 10 * share, -1)
+    if score.max() < 0:
+        return int(np.nonzero(scene.target_visible(target))[0][0])
+    return int(candidates[int(np.argmax(score))])
 
 
 def cmd_render(args) -> int:
     import cv2
 
     cfg, scene = _scene(args)
-    s = pick_state(scene, args.state, args.target)
     renderer = scene.renderer(cfg.render)
+    s = pick_state(scene, args.state, args.target, renderer)
     frame = renderer.render(*scene.graph.pose(s), width=args.width, height=args.height)
     seg = colorize_labels(frame.semantic)
     for (x0, y0, x1, y1), iid in zip(frame.boxes, frame.box_instances, strict=True):

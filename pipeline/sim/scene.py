@@ -157,7 +157,7 @@ class Scene:
             "positions": len(self.graph.positions),
             "states": self.graph.num_states,
             "edges": len(self.graph.edges()),
-            "triangles": sum(12 for _ in self.parts),
+            "parts": len(self.parts),
             "objects": len([i for i in self.instances if i.category != "structure"]),
             "targets": {t: len(self.instances_of(t)) for t in self.targets},
             "mean_optimal_length": lengths,
