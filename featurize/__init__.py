@@ -1,0 +1,1 @@
+"""Featurize: per-frame RGB, segmentation, depth and region tensors, cached once."""
