@@ -14,3 +14,19 @@ stages:
       - profiles.${profile}
     outs:
       - datasets/scenes
+  rollouts:
+    # Every frame of every exploration episode, one LeRobot dataset per split.
+    cmd: python -m pipeline rollouts --scenes datasets/scenes --out datasets/rollouts
+    deps:
+      - datasets/scenes
+      - pipeline/rollouts
+      - pipeline/sim
+      - pipeline/config.py
+      - pipeline/constants.py
+    params:
+      - profile
+      - rollouts
+      - render
+      - profiles.${profile}
+    outs:
+      - datasets/rollouts

@@ -52,6 +52,21 @@ speech:
   eval_splits: [test]
   max_eval_per_split: 0
 
+# Exploration rollouts recorded as LeRobot datasets (pipeline/rollouts/config.py documents
+# every key). `coverage` visits every state of every scene, so later stages never render again.
+rollouts:
+  policy: coverage
+  random_steps: 200
+  episodes_per_scene: 1
+  seed: 0
+  workers: 2
+  fps: 10
+  max_objects: 64
+  rgb_crf: 30
+  chunk_frames: 128
+  splits: [train, val, test]
+  scenes: []
+
 profiles:
   # Seconds: what the tests run.
   tiny:
@@ -59,6 +74,7 @@ profiles:
     render: {width: 64, height: 64}
     episodes: {per_room_type: 8}
     speech: {room_types: [bathroom], dev_per_target: 1, test_per_target: 1, snrs_db: [10.0]}
+    rollouts: {policy: random, random_steps: 40}
   # `dvc repro` end to end on a 2-core machine within an hour.
   default:
     scenes: {train_per_room_type: 4, val_per_room_type: 1, test_per_room_type: 1, size_scale: 0.85}

@@ -13,6 +13,7 @@ import sys
 COMMAND_MODULES = [
     "pipeline.sim.commands",
     "pipeline.speech.commands",
+    "pipeline.rollouts.commands",
     "pipeline.bench",
 ]
 

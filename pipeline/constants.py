@@ -105,3 +105,8 @@ OBS_SEMANTIC = "observation.semantic"
 OBS_INSTANCE = "observation.instance"
 OBS_STATE = "observation.state"
 ACTION = "action"
+# Rollout datasets (pipeline/rollouts): per-frame scene and SAVN state key, and the objects in
+# view as fixed-size arrays padded with -1 (LeRobot features have one shape for every frame).
+SCENE_ID = "scene_id"
+STATE_KEY = "state_key"
+OBS_OBJECTS = "observation.objects"  # prefix: .count .instance .class .box .pixels .distance .visible

@@ -1,0 +1,153 @@
+"""Open a recorded split: check it is complete, list a scene's frames, map state keys to frames.
+
+``RolloutDataset(root)`` checks the folder before anything reads it (finalised parquet files,
+scene metadata present, frame counts that agree) and raises :class:`CorruptDatasetError`
+naming the file at fault. Frames are read through ``LeRobotDataset(..., video_backend="pyav")``.
+"""
+
+from __future__ import annotations
+
+import json
+from functools import cached_property
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.constants import SCENE_ID, STATE_KEY
+from pipeline.rollouts.writer import ROLLOUTS_META, SCENES_META
+
+
+class CorruptDatasetError(ValueError):
+    """A rollout dataset is incomplete or damaged."""
+
+
+REBUILD = "re-run `dvc repro rollouts` (or `dvc pull`)"
+
+
+class RolloutDataset:
+    def __init__(self, root: Path | str):
+        self.root = Path(root)
+        self.meta = self._check()
+
+    def _check(self) -> dict:
+        import pyarrow.parquet as pq
+
+        root = self.root
+        if not root.is_dir():
+            raise FileNotFoundError(f"{root} is not a rollout dataset folder; {REBUILD}")
+        info_path = root / "meta" / "info.json"
+        if not info_path.exists():
+            raise CorruptDatasetError(f"{info_path} is missing: not a LeRobot dataset; {REBUILD}")
+        meta_path = root / ROLLOUTS_META
+        if not meta_path.exists():
+            raise CorruptDatasetError(
+                f"{meta_path} is missing: the dataset was not finalised (an interrupted run?); "
+                f"{REBUILD}"
+            )
+        meta = json.loads(meta_path.read_text())
+        info = json.loads(info_path.read_text())
+        rows = 0
+        files = sorted((root / "data").glob("chunk-*/file-*.parquet"))
+        if not files:
+            raise CorruptDatasetError(f"{root / 'data'} holds no parquet files; {REBUILD}")
+        for f in files + sorted((root / "meta" / "episodes").glob("chunk-*/file-*.parquet")):
+            try:
+                n = pq.read_metadata(f).num_rows
+            except Exception as e:  # pyarrow raises several types for a bad footer
+                raise CorruptDatasetError(
+                    f"{f} is unreadable ({e}): not finalised or damaged; {REBUILD}"
+                ) from None
+            if f.is_relative_to(root / "data"):
+                rows += n
+        for name, count in (("info.json total_frames", info.get("total_frames")),
+                            (f"{ROLLOUTS_META} total_frames", meta.get("total_frames"))):  # fmt: skip
+            if count != rows:
+                raise CorruptDatasetError(
+                    f"{root}: {name} is {count} but the data files hold {rows} frames; {REBUILD}"
+                )
+        if info.get("total_episodes") != len(meta["episodes"]):
+            raise CorruptDatasetError(
+                f"{info_path}: total_episodes {info.get('total_episodes')} disagrees with "
+                f"{len(meta['episodes'])} episodes in {meta_path}; {REBUILD}"
+            )
+        for sid in meta["scenes"]:
+            for name in ("scene.json", "tables.npz", "savn/graph.json"):
+                p = root / SCENES_META / sid / name
+                if not p.exists():
+                    raise CorruptDatasetError(f"{p} is missing: scene metadata lost; {REBUILD}")
+        return meta
+
+    # --- Frames ---------------------------------------------------------------------------------
+
+    @cached_property
+    def lerobot(self):
+        from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+        return LeRobotDataset(self.meta["repo_id"], root=self.root, video_backend="pyav")
+
+    def __len__(self) -> int:
+        return self.meta["total_frames"]
+
+    def __getitem__(self, index: int) -> dict:
+        return self.lerobot[int(index)]
+
+    @cached_property
+    def table(self):
+        """Per-frame scene id, state key and episode of every frame (no images), as pandas."""
+        import pandas as pd
+
+        files = sorted((self.root / "data").glob("chunk-*/file-*.parquet"))
+        cols = ["index", "episode_index", "frame_index", SCENE_ID, STATE_KEY]
+        df = pd.concat([pd.read_parquet(f, columns=cols) for f in files], ignore_index=True)
+        return df.sort_values("index", kind="stable").reset_index(drop=True)
+
+    @property
+    def scene_ids(self) -> list[str]:
+        return sorted(self.meta["scenes"])
+
+    @property
+    def episodes(self) -> list[dict]:
+        return self.meta["episodes"]
+
+    def scene_frames(self, scene_id: str) -> np.ndarray:
+        """Global frame indices recorded in ``scene_id``, in order."""
+        self._known(scene_id)
+        t = self.table
+        return t["index"].to_numpy()[t[SCENE_ID].to_numpy() == scene_id]
+
+    def state_frames(self, scene_id: str) -> dict[str, int]:
+        """State key -> the first frame recorded at that state in ``scene_id``."""
+        self._known(scene_id)
+        t = self.table
+        sel = t[t[SCENE_ID] == scene_id]
+        first = sel.drop_duplicates(STATE_KEY, keep="first")
+        return dict(zip(first[STATE_KEY], first["index"].astype(int), strict=True))
+
+    def frame_of(self, scene_id: str, key: str) -> int:
+        frames = self.state_frames(scene_id)
+        if key not in frames:
+            raise KeyError(f"state {key!r} was not recorded in {scene_id} of {self.root}")
+        return frames[key]
+
+    def episode_frames(self, episode_index: int) -> range:
+        eps = self.meta["episodes"]
+        if not 0 <= episode_index < len(eps):
+            raise ValueError(f"episode {episode_index} out of range 0..{len(eps) - 1}")
+        e = eps[episode_index]
+        return range(e["from_index"], e["to_index"])
+
+    # --- Scene metadata ---------------------------------------------------------------------------
+
+    def scene_dir(self, scene_id: str) -> Path:
+        self._known(scene_id)
+        return self.root / SCENES_META / scene_id
+
+    def scene(self, scene_id: str):
+        """The stored Scene (graph, visibility, objects, path lengths) with no simulator run."""
+        from pipeline.sim.store import load_scene
+
+        return load_scene(self.scene_dir(scene_id))
+
+    def _known(self, scene_id: str) -> None:
+        if scene_id not in self.meta["scenes"]:
+            raise KeyError(f"{scene_id} is not in {self.root}; it holds {self.scene_ids}")
