@@ -7,7 +7,15 @@ import re
 import numpy as np
 import pytest
 
-from pipeline.constants import ACTIONS, DONE, LOOK_DOWN, LOOK_UP, MOVE_AHEAD, ROTATE_LEFT, ROTATE_RIGHT
+from pipeline.constants import (
+    ACTIONS,
+    DONE,
+    LOOK_DOWN,
+    LOOK_UP,
+    MOVE_AHEAD,
+    ROTATE_LEFT,
+    ROTATE_RIGHT,
+)
 from pipeline.sim.graph import STEP, UnknownStateError, build_graph, clearance, optimal_lengths
 
 
@@ -93,7 +101,12 @@ def test_invariants_on_generated_scene(tiny_scene):
     assert (g.rotation[nxt[s, MOVE_AHEAD]] == g.rotation).all()
     # Never into furniture or a wall: every reachable position keeps the footprint clear.
     outside = [
-        (scene.origin[0] + i * 0.25, scene.origin[1] + j * 0.25, scene.origin[0] + (i + 1) * 0.25, scene.origin[1] + (j + 1) * 0.25)
+        (
+            scene.origin[0] + i * 0.25,
+            scene.origin[1] + j * 0.25,
+            scene.origin[0] + (i + 1) * 0.25,
+            scene.origin[1] + (j + 1) * 0.25,
+        )
         for i, j in zip(*np.nonzero(~scene.cells), strict=True)
     ]
     rects = np.array(outside + list(scene.obstacles))

@@ -87,7 +87,9 @@ def test_visibility_agrees_with_segmentation_and_depth(tiny_scene, tiny_cfg):
         for s in states:
             x, z, rot, hz = scene.graph.pose(int(s))
             f = r.render(x, z, rot, hz, width=vis_cfg.resolution, height=vis_cfg.resolution)
-            dirs_norm = np.linalg.norm(camera_directions(rot, hz, vis_cfg.resolution, vis_cfg.resolution, 90.0), axis=1)
+            dirs_norm = np.linalg.norm(
+                camera_directions(rot, hz, vis_cfg.resolution, vis_cfg.resolution, 90.0), axis=1
+            )
             length = f.depth.ravel() * dirs_norm
             expected = set()
             for iid in np.unique(f.instance):
@@ -97,7 +99,11 @@ def test_visibility_agrees_with_segmentation_and_depth(tiny_scene, tiny_cfg):
             stored = set(np.nonzero(scene.visible[int(s)])[0].tolist())
             assert stored == expected, (scene_id, scene.graph.key(int(s)))
             # The frame's own per-instance figures say the same.
-            from_boxes = {int(i) for i, n, d in zip(f.box_instances, f.pixels, f.distance, strict=True) if n >= vis_cfg.min_pixels and d <= vis_cfg.max_distance}
+            from_boxes = {
+                int(i)
+                for i, n, d in zip(f.box_instances, f.pixels, f.distance, strict=True)
+                if n >= vis_cfg.min_pixels and d <= vis_cfg.max_distance
+            }
             assert from_boxes == expected
 
 

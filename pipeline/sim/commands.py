@@ -34,6 +34,12 @@ def register(sub) -> None:
 
     p = sub.add_parser("info", help="print a scene's figures (size, states, objects, path lengths)")
     add_profile_args(p)
+    p.add_argument(
+        "--scenes",
+        type=Path,
+        default=DEFAULT_STORE,
+        help="stored scenes to use when they match (else generated)",
+    )
     p.add_argument("scene")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_info)
@@ -42,8 +48,16 @@ def register(sub) -> None:
         "render", help="render a state to a PNG: RGB, depth and segmentation side by side"
     )
     add_profile_args(p)
+    p.add_argument(
+        "--scenes",
+        type=Path,
+        default=DEFAULT_STORE,
+        help="stored scenes to use when they match (else generated)",
+    )
     p.add_argument("scene")
-    p.add_argument("--state", help="state key x|z|rotation|horizon; write --state=KEY when x is negative")
+    p.add_argument(
+        "--state", help="state key x|z|rotation|horizon; write --state=KEY when x is negative"
+    )
     p.add_argument("--target", help="pick a state from which this target is visible")
     p.add_argument(
         "--out", type=Path, default=None, help="PNG path (default: out/render_SCENE.png)"
@@ -54,6 +68,12 @@ def register(sub) -> None:
 
     p = sub.add_parser("topdown", help="draw a scene from above: grid, furniture, objects, a path")
     add_profile_args(p)
+    p.add_argument(
+        "--scenes",
+        type=Path,
+        default=DEFAULT_STORE,
+        help="stored scenes to use when they match (else generated)",
+    )
     p.add_argument("scene")
     p.add_argument("--target", help="mark where this target is visible")
     p.add_argument(
@@ -66,12 +86,24 @@ def register(sub) -> None:
         "export-savn", help="write SAVN's graph.json, grid.json, visible_object_map.json"
     )
     add_profile_args(p)
+    p.add_argument(
+        "--scenes",
+        type=Path,
+        default=DEFAULT_STORE,
+        help="stored scenes to use when they match (else generated)",
+    )
     p.add_argument("scene")
     p.add_argument("out_dir", type=Path)
     p.set_defaults(func=cmd_export_savn)
 
     p = sub.add_parser("episodes", help="the seeded evaluation episodes (SAVN's protocol) as JSONL")
     add_profile_args(p)
+    p.add_argument(
+        "--scenes",
+        type=Path,
+        default=DEFAULT_STORE,
+        help="stored scenes to use when they match (else generated)",
+    )
     p.add_argument("--split", default=None)
     p.add_argument("--out", type=Path, default=None, help="JSONL path (default: stdout)")
     p.set_defaults(func=cmd_episodes)
@@ -127,7 +159,7 @@ def cmd_scenes(args) -> int:
 def _scene(args):
     cfg = load_config(args.profile, args.params)
     parse_scene_id(args.scene)
-    return cfg, get_scene(args.scene, cfg)
+    return cfg, get_scene(args.scene, cfg, args.scenes)
 
 
 def cmd_info(args) -> int:
@@ -170,7 +202,9 @@ def pick_state(scene, state: str | None, target: str | None, renderer=None) -> i
     # A view that shows the target in its surroundings: it fills a fair part of the picture
     # but not all of it, from wherever that is (not only from where it counts as visible).
     ids = [i.id for i in scene.instances_of(target)]
-    objects = np.array([0] + [i.category in ("target", "distractor", "furniture") for i in scene.instances])
+    objects = np.array(
+        [0] + [i.category in ("target", "distractor", "furniture") for i in scene.instances]
+    )
     candidates = np.arange(0, scene.graph.num_states, max(1, scene.graph.num_states // 800))
     inst, _ = renderer.cast_many([scene.graph.pose(int(s)) for s in candidates], 48, 48)
     share = np.isin(inst, ids).mean(1)
@@ -254,7 +288,7 @@ def cmd_episodes(args) -> int:
     from pipeline.sim.episodes import sample_episodes
 
     split = args.split or cfg.episodes.split
-    scenes = [get_scene(s.id, cfg) for s in scene_ids(cfg.scenes) if s.split == split]
+    scenes = [get_scene(s.id, cfg, args.scenes) for s in scene_ids(cfg.scenes) if s.split == split]
     if not scenes:
         raise UserError(f"profile {cfg.profile!r} has no {split} scenes")
     episodes = sample_episodes(scenes, cfg.episodes.per_room_type, cfg.episodes.seed)
