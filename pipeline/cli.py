@@ -14,6 +14,8 @@ COMMAND_MODULES = [
     "pipeline.sim.commands",
     "pipeline.speech.commands",
     "pipeline.rollouts.commands",
+    "featurize.commands",
+    "evaluate.commands",
     "pipeline.bench",
 ]
 

@@ -1,0 +1,341 @@
+"""The report: the paper's Table II form with intervals, reference figures, and pictures."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.provenance import provenance
+
+# The MVV-IN paper's Table II and SAVN's paper (AI2-THOR, test, percent): SPL all, success all,
+# SPL L>=5, success L>=5. Reported on AI2-THOR, not on our simulator: not directly comparable.
+PAPER_TABLE_II = {
+    "Baseline - SAVN (RGB)": (13.86, 40.20, 12.27, 25.25),
+    "Segmentation": (15.52, 45.50, 12.46, 27.24),
+    "Depth": (14.85, 43.40, 12.69, 26.41),
+    "Region (Feature)": (15.26, 46.00, 12.03, 28.07),
+    "Region (Feature) with Self-Attention": (16.04, 46.50, 12.02, 27.74),
+    "Region (Proposal)": (15.55, 46.10, 13.83, 29.57),
+    "Segmentation + Region (Proposal)": (17.04, 47.00, 14.86, 30.90),
+    "Segmentation + Region (Feature)": (17.27, 48.70, 13.63, 30.90),
+}
+SAVN_PAPER = {
+    "Non-adaptive A3C": (14.68, 33.04, 11.69, 21.44),
+    "Scene Priors": (15.47, 35.13, 11.37, 22.25),
+    "SAVN": (16.15, 40.86, 13.91, 28.70),
+}
+REFERENCE_AGENTS = ("random", "oracle")
+
+
+def load_evaluations(root: Path) -> dict[str, dict]:
+    out = {}
+    for d in sorted(Path(root).glob("*")):
+        if not d.is_dir() or d.name.endswith(".tmp"):
+            continue
+        m = d / "metrics.json"
+        if not m.exists():
+            raise FileNotFoundError(
+                f"{m} is missing: the evaluation in {d} is incomplete; re-run its `evaluate` stage"
+            )
+        out[d.name] = {
+            "metrics": json.loads(m.read_text()),
+            "episodes": [
+                json.loads(line) for line in (d / "episodes.jsonl").read_text().splitlines()
+            ],
+            "timing": json.loads((d / "timing.json").read_text())["episode_step_seconds"],
+        }
+    if not out:
+        raise FileNotFoundError(
+            f"no evaluations under {root}: run `dvc repro` (or `python -m pipeline evaluate`) first"
+        )
+    return out
+
+
+def _cell(m: dict, key: str) -> str:
+    lo, hi = m[f"{key}_ci"]
+    return f"{100 * m[key]:.1f} [{100 * lo:.1f}, {100 * hi:.1f}]"
+
+
+def _order(names) -> list[str]:
+    refs = [n for n in REFERENCE_AGENTS if n in names]
+    return sorted(n for n in names if n not in REFERENCE_AGENTS) + refs
+
+
+def table_rows(evals: dict[str, dict], which: str = "true_target") -> list[str]:
+    rows = [
+        "| agent | SPL (All) | Success (All) | SPL (L>=5) | Success (L>=5) | episodes |",
+        "|---|---|---|---|---|---|",
+    ]
+    for name in _order(evals):
+        m = evals[name]["metrics"].get(which)
+        if m is None:
+            continue
+        a, h = m["all"], m["hard"]
+        rows.append(
+            f"| {name} | {_cell(a, 'spl')} | {_cell(a, 'success')} | {_cell(h, 'spl')} | {_cell(h, 'success')} | {a['episodes']} |"
+        )
+    return rows
+
+
+def flat_metrics(evals: dict[str, dict]) -> dict:
+    """For ``dvc metrics show/diff``: one flat dict per agent, in percent."""
+    out = {}
+    for name, e in evals.items():
+        m = e["metrics"]
+        row = {}
+        for which in ("true_target", "voice"):
+            if which in m:
+                pre = "" if which == "true_target" else "voice_"
+                row[f"{pre}spl_all"] = round(100 * m[which]["all"]["spl"], 2)
+                row[f"{pre}success_all"] = round(100 * m[which]["all"]["success"], 2)
+                row[f"{pre}spl_l5"] = round(100 * m[which]["hard"]["spl"], 2)
+                row[f"{pre}success_l5"] = round(100 * m[which]["hard"]["success"], 2)
+        if m.get("latency", {}).get("mean_ms") is not None:
+            row["step_ms"] = round(m["latency"]["mean_ms"], 3)
+        out[name] = row
+    return out
+
+
+def write_report(cfg, evals_root: Path, out: Path, scenes_store: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    evals = load_evaluations(evals_root)
+    tmp = out.with_name(out.name + ".tmp")
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir(parents=True)
+    plot_bars(evals, tmp / "bars.png")
+    plot_success_by_length(evals, tmp / "success_by_length.png")
+    plot_inference_time(evals, tmp / "inference_time.png")
+    samples = plot_trajectories(cfg, evals, tmp / "trajectories.png", scenes_store)
+    extra = []
+    for name in _order(evals):
+        src = evals_root / name / "attention.png"
+        if src.exists():
+            shutil.copy(src, tmp / f"attention_{name}.png")
+            extra.append(f"![attention of {name}](attention_{name}.png)")
+    md = render_markdown(cfg, evals, samples, extra)
+    (tmp / "report.md").write_text(md)
+    (tmp / "metrics.json").write_text(json.dumps(flat_metrics(evals), indent=1))
+    (tmp / "provenance.json").write_text(
+        json.dumps(provenance(cfg, stage="report", inputs={"evaluations": sorted(evals)}), indent=1)
+    )
+    if out.exists():
+        shutil.rmtree(out)
+    tmp.rename(out)
+    return out / "report.md"
+
+
+def render_markdown(cfg, evals: dict[str, dict], samples: list[str], extra: list[str]) -> str:
+    lines = [
+        "# MVV-IN evaluation report",
+        "",
+        f"Profile `{cfg.profile}`; split `{next(iter(evals.values()))['metrics']['split']}`; "
+        f"{cfg.episodes.per_room_type} episodes per room type, seed {cfg.episodes.seed}. "
+        "Percent, with 95% intervals (Wilson for success, normal for SPL). L counts actions "
+        "including Done, as SAVN does; L>=5 is the subset with optimal length >= 5.",
+        "",
+        "## Our simulator (the agent told the true target)",
+        "",
+        *table_rows(evals, "true_target"),
+        "",
+    ]
+    if any("voice" in e["metrics"] for e in evals.values()):
+        lines += [
+            "## Vision and voice: the agent told the target recognised from speech",
+            "",
+            *table_rows(evals, "voice"),
+            "",
+        ]
+        lines += [
+            "| agent | speech target accuracy | speech seconds per command |",
+            "|---|---|---|",
+        ]
+        for name in _order(evals):
+            s = evals[name]["metrics"].get("speech")
+            if s:
+                lines.append(
+                    f"| {name} | {100 * s['target_accuracy']:.1f} | {s['mean_seconds']:.3f} |"
+                )
+        lines.append("")
+    lines += [
+        "## Inference speed",
+        "",
+        "| agent | ms per step (mean) | p95 | steps |",
+        "|---|---|---|---|",
+    ]
+    for name in _order(evals):
+        lat = evals[name]["metrics"]["latency"]
+        if lat["mean_ms"] is not None:
+            lines.append(
+                f"| {name} | {lat['mean_ms']:.3f} | {lat['p95_ms']:.3f} | {lat['steps']} |"
+            )
+    lines += [
+        "",
+        "## Reference figures from the papers (AI2-THOR, not directly comparable)",
+        "",
+        "These were measured on AI2-THOR's offline scenes, which cannot be had here; our scenes, "
+        "renderer and training budget differ, so only the ordering of variants is worth comparing.",
+        "",
+        "| source | row | SPL (All) | Success (All) | SPL (L>=5) | Success (L>=5) |",
+        "|---|---|---|---|---|---|",
+    ]
+    for row, v in PAPER_TABLE_II.items():
+        lines.append(f"| MVV-IN Table II | {row} | " + " | ".join(f"{x:.2f}" for x in v) + " |")
+    for row, v in SAVN_PAPER.items():
+        lines.append(f"| SAVN (CVPR 2019) | {row} | " + " | ".join(f"{x:.2f}" for x in v) + " |")
+    lines += [
+        "",
+        "## Pictures",
+        "",
+        "![SPL and success per agent](bars.png)",
+        "",
+        "![success against optimal length](success_by_length.png)",
+        "",
+        "![cumulative inference time (the paper's Fig. 7)](inference_time.png)",
+        "",
+        "![sample trajectories](trajectories.png)",
+        "",
+        *(f"- {s}" for s in samples),
+        "",
+        *extra,
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def plot_bars(evals: dict[str, dict], path: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    names = _order(evals)
+    fig, axes = plt.subplots(1, 2, figsize=(max(7, 1.4 * len(names) + 3), 4), dpi=110, sharey=True)
+    for ax, bucket, title in zip(axes, ("all", "hard"), ("All", "L >= 5"), strict=True):
+        x = np.arange(len(names))
+        for off, key, color in ((-0.2, "spl", "#1f77b4"), (0.2, "success", "#ff7f0e")):
+            vals = np.array([100 * evals[n]["metrics"]["true_target"][bucket][key] for n in names])
+            ci = np.array(
+                [
+                    [100 * c for c in evals[n]["metrics"]["true_target"][bucket][f"{key}_ci"]]
+                    for n in names
+                ]
+            )
+            err = np.abs(np.stack([vals - ci[:, 0], ci[:, 1] - vals]))
+            ax.bar(
+                x + off,
+                vals,
+                0.4,
+                yerr=np.nan_to_num(err),
+                capsize=3,
+                color=color,
+                label=key.upper() if key == "spl" else "Success",
+            )
+        ax.set_xticks(x, names, rotation=30, ha="right")
+        ax.set_title(title)
+        ax.set_ylabel("percent")
+        ax.set_ylim(0, 105)
+        ax.legend()
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def plot_success_by_length(evals: dict[str, dict], path: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4), dpi=110)
+    edges = [1, 3, 5, 8, 12, 17, 25, 1000]
+    labels = ["1-2", "3-4", "5-7", "8-11", "12-16", "17-24", "25+"]
+    for name in _order(evals):
+        eps = evals[name]["episodes"]
+        opt = np.array([e["optimal_length"] for e in eps])
+        s = np.array([e["success"] for e in eps], float)
+        rates = [
+            s[(opt >= a) & (opt < b)].mean() * 100 if ((opt >= a) & (opt < b)).any() else np.nan
+            for a, b in zip(edges[:-1], edges[1:], strict=True)
+        ]
+        ax.plot(labels, rates, "o-", label=name)
+    ax.set_xlabel("optimal length (actions, Done included)")
+    ax.set_ylabel("success (%)")
+    ax.set_ylim(-2, 102)
+    ax.legend(fontsize=8)
+    ax.set_title("Success against optimal length")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def plot_inference_time(evals: dict[str, dict], path: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4), dpi=110)
+    for name in _order(evals):
+        per_episode = [sum(t) for t in evals[name]["timing"]]
+        ax.plot(np.arange(1, len(per_episode) + 1), np.cumsum(per_episode), label=name)
+    ax.set_xlabel("episodes evaluated")
+    ax.set_ylabel("cumulative inference time (s)")
+    ax.set_title("Cumulative inference time over the evaluation (cf. the paper's Fig. 7)")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def episode_states(scene, record: dict) -> list[int]:
+    from pipeline.constants import ACTIONS, DONE
+
+    s = scene.graph.index(record["start_key"])
+    states = [s]
+    for a in record["actions"]:
+        idx = ACTIONS.index(a)
+        if idx == DONE:
+            break
+        s = scene.graph.step(s, idx)
+        states.append(s)
+    return states
+
+
+def plot_trajectories(
+    cfg, evals: dict[str, dict], path: Path, scenes_store: Path, n: int = 4
+) -> list[str]:
+    """Top-down maps of sample episodes of the best non-reference agent (or the first one)."""
+    import matplotlib.pyplot as plt
+
+    from pipeline.sim.store import get_scene
+    from pipeline.sim.topdown import draw_topdown
+
+    learned = [k for k in evals if k not in REFERENCE_AGENTS]
+    pool = learned or list(evals)
+    best = max(pool, key=lambda k: evals[k]["metrics"]["true_target"]["all"]["spl"])
+    eps = evals[best]["episodes"]
+    # One episode per room type where possible, successes first: they read best.
+    chosen, seen = [], set()
+    for e in sorted(eps, key=lambda e: (not e["success"], e["episode_id"])):
+        if e["room_type"] not in seen:
+            chosen.append(e)
+            seen.add(e["room_type"])
+        if len(chosen) == n:
+            break
+    fig, axes = plt.subplots(1, len(chosen), figsize=(5 * len(chosen), 5), dpi=100, squeeze=False)
+    captions = []
+    for ax, e in zip(axes[0], chosen, strict=True):
+        scene = get_scene(e["scene"], cfg, scenes_store)
+        states = episode_states(scene, e)
+        verdict = "success" if e["success"] else "failure"
+        draw_topdown(
+            scene,
+            path_states=states,
+            target=e["target"],
+            ax=ax,
+            title=f"{best}: {e['scene']} -> {e['target']} ({verdict}, {e['episode_length']} vs {e['optimal_length']})",
+        )
+        captions.append(
+            f"{best}, {e['episode_id']}: {e['scene']} find {e['target']} from {e['start_key']}: {verdict} in {e['episode_length']} actions (optimal {e['optimal_length']})"
+        )
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return captions

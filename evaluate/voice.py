@@ -1,0 +1,78 @@
+"""Vision and voice, end to end: each episode's target is spoken, recognised and extracted.
+
+The command for an episode is drawn (seeded by the episode) from the held-out test phrasings,
+names and voices of the speech stage, synthesised with espeak-ng, and run through the speech
+stage's recogniser and NLTK extractor with the episode's room type. The agent is then told the
+recognised target; success is still judged on the true one.
+"""
+
+from __future__ import annotations
+
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.speech.audio import write_wav
+from pipeline.speech.config import SpeechConfig
+from pipeline.speech.errors import SpeechError
+from pipeline.speech.evaluate import understand
+from pipeline.speech.synth import synthesize
+from pipeline.speech.vocabulary import TARGET_NAMES, TEST_TEMPLATES
+
+
+@dataclass(frozen=True)
+class SpokenCommand:
+    text: str
+    voice: str
+    speed: int
+    pitch: int
+
+
+@dataclass(frozen=True)
+class Heard:
+    transcript: str
+    target: str | None
+    """The recognised target class, or None when nothing usable was heard."""
+    confidence: float
+    seconds: float
+    error: str | None = None
+
+
+class VoiceCommander:
+    """Speaks episodes' targets and recognises them, caching repeated commands."""
+
+    def __init__(self, cfg: SpeechConfig, seed: int = 0):
+        self.cfg = cfg
+        self.seed = seed
+        self._cache: dict[tuple[SpokenCommand, str], Heard] = {}
+        self._dir = Path(tempfile.mkdtemp(prefix="mvvin-voice-"))
+
+    def command_for(self, episode_index: int, target: str) -> SpokenCommand:
+        rng = np.random.default_rng([self.seed, episode_index])
+        template = TEST_TEMPLATES[int(rng.integers(len(TEST_TEMPLATES)))]
+        names = TARGET_NAMES[target]
+        name = names[int(rng.integers(len(names)))]
+        voice = self.cfg.test_voices[int(rng.integers(len(self.cfg.test_voices)))]
+        speed = int(self.cfg.speeds[int(rng.integers(len(self.cfg.speeds)))])
+        pitch = int(self.cfg.pitches[int(rng.integers(len(self.cfg.pitches)))])
+        return SpokenCommand(template.format(name), voice, speed, pitch)
+
+    def hear(self, command: SpokenCommand, room_type: str) -> Heard:
+        key = (command, room_type)
+        if key not in self._cache:
+            self._cache[key] = self._hear(command, room_type)
+        return self._cache[key]
+
+    def _hear(self, command: SpokenCommand, room_type: str) -> Heard:
+        x, rate = synthesize(command.text, command.voice, command.speed, command.pitch)
+        path = self._dir / "command.wav"
+        write_wav(path, x, rate)
+        t0 = time.perf_counter()
+        try:
+            transcript, found = understand(path, self.cfg, room_type)
+        except SpeechError as e:
+            return Heard("", None, 0.0, time.perf_counter() - t0, str(e))
+        return Heard(transcript, found.target, float(found.confidence), time.perf_counter() - t0)

@@ -1,0 +1,126 @@
+"""The evaluate and report commands on the tiny profile, with stored scenes."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from pipeline.cli import main
+
+PARAMS = str(Path(__file__).resolve().parents[1] / "params.yaml")
+TEST_IDS = ("FloorPlan26", "FloorPlan226", "FloorPlan326", "FloorPlan426")
+
+
+@pytest.fixture()
+def store(tmp_path, tiny_scene, tiny_cfg):
+    from pipeline.sim.store import save_scene
+
+    root = tmp_path / "scenes"
+    for i in TEST_IDS:
+        save_scene(tiny_scene(i), root, tiny_cfg)
+    return root
+
+
+def evaluate(tmp_path, store, agent, *extra):
+    out = tmp_path / "eval" / agent
+    code = main(
+        [
+            "evaluate",
+            "--agent",
+            agent,
+            "--profile",
+            "tiny",
+            "--params",
+            PARAMS,
+            "--scenes",
+            str(store),
+            "--out",
+            str(out),
+            *extra,
+        ]
+    )
+    return code, out
+
+
+def test_evaluate_writes_log_and_metrics(tmp_path, store, capsys):
+    code, out = evaluate(tmp_path, store, "oracle")
+    assert code == 0
+    log = [json.loads(line) for line in (out / "episodes.jsonl").read_text().splitlines()]
+    assert len(log) == 4 * 8
+    want = {
+        "scene",
+        "room_type",
+        "target",
+        "start_key",
+        "actions",
+        "final_key",
+        "success",
+        "episode_length",
+        "optimal_length",
+    }
+    assert want <= set(log[0])
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["true_target"]["all"]["spl"] == pytest.approx(1.0)
+    assert set(m["true_target"]["by_room_type"]) == {
+        "kitchen",
+        "living_room",
+        "bedroom",
+        "bathroom",
+    }
+    # No silent overwrite.
+    code, _ = evaluate(tmp_path, store, "oracle")
+    assert code == 2 and "--overwrite" in capsys.readouterr().err
+
+
+def test_report_has_table_and_pictures(tmp_path, store):
+    evaluate(tmp_path, store, "oracle")
+    evaluate(tmp_path, store, "random")
+    out = tmp_path / "reports"
+    assert (
+        main(
+            [
+                "report",
+                "--profile",
+                "tiny",
+                "--params",
+                PARAMS,
+                "--evals",
+                str(tmp_path / "eval"),
+                "--out",
+                str(out),
+                "--scenes",
+                str(store),
+            ]
+        )
+        == 0
+    )
+    md = (out / "report.md").read_text()
+    assert "| oracle | 100.0 [100.0, 100.0]" in md
+    assert (
+        "Segmentation + Region (Feature) | 17.27 | 48.70" in md and "not directly comparable" in md
+    )
+    for png in ("bars.png", "success_by_length.png", "inference_time.png", "trajectories.png"):
+        assert (out / png).stat().st_size > 5000, png
+    flat = json.loads((out / "metrics.json").read_text())
+    assert flat["oracle"]["spl_all"] == 100.0 and flat["random"]["spl_all"] < 50
+
+
+def test_unknown_agent_and_missing_variant(tmp_path, store, capsys):
+    code, _ = evaluate(tmp_path, store, "genius")
+    assert code == 2 and "valid" in capsys.readouterr().err
+    code, _ = evaluate(tmp_path, store, "policy")
+    assert code == 2 and "--variant" in capsys.readouterr().err
+
+
+def test_spoken_command_round_trip(tiny_cfg):
+    from evaluate.voice import VoiceCommander
+    from pipeline.speech.config import speech_config
+
+    commander = VoiceCommander(speech_config(tiny_cfg), seed=3)
+    a, b = commander.command_for(5, "Television"), commander.command_for(5, "Television")
+    assert a == b and a.voice in speech_config(tiny_cfg).test_voices
+    heard = commander.hear(commander.command_for(0, "Fridge"), "kitchen")
+    assert heard.error is None and heard.target == "Fridge"
+    assert commander.hear(commander.command_for(0, "Fridge"), "kitchen") is heard  # cached
