@@ -26,6 +26,9 @@ def test_scenes_json(capsys):
     assert set(rows[0]) == {"id", "room_type", "split"}
     assert {r["room_type"] for r in rows} == {"kitchen", "living_room", "bedroom", "bathroom"}
     assert {r["split"] for r in rows} == {"train", "val", "test"}
+    args = ("scenes", "--profile", "tiny", "--params", PARAMS, "--json", "--room-type", "bathroom")
+    code, out, _ = run(capsys, *args, "--split", "val")
+    assert json.loads(out) == [{"id": "FloorPlan421", "room_type": "bathroom", "split": "val"}]
 
 
 def test_export_savn_reads_back(capsys, tmp_path, tiny_scene):
@@ -122,6 +125,8 @@ def test_bad_input_exits_2_with_choices(capsys):
     assert code == 2 and "rotation in" in err
     code, _, err = run(capsys, "scenes", "--profile", "nope", "--params", PARAMS)
     assert code == 2 and "tiny" in err
+    code, _, err = run(capsys, "scenes", "--room-type", "garage", "--params", PARAMS)
+    assert code == 2 and "living_room" in err
 
 
 def test_episodes_follow_the_protocol(capsys, tmp_path, tiny_scene, tiny_cfg):

@@ -12,9 +12,9 @@ import numpy as np
 
 from pipeline.cli import UserError, add_profile_args
 from pipeline.config import load_config
-from pipeline.constants import CLASSES
+from pipeline.constants import CLASSES, SPLITS
 from pipeline.provenance import provenance
-from pipeline.sim.scene import parse_scene_id, scene_ids
+from pipeline.sim.scene import check_room_type, parse_scene_id, scene_ids
 from pipeline.sim.store import DEFAULT_STORE, get_scene, save_scene
 
 
@@ -27,9 +27,9 @@ def register(sub) -> None:
 
     p = sub.add_parser("scenes", help="list the profile's scene ids with split and room type")
     add_profile_args(p)
-    p.add_argument(
-        "--json", action="store_true", help="print a JSON list of {id, room_type, split}"
-    )
+    p.add_argument("--json", action="store_true", help="print a JSON list: id, room_type, split")
+    p.add_argument("--room-type", help="only this room type")
+    p.add_argument("--split", help="only this split (train, val, test)")
     p.set_defaults(func=cmd_scenes)
 
     p = sub.add_parser("info", help="print a scene's figures (size, states, objects, path lengths)")
@@ -147,7 +147,15 @@ def cmd_generate(args) -> int:
 
 def cmd_scenes(args) -> int:
     cfg = load_config(args.profile, args.params)
-    rows = [{"id": s.id, "room_type": s.room_type, "split": s.split} for s in scene_ids(cfg.scenes)]
+    if args.room_type:
+        check_room_type(args.room_type)
+    if args.split and args.split not in SPLITS:
+        raise UserError(f"unknown split {args.split!r}; valid: {list(SPLITS)}")
+    rows = [
+        {"id": s.id, "room_type": s.room_type, "split": s.split}
+        for s in scene_ids(cfg.scenes)
+        if (args.room_type in (None, s.room_type)) and (args.split in (None, s.split))
+    ]
     if args.json:
         print(json.dumps(rows))
     else:
