@@ -30,3 +30,25 @@ stages:
       - profiles.${profile}
     outs:
       - datasets/rollouts
+  speech:
+    # Spoken-command corpus (espeak-ng) -> recognition -> target extraction; the figures of
+    # issue 5. Needs nothing from the other stages.
+    cmd: python -m pipeline speech --corpus datasets/speech --metrics reports/speech/metrics.json
+      --plot reports/speech/confusion.png --results reports/speech/results.jsonl
+    deps:
+      - pipeline/speech
+      - pipeline/config.py
+      - pipeline/constants.py
+    params:
+      - profile
+      - speech
+      - profiles.${profile}
+    outs:
+      - datasets/speech
+      - reports/speech/results.jsonl
+    metrics:
+      - reports/speech/metrics.json:
+          cache: false
+    plots:
+      - reports/speech/confusion.png:
+          cache: false

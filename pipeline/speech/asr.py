@@ -28,6 +28,7 @@ class Recognizer(Protocol):
 
 
 RECOGNIZERS: dict[str, Callable[[SpeechConfig], Recognizer]] = {}
+MAX_COMMAND_TOKENS = 40
 
 
 def recognizer(name: str):
@@ -82,6 +83,8 @@ class WhisperRecognizer:
 
     def transcribe(self, audio: np.ndarray) -> str:
         # Settings for short commands: no timestamps, no fallback temperatures, no context.
+        # Whisper's own no-speech gate is off: with one temperature it drops whole short
+        # commands from synthetic voices, and `audio.check_speech` already refuses silence.
         segments, _ = self.model.transcribe(
             audio.astype(np.float32),
             language="en",
@@ -91,6 +94,11 @@ class WhisperRecognizer:
             condition_on_previous_text=False,
             vad_filter=False,
             initial_prompt=self.prompt,
+            no_speech_threshold=None,
+            log_prob_threshold=None,
+            # A command is a dozen tokens; the cap stops a hallucinated loop ("hand soap, hand
+            # soap, ...") from costing seconds.
+            max_new_tokens=MAX_COMMAND_TOKENS,
         )
         return "".join(s.text for s in segments).strip()
 

@@ -16,13 +16,19 @@ from pipeline.speech.config import SpeechConfig, speech_config
 
 
 def register(sub) -> None:
-    p = sub.add_parser("speech", help="build the spoken-command corpus and score recognition + extraction")
+    p = sub.add_parser(
+        "speech", help="build the spoken-command corpus and score recognition + extraction"
+    )
     add_profile_args(p)
     p.add_argument("--corpus", type=Path, default=Path("datasets/speech"))
     p.add_argument("--metrics", type=Path, default=Path("reports/speech/metrics.json"))
     p.add_argument("--plot", type=Path, default=Path("reports/speech/confusion.png"))
-    p.add_argument("--results", type=Path, default=Path("reports/speech/results.jsonl"),
-                   help="every clip's transcript, prediction and latency")
+    p.add_argument(
+        "--results",
+        type=Path,
+        default=Path("reports/speech/results.jsonl"),
+        help="every clip's transcript, prediction and latency",
+    )
     p.add_argument("--reuse-corpus", action="store_true", help="score the existing corpus")
     p.set_defaults(func=cmd_speech)
 
@@ -88,20 +94,26 @@ def cmd_speech(args) -> int:
 
 def _report(args, transcript: str, found, seconds: float, backend: str) -> None:
     if args.json:
-        print(json.dumps({
-            "transcript": transcript,
-            "target": found.target,
-            "confidence": found.confidence,
-            "seconds": round(seconds, 3),
-            "backend": backend,
-            "room_type": args.room_type,
-            "phrase": found.phrase,
-            "method": found.method,
-        }))
+        print(
+            json.dumps(
+                {
+                    "transcript": transcript,
+                    "target": found.target,
+                    "confidence": found.confidence,
+                    "seconds": round(seconds, 3),
+                    "backend": backend,
+                    "room_type": args.room_type,
+                    "phrase": found.phrase,
+                    "method": found.method,
+                }
+            )
+        )
     else:
         print(f"heard:   {transcript}")
-        print(f"target:  {found.target} (confidence {found.confidence:.2f}, {found.method} "
-              f"'{found.phrase}')")
+        print(
+            f"target:  {found.target} (confidence {found.confidence:.2f}, {found.method} "
+            f"'{found.phrase}')"
+        )
         print(f"seconds: {seconds:.2f}")
 
 

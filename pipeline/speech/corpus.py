@@ -133,6 +133,8 @@ def build_corpus(cfg: SpeechConfig, out_dir: Path) -> list[ClipRow]:
 def read_manifest(corpus_dir: Path) -> list[ClipRow]:
     path = Path(corpus_dir) / MANIFEST
     if not path.exists():
-        raise FileNotFoundError(f"{path} not found: build the corpus with `python -m pipeline speech`")
+        raise FileNotFoundError(
+            f"{path} not found: build the corpus with `python -m pipeline speech`"
+        )
     with path.open() as f:
         return [ClipRow(**json.loads(line)) for line in f if line.strip()]

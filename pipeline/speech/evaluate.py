@@ -17,6 +17,7 @@ from pipeline.speech.asr import get_recognizer
 from pipeline.speech.audio import load_for_asr
 from pipeline.speech.config import SpeechConfig
 from pipeline.speech.corpus import ClipRow
+from pipeline.speech.errors import NoSpeechError
 from pipeline.speech.extract import edit_distance, extract_target, normalise
 from pipeline.speech.synth import synthesize
 
@@ -40,14 +41,19 @@ class Result:
     error: str
 
 
-def understand(path: Path | str, cfg: SpeechConfig, room_type: str | None, backend: str | None = None):
-    """WAV file -> (transcript, Extraction); raises SpeechError subclasses on bad input."""
-    audio = load_for_asr(path)
-    text = get_recognizer(cfg, backend).transcribe(audio)
+def recognise(path: Path | str, cfg: SpeechConfig, backend: str | None = None) -> str:
+    """WAV file -> transcript; raises SpeechError subclasses on bad or silent audio."""
+    text = get_recognizer(cfg, backend).transcribe(load_for_asr(path))
     if not text.strip():
-        from pipeline.speech.errors import NoSpeechError
-
         raise NoSpeechError("the recogniser heard no words")
+    return text
+
+
+def understand(
+    path: Path | str, cfg: SpeechConfig, room_type: str | None, backend: str | None = None
+):
+    """WAV file -> (transcript, Extraction); raises SpeechError subclasses on bad input."""
+    text = recognise(path, cfg, backend)
     return text, extract_target(text, room_type, cfg.min_confidence)
 
 
@@ -62,20 +68,25 @@ def warm_up(cfg: SpeechConfig, backend: str, scratch: Path) -> None:
     path.unlink()
 
 
-def run_clips(cfg: SpeechConfig, corpus_dir: Path, rows: list[ClipRow], backend: str) -> list[Result]:
+def run_clips(
+    cfg: SpeechConfig, corpus_dir: Path, rows: list[ClipRow], backend: str
+) -> list[Result]:
     warm_up(cfg, backend, corpus_dir)
     out = []
     for row in tqdm(rows, desc=f"speech {backend}", file=sys.stderr, unit="clip"):
         t0 = time.perf_counter()
         hyp, predicted, conf, error = "", NO_TARGET, 0.0, ""
         try:
-            hyp, found = understand(corpus_dir / row.path, cfg, row.room_type, backend)
+            hyp = recognise(corpus_dir / row.path, cfg, backend)
+            found = extract_target(hyp, row.room_type, cfg.min_confidence)
             predicted, conf = found.target, found.confidence
         except ValueError as e:  # SpeechError and friends: a refusal, scored as wrong
             error = str(e)
         seconds = time.perf_counter() - t0
         out.append(
-            Result(row.id, backend, row.target, predicted, conf, row.transcript, hyp, seconds, error)
+            Result(
+                row.id, backend, row.target, predicted, conf, row.transcript, hyp, seconds, error
+            )
         )
     return out
 
@@ -132,7 +143,9 @@ def summarise(rows: list[ClipRow], results: list[Result]) -> dict:
 
 def confusion(results: list[Result]) -> tuple[list[str], list[str], np.ndarray]:
     true = [t for t in TARGET_CLASSES if any(r.target == t for r in results)]
-    pred = true + [t for t in TARGET_CLASSES if t not in true and any(r.predicted == t for r in results)]
+    pred = true + [
+        t for t in TARGET_CLASSES if t not in true and any(r.predicted == t for r in results)
+    ]
     pred = pred + [NO_TARGET]
     m = np.zeros((len(true), len(pred)), int)
     for r in results:

@@ -37,13 +37,15 @@ WORDNET_RELATED_CONFIDENCE = 0.8
 WORDNET_SENSES = 2
 MAX_SPAN_WORDS = 3
 
-VOWELS = frozenset("AA AE AH AO AW AY EH ER EY IH IY OW OY UH UW".split())
+VOWELS = frozenset(
+    ["AA", "AE", "AH", "AO", "AW", "AY", "EH", "ER", "EY", "IH", "IY", "OW", "OY", "UH", "UW"]
+)
 CONSONANT_CLASSES = (
-    frozenset("P B T D K G".split()),
-    frozenset("F V TH DH S Z SH ZH HH".split()),
-    frozenset("CH JH".split()),
-    frozenset("M N NG".split()),
-    frozenset("L R W Y".split()),
+    frozenset(["P", "B", "T", "D", "K", "G"]),
+    frozenset(["F", "V", "TH", "DH", "S", "Z", "SH", "ZH", "HH"]),
+    frozenset(["CH", "JH"]),
+    frozenset(["M", "N", "NG"]),
+    frozenset(["L", "R", "W", "Y"]),
 )
 
 
@@ -94,7 +96,9 @@ def candidate_targets(room_type: str | None) -> tuple[str, ...]:
     return TARGETS[room_type]
 
 
-def extract_target(text: str, room_type: str | None = None, min_confidence: float = 0.72) -> Extraction:
+def extract_target(
+    text: str, room_type: str | None = None, min_confidence: float = 0.72
+) -> Extraction:
     """The target class ``text`` names, or :class:`NoTargetError`."""
     allowed = candidate_targets(room_type)
     words = tokens(text)
@@ -155,9 +159,7 @@ def _by_wordnet(words: list[str], allowed: tuple[str, ...]) -> Extraction | None
             name_senses = set(_name_synsets(target))
             if name_senses & set(senses):
                 conf = WORDNET_SYNONYM_CONFIDENCE
-            elif any(
-                n in s.hypernyms() or s in n.hypernyms() for s in senses for n in name_senses
-            ):
+            elif any(n in s.hypernyms() or s in n.hypernyms() for s in senses for n in name_senses):
                 conf = WORDNET_RELATED_CONFIDENCE
             else:
                 continue
