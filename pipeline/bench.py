@@ -12,7 +12,7 @@ from collections.abc import Callable
 from pipeline.cli import UserError, add_profile_args
 
 BENCHMARKS: dict[str, Callable] = {}
-BENCH_MODULES = ["pipeline.sim.bench", "pipeline.rollouts.bench"]
+BENCH_MODULES = ["pipeline.sim.bench", "pipeline.rollouts.bench", "pipeline.speech.bench"]
 
 
 def benchmark(name: str):
