@@ -67,6 +67,25 @@ rollouts:
   splits: [train, val, test]
   scenes: []
 
+# Per-frame tensors of each visual modality, cached once per split (featurize/config.py documents
+# every key; featurize/encoders.py lists the encoders). `dvc repro featurize@MODALITY` runs one.
+# Weights: `pretrained` (a local file in $TORCH_HOME/hub/checkpoints, else the stage fails),
+# `random`, or a file path. A profile replaces a modality's whole mapping.
+featurize:
+  modalities: [rgb, segmentation, depth, region]
+  rgb: {source: model, encoder: resnet18, weights: pretrained, input_size: [224, 224]}
+  segmentation: {source: model, encoder: deeplabv3_resnet50, weights: pretrained, input_size: [224, 224]}
+  depth: {source: model, encoder: monodepth2_resnet18, weights: pretrained, input_size: [192, 256], map_size: [384, 512]}
+  region: {source: model, encoder: faster_rcnn_resnet50_fpn, weights: pretrained, input_size: [224, 224], regions: 7}
+  splits: [train, val, test]
+  batch_size: 16
+  workers: 2
+  device: cpu
+  threads: 0
+  shard_size: 256
+  dtype: float16
+  max_frames: 0
+
 profiles:
   # Seconds: what the tests run.
   tiny:
@@ -75,11 +94,27 @@ profiles:
     episodes: {per_room_type: 8}
     speech: {room_types: [bathroom], dev_per_target: 1, test_per_target: 1, snrs_db: [10.0]}
     rollouts: {policy: random, random_steps: 40}
+    featurize:
+      rgb: {source: model, encoder: efficientnet_lite0, weights: pretrained}
+      segmentation: {source: sensor}
+      depth: {source: sensor}
+      region: {source: sensor, backbone: efficientnet_lite0}
+      workers: 1
+      max_frames: 48
   # `dvc repro` end to end on a 2-core machine within an hour.
   default:
     scenes: {train_per_room_type: 4, val_per_room_type: 1, test_per_room_type: 1, size_scale: 0.85}
     render: {width: 128, height: 128}
     episodes: {per_room_type: 50}
     speech: {dev_per_target: 3, test_per_target: 6}
+    # Pretrained offline RGB (EfficientNet-Lite0, ~40 ms a frame here) and the simulator's own
+    # channels for the rest; max_frames keeps all four stages within ~10 minutes on 2 cores.
+    featurize:
+      rgb: {source: model, encoder: efficientnet_lite0, weights: pretrained}
+      segmentation: {source: sensor}
+      depth: {source: sensor}
+      region: {source: sensor, backbone: efficientnet_lite0}
+      workers: 1
+      max_frames: 800
   # The paper's scale: 4 room types x 30 scenes (20/5/5), 224x224, 250 episodes per room type.
   paper: {}

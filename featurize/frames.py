@@ -1,0 +1,194 @@
+"""Frame sources: what the encoders read, one distinct (scene, state) per cache row.
+
+A frame source is a ``torch.utils.data.Dataset`` whose item ``row`` is a dict of numpy arrays
+(the keys in ``FRAME_KEYS`` it was asked for, plus ``row``), with ``items`` (the (scene_id,
+state_index) of every row, sorted) and ``num_states`` (states per scene, for the cache index).
+A ``DataLoader`` with workers runs ``__getitem__`` (video decoding) in other processes while the
+encoder runs here.
+
+- :class:`RolloutFrames` reads a recorded split (``pipeline.rollouts.reader.RolloutDataset``,
+  LeRobot v3 through ``video_backend="pyav"``): the first frame recorded at each state.
+- :class:`SimFrames` renders the states with the simulator (tests, benchmarks, no dataset).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from pipeline.config import dumps
+from pipeline.constants import (
+    CLASS_INDEX,
+    OBS_DEPTH,
+    OBS_OBJECTS,
+    OBS_RGB,
+    OBS_SEMANTIC,
+    SCENE_ID,
+    STATE_KEY,
+)
+
+FRAME_KEYS = (
+    "rgb",  # (H, W, 3) uint8
+    "depth",  # (H, W) float32 z-depth in metres
+    "semantic",  # (H, W) uint8 class id (constants.CLASSES)
+    "objects.class",  # (K,) int32 class id of each instance in view, -1 padding
+    "objects.box",  # (K, 4) int32 inclusive pixel box x0, y0, x1, y1
+    "objects.pixels",  # (K,) int32 pixels of the instance in view
+    "objects.distance",  # (K,) float32 metres to its nearest pixel
+)
+VIDEO_KEYS = {"rgb": OBS_RGB, "depth": OBS_DEPTH}
+
+
+def evenly(items: list, limit: int) -> list:
+    """At most ``limit`` items spread evenly over the list (0: all of them)."""
+    if not limit or len(items) <= limit:
+        return list(items)
+    keep = np.unique(np.linspace(0, len(items) - 1, limit).round().astype(int))
+    return [items[i] for i in keep]
+
+
+class FrameSource(torch.utils.data.Dataset):
+    items: list[tuple[str, int]]
+    num_states: dict[str, int]
+    keys: tuple[str, ...]
+
+    def __len__(self) -> int:
+        return len(self.items)
+
+    def index(self) -> dict[str, list[int]]:
+        """scene_id -> row of each state (-1: not featurized), the cache's ``index``."""
+        index = {sid: [-1] * n for sid, n in self.num_states.items()}
+        for row, (sid, s) in enumerate(self.items):
+            index[sid][s] = row
+        return index
+
+    def fingerprint(self) -> str:
+        raise NotImplementedError
+
+    def row_meta(self) -> dict:
+        """Per-row lookups stored in the cache metadata (beyond ``index``)."""
+        return {"items": [[sid, s] for sid, s in self.items]}
+
+    def load(self, row: int) -> dict[str, np.ndarray]:
+        raise NotImplementedError
+
+    def __getitem__(self, row: int) -> dict[str, np.ndarray]:
+        out = self.load(int(row))
+        return {**{k: out[k] for k in self.keys}, "row": np.int64(row)}
+
+
+class RolloutFrames(FrameSource):
+    """The distinct states of a recorded rollout split, each read from its first frame."""
+
+    def __init__(self, root: Path | str, keys=FRAME_KEYS, max_frames: int = 0):
+        from pipeline.rollouts.reader import RolloutDataset
+
+        self.root = Path(root)
+        self.dataset = RolloutDataset(self.root)
+        self.keys = tuple(keys)
+        self.max_frames = max_frames
+        items, frames, self.num_states, graphs = [], {}, {}, {}
+        table = self.dataset.table
+        for sid in self.dataset.scene_ids:
+            graph = graphs[sid] = self.dataset.scene(sid).graph
+            self.num_states[sid] = graph.num_states
+            sel = table[table[SCENE_ID] == sid].drop_duplicates(STATE_KEY, keep="first")
+            for key, frame in zip(sel[STATE_KEY], sel["index"], strict=True):
+                s = graph.index(key)
+                frames[(sid, s)] = int(frame)
+                items.append((sid, s))
+        self.items = evenly(sorted(items), max_frames)
+        # Opened here (imports, metadata) so forked loader workers inherit it, not redo it.
+        self.dataset.lerobot  # noqa: B018
+        self.frames = [frames[it] for it in self.items]
+        row_of = {it: r for r, it in enumerate(self.items)}
+        keys = table[STATE_KEY].to_numpy()
+        self._frame_rows = [  # every recorded frame (duplicates included) -> its row or -1
+            row_of.get((sid, graphs[sid].index(k)), -1)
+            for sid, k in zip(table[SCENE_ID].to_numpy(), keys, strict=True)
+        ]
+        self._keys = [graphs[sid].key(s) for sid, s in self.items]
+
+    def row_meta(self):
+        return {
+            **super().row_meta(),
+            "state_keys": self._keys,
+            "frame_rows": self._frame_rows,
+            "rows_frame": self.frames,
+        }
+
+    def fingerprint(self) -> str:
+        """The recorded dataset (its finalising metadata) and the subset taken of it."""
+        from pipeline.provenance import file_fingerprint
+        from pipeline.rollouts.writer import ROLLOUTS_META
+
+        return dataset_fingerprint(file_fingerprint(self.root / ROLLOUTS_META), self.max_frames)
+
+    def load(self, row):
+        idx = self.frames[row]
+        if any(k in VIDEO_KEYS for k in self.keys):
+            x = self.dataset[idx]  # decodes every video stream of the frame
+        else:  # masks and objects only: read the parquet row, no video decoding
+            x = self.dataset.lerobot.hf_dataset[idx]
+        out = {}
+        if "rgb" in self.keys:
+            rgb = x[OBS_RGB].mul(255).round_().clamp_(0, 255).to(torch.uint8)
+            out["rgb"] = rgb.permute(1, 2, 0).numpy()
+        if "depth" in self.keys:
+            out["depth"] = (x[OBS_DEPTH][0].float() / 1000.0).numpy()  # stored in millimetres
+        if "semantic" in self.keys:
+            out["semantic"] = np.asarray(x[OBS_SEMANTIC], np.uint8)
+        for k in self.keys:
+            if k.startswith("objects."):
+                out[k] = np.asarray(x[f"{OBS_OBJECTS}.{k.split('.', 1)[1]}"])
+        return out
+
+
+class SimFrames(FrameSource):
+    """Render the given states of generated scenes (no dataset needed)."""
+
+    def __init__(self, scenes: dict, render, states: dict[str, list[int]], keys=FRAME_KEYS):
+        self.scenes, self.render, self.keys = scenes, render, tuple(keys)
+        self.num_states = {sid: sc.graph.num_states for sid, sc in scenes.items()}
+        self.items = sorted({(sid, int(s)) for sid, ss in states.items() for s in ss})
+        self._renderers: dict = {}
+
+    def fingerprint(self) -> str:
+        return dataset_fingerprint(dumps({"sim": sorted(self.scenes), "render": self.render}), 0)
+
+    def load(self, row):
+        sid, s = self.items[row]
+        scene = self.scenes[sid]
+        if sid not in self._renderers:  # built lazily: one per worker process
+            self._renderers[sid] = scene.renderer(self.render)
+        f = self._renderers[sid].render(*scene.graph.pose(s))
+        return frame_dict(f, [CLASS_INDEX[i.cls] for i in scene.instances])
+
+
+def frame_dict(f, instance_classes: list[int], max_objects: int = 64) -> dict[str, np.ndarray]:
+    """A simulator ``Frame`` as a frame-source item, objects padded to ``max_objects``."""
+    n = len(f.box_instances)
+    cls = np.full(max_objects, -1, np.int32)
+    box = np.full((max_objects, 4), -1, np.int32)
+    pix = np.zeros(max_objects, np.int32)
+    dist = np.full(max_objects, -1.0, np.float32)
+    cls[:n] = np.asarray(instance_classes)[f.box_instances.astype(int) - 1]
+    box[:n], pix[:n], dist[:n] = f.boxes, f.pixels, f.distance
+    return {
+        "rgb": f.rgb,
+        "depth": f.depth.astype(np.float32),
+        "semantic": f.semantic.astype(np.uint8),
+        "objects.class": cls,
+        "objects.box": box,
+        "objects.pixels": pix,
+        "objects.distance": dist,
+    }
+
+
+def dataset_fingerprint(dataset: str, max_frames: int) -> str:
+    blob = json.dumps({"dataset": dataset, "max_frames": int(max_frames)}, sort_keys=True)
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]

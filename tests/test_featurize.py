@@ -1,0 +1,366 @@
+"""Featurize: encoder registry shapes, weights handling, cache checks, dedup, resume, regions.
+
+Data are generated here: frames rendered from a tiny-profile scene at 32x32 (``SimFrames``),
+and one LeRobot rollout split (one scene, a 12-frame random episode at 32x32) recorded once per
+module through the command line. Networks run with random weights on 32-64 pixel inputs.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import yaml
+
+from featurize.cache import CacheError, open_cache, write_cache
+from featurize.config import FeaturizeConfig, ModalityConfig, featurize_config
+from featurize.encoders import (
+    DEFAULT_ENCODER,
+    ENCODERS,
+    WeightsMissingError,
+    build_encoder,
+    storage_dtype,
+)
+from featurize.frames import SimFrames
+from featurize.stage import expected_for, featurize_split
+from pipeline.cli import main
+from pipeline.config import RenderConfig
+from pipeline.constants import CLASS_INDEX, CLASSES
+
+REPO = Path(__file__).resolve().parents[1]
+SCENE = "FloorPlan401"
+K = 6  # object slots of the hand-made batches
+
+
+def tiny_spec(source: str, name: str, **kw) -> ModalityConfig:
+    base = dict(source=source, encoder=name, weights="random", input_size=(32, 32),
+                map_size=(24, 32), backbone="resnet18", backbone_weights="random")  # fmt: skip
+    return ModalityConfig(**{**base, **kw})
+
+
+def hand_batch(b: int = 2, h: int = 48, w: int = 64) -> dict[str, torch.Tensor]:
+    """Random images; frame 0 sees a Wall, a Bowl at 2 m and a Mug at 0.5 m, frame 1 nothing."""
+    g = torch.Generator().manual_seed(0)
+    cls = torch.full((b, K), -1, dtype=torch.int32)
+    box = torch.full((b, K, 4), -1, dtype=torch.int32)
+    pix = torch.zeros(b, K, dtype=torch.int32)
+    dist = torch.full((b, K), -1.0)
+    cls[0, :3] = torch.tensor([CLASS_INDEX["Wall"], CLASS_INDEX["Bowl"], CLASS_INDEX["Mug"]])
+    box[0, :3] = torch.tensor([[0, 0, 63, 47], [0, 0, 31, 23], [32, 24, 47, 35]])
+    pix[0, :3] = torch.tensor([3000, 500, 100])
+    dist[0, :3] = torch.tensor([0.3, 2.0, 0.5])
+    return {
+        "rgb": torch.randint(0, 256, (b, h, w, 3), dtype=torch.uint8, generator=g),
+        "depth": torch.rand(b, h, w, generator=g) * 5 + 0.1,
+        "semantic": torch.randint(0, len(CLASSES), (b, h, w), dtype=torch.uint8, generator=g),
+        "objects.class": cls,
+        "objects.box": box,
+        "objects.pixels": pix,
+        "objects.distance": dist,
+    }
+
+
+# --- Registry ------------------------------------------------------------------------------------
+
+
+def test_registry_has_every_modality_and_source():
+    for m in ("rgb", "segmentation", "depth", "region"):
+        for s in ("model", "sensor") if m != "rgb" else ("model",):
+            assert (m, s) in DEFAULT_ENCODER
+    assert ("rgb", "model", "efficientnet_lite0") in ENCODERS
+
+
+@pytest.mark.parametrize("key", sorted(ENCODERS), ids=lambda k: "-".join(k))
+def test_declared_outputs_match(key):
+    modality, source, name = key
+    size = (64, 64) if name == "monodepth2_resnet18" else (32, 32)  # reflection pads need >1 px
+    enc = build_encoder(modality, tiny_spec(source, name, input_size=size))
+    out = enc(hand_batch())
+    assert list(out) == list(enc.outputs) and next(iter(out)) == "features"
+    for k, (shape, dtype) in enc.outputs.items():
+        assert tuple(out[k].shape) == (2, *shape), k
+        want = torch.float32 if dtype in ("float", "float32") else torch.bool
+        assert out[k].dtype == want, k
+        assert storage_dtype(dtype, "float16") == (np.float16 if dtype == "float" else dtype)
+    assert torch.isfinite(out["features"].float()).all()
+
+
+def test_paper_shapes_declared():
+    """Table I: ResNet-18 512x7x7 at 224, DeepLab 2048, 7 regions; EfficientNet-Lite0 1280x7x7."""
+    want = {
+        ("rgb", "model", "resnet18"): (512, 7, 7),
+        ("rgb", "model", "efficientnet_lite0"): (1280, 7, 7),
+        ("segmentation", "model", "deeplabv3_resnet50"): (2048,),
+        ("segmentation", "sensor", "semantic_grid"): (len(CLASSES), 7, 7),
+        ("depth", "sensor", "depth_map"): (1, 384, 512),
+    }
+    spec = ModalityConfig(weights="random", input_size=(224, 224))
+    for (m, s, n), shape in want.items():
+        enc = build_encoder(m, dataclasses.replace(spec, source=s, encoder=n))
+        assert enc.outputs["features"][0] == shape
+    rgb = build_encoder("rgb", dataclasses.replace(spec, encoder="resnet18"))
+    x = {"rgb": torch.zeros(1, 224, 224, 3, dtype=torch.uint8)}
+    assert tuple(rgb(x)["features"].shape) == (1, 512, 7, 7)
+
+
+def test_pretrained_efficientnet_offline():
+    enc = build_encoder("rgb", ModalityConfig(encoder="efficientnet_lite0", input_size=(32, 32)))
+    assert enc.weights_fingerprint.startswith("file:")
+
+
+def test_resnet18_weights(tmp_path, monkeypatch):
+    monkeypatch.setenv("TORCH_HOME", str(tmp_path / "torch"))
+    with pytest.raises(WeightsMissingError, match=r"weights: random.*") as e:
+        build_encoder("rgb", ModalityConfig(encoder="resnet18"))
+    assert "hub/checkpoints/resnet18-" in str(e.value)
+    rnd = build_encoder("rgb", ModalityConfig(encoder="resnet18", weights="random"))
+    assert rnd.weights_fingerprint == "random-seed0"
+    # A file in the hub cache is found; a path works too; both record the file's fingerprint.
+    hub = tmp_path / "torch" / "hub" / "checkpoints"
+    hub.mkdir(parents=True)
+    import torchvision
+
+    torch.save(
+        torchvision.models.resnet18(weights=None).state_dict(), hub / "resnet18-f37072fd.pth"
+    )
+    pre = build_encoder("rgb", ModalityConfig(encoder="resnet18", input_size=(32, 32)))
+    by_path = build_encoder(
+        "rgb", ModalityConfig(encoder="resnet18", weights=str(hub / "resnet18-f37072fd.pth"))
+    )
+    assert pre.weights_fingerprint == by_path.weights_fingerprint != rnd.weights_fingerprint
+    with pytest.raises(WeightsMissingError, match="not found"):
+        build_encoder("rgb", ModalityConfig(encoder="resnet18", weights=str(tmp_path / "no.pth")))
+
+
+def test_config_refuses_bad_values():
+    from pipeline.config import ConfigError
+
+    with pytest.raises(ConfigError, match="unknown setting"):
+        featurize_config({"rgb": {"sorce": "model"}})
+    with pytest.raises(ConfigError, match="source"):
+        featurize_config({"depth": {"source": "camera"}})
+    with pytest.raises(ValueError, match="valid"):
+        build_encoder("rgb", ModalityConfig(source="sensor"))
+
+
+# --- Region sensor -------------------------------------------------------------------------------
+
+
+def test_sensor_regions_order_padding_and_mask():
+    enc = build_encoder("region", tiny_spec("sensor", "gt_instances", regions=4))
+    out = enc(hand_batch())
+    mask, boxes, feats = out["mask"], out["boxes"], out["features"]
+    # Frame 0: the Wall is excluded, the Mug (0.5 m) comes before the Bowl (2 m), then padding.
+    assert mask.tolist() == [[True, True, False, False], [False] * 4]
+    np.testing.assert_allclose(boxes[0, 0], [32 / 64, 24 / 48, 16 / 64, 12 / 48])
+    np.testing.assert_allclose(boxes[0, 1], [0, 0, 32 / 64, 24 / 48])
+    assert (boxes[~mask] == 0).all() and (feats[~mask] == 0).all()
+    assert (feats[mask].abs().sum(-1) > 0).all()
+    largest = build_encoder("region", tiny_spec("sensor", "gt_instances", order="largest"))
+    np.testing.assert_allclose(largest(hand_batch())["boxes"][0, 0], [0, 0, 0.5, 0.5])
+
+
+def test_semantic_grid_and_depth_map_values():
+    b = hand_batch()
+    grid = build_encoder("segmentation", tiny_spec("sensor", "semantic_grid", grid=4))
+    occ = grid(b)["features"]
+    np.testing.assert_allclose(occ.sum(1), 1.0, atol=1e-6)  # fractions of each cell
+    cell = b["semantic"][0, :12, :16]
+    assert occ[0, int(cell[0, 0]), 0, 0] == pytest.approx((cell == cell[0, 0]).float().mean())
+    depth = build_encoder("depth", tiny_spec("sensor", "depth_map", map_size=(48, 64)))
+    np.testing.assert_array_equal(depth(b)["features"][:, 0], b["depth"])
+
+
+# --- Stage: cache, dedup, NaN, resume ------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def sim_frames(tiny_scene):
+    scene = tiny_scene(SCENE)
+    states = [0, 5, 5, 17, 30, 31, 30, 44, 60, 0, 61]  # duplicates on purpose
+    return SimFrames({SCENE: scene}, RenderConfig(width=32, height=32), {SCENE: states})
+
+
+def small_cfg(**kw) -> FeaturizeConfig:
+    return dataclasses.replace(FeaturizeConfig(), batch_size=2, shard_size=3, workers=0, **kw)
+
+
+def test_duplicate_states_stored_once(sim_frames, tmp_path):
+    enc = build_encoder("segmentation", tiny_spec("sensor", "semantic_grid"))
+    path = featurize_split(sim_frames, enc, tmp_path / "train" / "segmentation", small_cfg(),
+                           progress=False)  # fmt: skip
+    c = open_cache(path)
+    distinct = sorted({0, 5, 17, 30, 31, 44, 60, 61})
+    assert c.meta["rows"] == len(distinct) and c.features.dtype == np.float16
+    rows = c.rows_for(SCENE)
+    assert len(rows) == sim_frames.num_states[SCENE] and (rows >= 0).sum() == len(distinct)
+    assert rows[distinct].tolist() == list(range(len(distinct)))
+    # The row of a state holds that state's own frame.
+    frame = sim_frames.load(distinct.index(44))
+    want = enc({"semantic": torch.as_tensor(frame["semantic"])[None]})["features"][0]
+    np.testing.assert_allclose(c.gather(SCENE, np.array([44]))["features"][0], want, atol=1e-3)
+
+
+def test_cache_refuses_mismatch(sim_frames, tmp_path):
+    enc = build_encoder("rgb", tiny_spec("model", "resnet18", input_size=(32, 32)))
+    path = featurize_split(sim_frames, enc, tmp_path / "train" / "rgb", small_cfg(), progress=False)
+    good = {k: open_cache(path).meta[k] for k in ("modality", "encoder", "source",
+                                                 "weights_fingerprint", "input_size",
+                                                 "dataset_fingerprint")}  # fmt: skip
+    assert good["input_size"] == [32, 32]
+    open_cache(path, expect=good)
+    for key, other in [("encoder", "efficientnet_lite0"), ("weights_fingerprint", "file:abc"),
+                       ("input_size", [224, 224]), ("dataset_fingerprint", "0123")]:  # fmt: skip
+        with pytest.raises(CacheError, match=rf"{key}=.*dvc repro featurize@rgb"):
+            open_cache(path, expect={**good, key: other})
+    with pytest.raises(CacheError, match="dvc repro featurize@depth"):
+        open_cache(tmp_path / "train" / "depth", expect={"modality": "depth"})
+
+
+class NaNEncoder:
+    modality, source, name, needs = "depth", "sensor", "broken", ("depth",)
+    outputs = {"features": ((1, 4, 4), "float")}
+    weights_fingerprint, input_size = "none", [4, 4]
+
+    def describe(self):
+        return {"modality": "depth", "source": "sensor", "encoder": "broken",
+                "weights_fingerprint": "none", "input_size": [4, 4]}  # fmt: skip
+
+    def __call__(self, batch):
+        out = torch.zeros(len(batch["depth"]), 1, 4, 4)
+        out[-1, 0, 0, 0] = float("nan")
+        return {"features": out}
+
+
+def test_nan_is_an_error(sim_frames, tmp_path):
+    with pytest.raises(CacheError, match=r"NaN or Inf in 'features' at \(scene, state\)"):
+        featurize_split(sim_frames, NaNEncoder(), tmp_path / "train" / "depth", small_cfg(),
+                        progress=False)  # fmt: skip
+    assert not (tmp_path / "train" / "depth").exists()
+    meta = {"modality": "depth", "encoder": "x", "source": "sensor", "weights_fingerprint": "",
+            "input_size": [1], "dataset_fingerprint": ""}  # fmt: skip
+    bad = np.array([[1.0], [np.inf]], np.float16)
+    with pytest.raises(CacheError, match="NaN or Inf"):
+        write_cache(tmp_path / "x", {"features": bad}, {"s": [0, 1]}, meta)
+
+
+class Interrupt(Exception):
+    pass
+
+
+def stop(shard: int) -> None:
+    raise Interrupt(shard)
+
+
+def test_resume_after_interruption_gives_the_same_cache(sim_frames, tmp_path):
+    enc = build_encoder("region", tiny_spec("sensor", "gt_instances", input_size=(32, 32)))
+    fcfg = small_cfg()
+    whole = featurize_split(
+        sim_frames, enc, tmp_path / "a" / "train" / "region", fcfg, progress=False
+    )
+
+    out = tmp_path / "b" / "train" / "region"
+    with pytest.raises(Interrupt):
+        featurize_split(sim_frames, enc, out, fcfg, on_shard=stop, progress=False)
+    assert not out.exists() and (out.parent / "region.partial" / "shard-00000.npz").exists()
+    shards = []
+    featurize_split(sim_frames, enc, out, fcfg, on_shard=shards.append, progress=False)
+    assert shards == [1, 2]  # shard 0 was not recomputed
+    a, b = open_cache(whole, mmap=False), open_cache(out, mmap=False)
+    assert a.meta == b.meta and set(a.arrays) == {"features", "boxes", "mask"}
+    for k in a.arrays:
+        np.testing.assert_array_equal(a.arrays[k], b.arrays[k])
+    assert a.arrays["boxes"].dtype == np.float32 and a.arrays["mask"].dtype == np.bool_
+    assert not (out.parent / "region.partial").exists()
+
+
+def test_partial_of_other_settings_is_discarded(sim_frames, tmp_path):
+    enc = build_encoder("segmentation", tiny_spec("sensor", "semantic_grid"))
+    out = tmp_path / "train" / "segmentation"
+    with pytest.raises(Interrupt):
+        featurize_split(sim_frames, enc, out, small_cfg(), on_shard=stop, progress=False)
+    shards = []
+    featurize_split(sim_frames, enc, out, small_cfg(dtype="float32"), on_shard=shards.append,
+                    progress=False)  # fmt: skip
+    assert shards == [0, 1, 2] and open_cache(out).features.dtype == np.float32
+
+
+# --- The stage on a recorded LeRobot split ---------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def rollout_env(tmp_path_factory, tiny_scene):
+    from pipeline.config import load_config
+    from pipeline.sim.store import save_scene
+
+    root = tmp_path_factory.mktemp("featurize")
+    params = yaml.safe_load((REPO / "params.yaml").read_text())
+    tiny = params["profiles"]["tiny"]
+    tiny["render"] = {**tiny.get("render", {}), "width": 32, "height": 32}
+    tiny["rollouts"] = {**tiny.get("rollouts", {}), "policy": "random", "random_steps": 12,
+                        "scenes": ["FloorPlan1"], "splits": ["train"], "workers": 1}  # fmt: skip
+    tiny["featurize"] = {
+        **tiny.get("featurize", {}),
+        "splits": ["train"],
+        "rgb": {
+            "source": "model",
+            "encoder": "resnet18",
+            "weights": "random",
+            "input_size": [32, 32],
+        },
+        "depth": {"source": "sensor", "map_size": [24, 32]},
+        "region": {
+            "source": "sensor",
+            "backbone": "resnet18",
+            "backbone_weights": "random",
+            "input_size": [32, 32],
+        },  # fmt: skip
+        "max_frames": 0,
+        "shard_size": 4,
+        "batch_size": 4,
+        "workers": 0,
+    }
+    params_path = root / "params.yaml"
+    params_path.write_text(yaml.safe_dump(params))
+    cfg = load_config("tiny", params_path)
+    save_scene(tiny_scene("FloorPlan1"), root / "scenes", cfg)
+    argv = ["--profile", "tiny", "--params", str(params_path)]
+    assert main(["rollouts", *argv, "--scenes", str(root / "scenes"), "--out", str(root / "rollouts")]) == 0  # fmt: skip
+    return {"root": root, "cfg": cfg, "argv": argv}
+
+
+def test_stage_on_rollouts(rollout_env):
+    from pipeline.rollouts.reader import RolloutDataset
+
+    env, root = rollout_env, rollout_env["root"]
+    io = ["--rollouts", str(root / "rollouts"), "--out", str(root / "features")]
+    assert main(["featurize", *env["argv"], "--modality", "depth", *io]) == 0
+    # Loader workers decode in other processes: the same cache as decoding here.
+    assert main(["featurize", *env["argv"], "--modality", "rgb", "--workers", "1", *io]) == 0
+    ds = RolloutDataset(root / "rollouts" / "train")
+    keys = ds.table["state_key"].tolist()
+    graph = ds.scene("FloorPlan1").graph
+    for modality in ("depth", "rgb"):
+        c = open_cache(root / "features" / "train" / modality,
+                       expect=expected_for(env["cfg"], modality, "train", root / "rollouts"))  # fmt: skip
+        assert c.meta["rows"] == len(set(keys)) <= len(keys)
+        assert c.meta["provenance"]["stage"] == "featurize"
+        assert len(c.meta["frame_rows"]) == len(keys)
+    depth = open_cache(root / "features" / "train" / "depth")
+    s = graph.index(keys[3])
+    d = ds[3]["observation.depth"][0].numpy() / 1000.0
+    got = depth.gather("FloorPlan1", np.array([s]))["features"][0, 0]
+    np.testing.assert_allclose(got, d[[int(i * 32 / 24) for i in range(24)]], rtol=2e-3)
+    assert depth.meta["frame_rows"][3] == int(depth.rows_for("FloorPlan1")[s])
+
+
+def test_stage_errors_are_one_line(rollout_env, capsys):
+    env = rollout_env
+    assert main(["featurize", *env["argv"], "--modality", "smell"]) == 2
+    assert "unknown modality" in capsys.readouterr().err
+    assert main(["featurize", *env["argv"], "--modality", "rgb", "--rollouts",
+                 str(env["root"] / "nowhere")]) == 2  # fmt: skip
+    assert "dvc repro rollouts" in capsys.readouterr().err
