@@ -30,6 +30,27 @@ stages:
       - profiles.${profile}
     outs:
       - datasets/rollouts
+  featurize:
+    # Per-frame tensors of one modality per stage (`dvc repro featurize@rgb`): adding a modality
+    # runs only its own stage. Training memory-maps these caches and never runs an encoder.
+    foreach: ${featurize.modalities}
+    do:
+      cmd: python -m pipeline featurize --modality ${item} --rollouts datasets/rollouts
+        --out datasets/features
+      deps:
+        - datasets/rollouts
+        - featurize
+        - pipeline/rollouts/reader.py
+        - pipeline/config.py
+        - pipeline/constants.py
+      params:
+        - profile
+        - featurize
+        - profiles.${profile}
+      outs:
+        - datasets/features/train/${item}
+        - datasets/features/val/${item}
+        - datasets/features/test/${item}
   speech:
     # Spoken-command corpus (espeak-ng) -> recognition -> target extraction; the figures of
     # issue 5. Needs nothing from the other stages.
