@@ -115,6 +115,6 @@ profiles:
       depth: {source: sensor}
       region: {source: sensor, backbone: efficientnet_lite0}
       workers: 1
-      max_frames: 800
+      max_frames: 600
   # The paper's scale: 4 room types x 30 scenes (20/5/5), 224x224, 250 episodes per room type.
   paper: {}

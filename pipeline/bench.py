@@ -12,7 +12,12 @@ from collections.abc import Callable
 from pipeline.cli import UserError, add_profile_args
 
 BENCHMARKS: dict[str, Callable] = {}
-BENCH_MODULES = ["pipeline.sim.bench", "pipeline.rollouts.bench", "pipeline.speech.bench"]
+BENCH_MODULES = [
+    "pipeline.sim.bench",
+    "pipeline.rollouts.bench",
+    "pipeline.speech.bench",
+    "featurize.bench",
+]
 
 
 def benchmark(name: str):
