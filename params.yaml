@@ -63,6 +63,8 @@ rollouts:
   fps: 10
   max_objects: 64
   rgb_crf: 30
+  video_gop: 2
+  depth_preset: superfast
   chunk_frames: 128
   splits: [train, val, test]
   scenes: []
@@ -93,7 +95,9 @@ profiles:
     render: {width: 64, height: 64}
     episodes: {per_room_type: 8}
     speech: {room_types: [bathroom], dev_per_target: 1, test_per_target: 1, snrs_db: [10.0]}
-    rollouts: {policy: random, random_steps: 40}
+    # workers 1: on 2 cores the encoder threads need the second core (rendering is not the
+    # bottleneck; `python -m pipeline bench rollouts`).
+    rollouts: {policy: random, random_steps: 40, workers: 1}
     featurize:
       rgb: {source: model, encoder: efficientnet_lite0, weights: pretrained}
       segmentation: {source: sensor}
@@ -107,6 +111,7 @@ profiles:
     render: {width: 128, height: 128}
     episodes: {per_room_type: 50}
     speech: {dev_per_target: 3, test_per_target: 6}
+    rollouts: {policy: coverage, workers: 1}
     # Pretrained offline RGB (EfficientNet-Lite0, ~40 ms a frame here) and the simulator's own
     # channels for the rest; max_frames keeps all four stages within ~10 minutes on 2 cores.
     featurize:

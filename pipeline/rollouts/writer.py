@@ -248,7 +248,7 @@ def task_text(room_type: str) -> str:
 
 
 def _create(root: Path, split: str, cfg: PipelineConfig, rcfg: RolloutsConfig):
-    from lerobot.configs.video import RGBEncoderConfig
+    from lerobot.configs.video import DepthEncoderConfig, RGBEncoderConfig
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     return LeRobotDataset.create(
@@ -259,7 +259,8 @@ def _create(root: Path, split: str, cfg: PipelineConfig, rcfg: RolloutsConfig):
         use_videos=True,
         # Encode while frames arrive instead of writing PNGs first and encoding at the end.
         streaming_encoding=True,
-        rgb_encoder=RGBEncoderConfig(crf=rcfg.rgb_crf),
+        rgb_encoder=RGBEncoderConfig(crf=rcfg.rgb_crf, g=rcfg.video_gop),
+        depth_encoder=DepthEncoderConfig(g=rcfg.video_gop, preset=rcfg.depth_preset),
     )
 
 
