@@ -92,7 +92,7 @@ def cmd_speech(args) -> int:
     return 0
 
 
-def _report(args, transcript: str, found, seconds: float, backend: str) -> None:
+def _report(args, transcript: str, found, seconds: float, backend: str, load: float) -> None:
     if args.json:
         print(
             json.dumps(
@@ -101,6 +101,7 @@ def _report(args, transcript: str, found, seconds: float, backend: str) -> None:
                     "target": found.target,
                     "confidence": found.confidence,
                     "seconds": round(seconds, 3),
+                    "load_seconds": round(load, 3),
                     "backend": backend,
                     "room_type": args.room_type,
                     "phrase": found.phrase,
@@ -114,17 +115,24 @@ def _report(args, transcript: str, found, seconds: float, backend: str) -> None:
             f"target:  {found.target} (confidence {found.confidence:.2f}, {found.method} "
             f"'{found.phrase}')"
         )
-        print(f"seconds: {seconds:.2f}")
+        print(f"seconds: {seconds:.2f} (plus {load:.2f} s loading models once)")
 
 
 def _listen(args, path: Path) -> int:
+    from pipeline.speech.asr import get_recognizer
     from pipeline.speech.evaluate import understand
+    from pipeline.speech.extract import extract_target
 
     cfg = _config(args)
     backend = args.backend or cfg.backend
+    # Loading the model, WordNet and the CMU dictionary happens once per process; `seconds`
+    # is what each further command costs, `load_seconds` the one-off start.
     t0 = time.perf_counter()
+    get_recognizer(cfg, backend)
+    extract_target("go to the daily vision")
+    t1 = time.perf_counter()
     transcript, found = understand(path, cfg, args.room_type, backend)
-    _report(args, transcript, found, time.perf_counter() - t0, backend)
+    _report(args, transcript, found, time.perf_counter() - t1, backend, t1 - t0)
     return 0
 
 
