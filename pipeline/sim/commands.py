@@ -34,13 +34,7 @@ def register(sub) -> None:
 
     p = sub.add_parser("info", help="print a scene's figures (size, states, objects, path lengths)")
     add_profile_args(p)
-    p.add_argument(
-        "--scenes",
-        type=Path,
-        default=DEFAULT_STORE,
-        help="stored scenes to use when they match (else generated)",
-    )
-    p.add_argument("scene")
+    add_scene_args(p)
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_info)
 
@@ -48,13 +42,7 @@ def register(sub) -> None:
         "render", help="render a state to a PNG: RGB, depth and segmentation side by side"
     )
     add_profile_args(p)
-    p.add_argument(
-        "--scenes",
-        type=Path,
-        default=DEFAULT_STORE,
-        help="stored scenes to use when they match (else generated)",
-    )
-    p.add_argument("scene")
+    add_scene_args(p)
     p.add_argument(
         "--state", help="state key x|z|rotation|horizon; write --state=KEY when x is negative"
     )
@@ -68,13 +56,7 @@ def register(sub) -> None:
 
     p = sub.add_parser("topdown", help="draw a scene from above: grid, furniture, objects, a path")
     add_profile_args(p)
-    p.add_argument(
-        "--scenes",
-        type=Path,
-        default=DEFAULT_STORE,
-        help="stored scenes to use when they match (else generated)",
-    )
-    p.add_argument("scene")
+    add_scene_args(p)
     p.add_argument("--target", help="mark where this target is visible")
     p.add_argument(
         "--path-from", metavar="KEY", help="draw the shortest path from this state to --target"
@@ -86,27 +68,31 @@ def register(sub) -> None:
         "export-savn", help="write SAVN's graph.json, grid.json, visible_object_map.json"
     )
     add_profile_args(p)
-    p.add_argument(
-        "--scenes",
-        type=Path,
-        default=DEFAULT_STORE,
-        help="stored scenes to use when they match (else generated)",
-    )
-    p.add_argument("scene")
+    add_scene_args(p)
     p.add_argument("out_dir", type=Path)
     p.set_defaults(func=cmd_export_savn)
 
     p = sub.add_parser("episodes", help="the seeded evaluation episodes (SAVN's protocol) as JSONL")
     add_profile_args(p)
+    add_store_arg(p)
+    p.add_argument("--split", default=None)
+    p.add_argument("--out", type=Path, default=None, help="JSONL path (default: stdout)")
+    p.set_defaults(func=cmd_episodes)
+
+
+def add_store_arg(p) -> None:
     p.add_argument(
         "--scenes",
         type=Path,
         default=DEFAULT_STORE,
         help="stored scenes to use when they match (else generated)",
     )
-    p.add_argument("--split", default=None)
-    p.add_argument("--out", type=Path, default=None, help="JSONL path (default: stdout)")
-    p.set_defaults(func=cmd_episodes)
+
+
+def add_scene_args(p) -> None:
+    """The scene id, and where stored scenes are."""
+    add_store_arg(p)
+    p.add_argument("scene", help="scene id, e.g. FloorPlan201 (`scenes` lists them)")
 
 
 def _generate_one(args: tuple[str, str, str, str]) -> dict:

@@ -140,9 +140,16 @@ class Renderer:
         """Bare first-hit ray casting: (primitive ids, z-depth), each (H*W,)."""
         w, h = width or self.config.width, height or self.config.height
         d = self.directions(rotation, horizon, w, h)
-        o = np.broadcast_to(self.eye(x, z), d.shape)
-        hit = self._embree.run(np.ascontiguousarray(o), d, output=1)
+        hit = self._embree.run(self._origins_at(x, z, len(d)), d, output=1)
         return hit["primID"], hit["tfar"]
+
+    def _origins_at(self, x: float, z: float, n: int) -> np.ndarray:
+        """A reused (n, 3) buffer filled with the eye position (Embree wants full arrays)."""
+        origins = self._origins.get(n)
+        if origins is None:
+            origins = self._origins[n] = np.empty((n, 3), np.float32)
+        origins[:] = self.eye(x, z)
+        return origins
 
     def cast_many(self, poses: list[tuple[float, float, int, int]], width: int, height: int):
         """Ray cast several poses in one Embree call: instance ids and ray lengths, (N, H*W)."""
@@ -180,11 +187,7 @@ class Renderer:
         w, h = width or self.config.width, height or self.config.height
         d = self.directions(rotation, horizon, w, h)
         eye = self.eye(x, z)
-        origins = self._origins.get(len(d))
-        if origins is None:
-            origins = self._origins[len(d)] = np.empty_like(d)
-        origins[:] = eye
-        hit = self._embree.run(origins, d, output=1)
+        hit = self._embree.run(self._origins_at(x, z, len(d)), d, output=1)
         prim, tfar = hit["primID"], hit["tfar"]
         miss = prim < 0
         tri = np.maximum(prim, 0)
