@@ -13,9 +13,11 @@ split recorded here at the profile's render size.
 from __future__ import annotations
 
 import dataclasses
+import multiprocessing as mp
 import shutil
 import tempfile
 import time
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import torch
@@ -51,25 +53,30 @@ def bench_encoder(frames_root: Path, modality: str, spec, fcfg, out: Path, limit
     enc = build_encoder(modality, spec, fcfg.device)
     frames = RolloutFrames(frames_root, enc.needs, limit)
     n = len(frames)
+    res = {"frames": n}
+    # Forked loader workers first: LeRobot warns that decoding video in the parent process
+    # before forking workers can crash them.
+    if fcfg.threads:
+        torch.set_num_threads(fcfg.threads)
+    for workers in sorted({0, max(fcfg.workers, 1)}, reverse=True):
+        cfg_w = dataclasses.replace(fcfg, workers=workers)
+        path = out / f"w{workers}" / "train" / modality
+        t = time.perf_counter()
+        featurize_split(frames, enc, path, cfg_w, progress=False)
+        res[f"end_to_end_fps_workers{workers}"] = round(n / (time.perf_counter() - t), 2)
+        res["mb_per_1000_frames"] = round(_dir_bytes(path) / n * 1000 / 2**20, 2)
     loader = torch.utils.data.DataLoader(frames, batch_size=fcfg.batch_size, num_workers=0)
     t = time.perf_counter()
     batches = [{k: v for k, v in b.items() if k != "row"} for b in loader]
-    decode = n / (time.perf_counter() - t)
+    res["decode_fps"] = round(n / (time.perf_counter() - t), 2)
     enc(batches[0])  # warm-up (allocator, lazy init)
     t = time.perf_counter()
     for b in batches:
         enc(b)
     bare = n / (time.perf_counter() - t)
-    res = {"frames": n, "decode_fps": round(decode, 2), "forward_fps": round(bare, 2)}
-    for workers in sorted({0, max(fcfg.workers, 1)}):
-        cfg_w = dataclasses.replace(fcfg, workers=workers)
-        path = out / f"w{workers}" / "train" / modality
-        t = time.perf_counter()
-        featurize_split(frames, enc, path, cfg_w, progress=False)
-        fps = n / (time.perf_counter() - t)
-        res[f"end_to_end_fps_workers{workers}"] = round(fps, 2)
-        res[f"ratio_workers{workers}"] = round(fps / bare, 3)
-        res["mb_per_1000_frames"] = round(_dir_bytes(path) / n * 1000 / 2**20, 2)
+    res["forward_fps"] = round(bare, 2)
+    for k in [k for k in res if k.startswith("end_to_end_fps_workers")]:
+        res[k.replace("end_to_end_fps", "ratio")] = round(res[k] / bare, 3)
     return res
 
 
@@ -101,7 +108,10 @@ def bench_featurize(args) -> dict:
         for m in fcfg.modalities:
             spec = fcfg.modality(m)
             key = f"{m}/{spec.source}/{encoder_name(m, spec)}"
-            r = bench_encoder(root, m, spec, fcfg, tmp / "features" / m, limit)
+            # A fresh process per encoder: no video decoded in a parent before workers fork.
+            with ProcessPoolExecutor(1, mp_context=mp.get_context("spawn")) as pool:
+                job = pool.submit(bench_encoder, root, m, spec, fcfg, tmp / "features" / m, limit)
+                r = job.result()
             print(key, r, flush=True)
             figures[key] = r
         return figures

@@ -337,9 +337,9 @@ def test_stage_on_rollouts(rollout_env):
 
     env, root = rollout_env, rollout_env["root"]
     io = ["--rollouts", str(root / "rollouts"), "--out", str(root / "features")]
-    assert main(["featurize", *env["argv"], "--modality", "depth", *io]) == 0
-    # Loader workers decode in other processes: the same cache as decoding here.
+    # With a loader worker (forked before this process decodes any video), then without.
     assert main(["featurize", *env["argv"], "--modality", "rgb", "--workers", "1", *io]) == 0
+    assert main(["featurize", *env["argv"], "--modality", "depth", *io]) == 0
     ds = RolloutDataset(root / "rollouts" / "train")
     keys = ds.table["state_key"].tolist()
     graph = ds.scene("FloorPlan1").graph
