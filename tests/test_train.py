@@ -1,0 +1,276 @@
+"""The MVV-IN agent: env rules (golden episodes), Table I shapes, attention masking, the
+meta-gradient against finite differences, resume determinism, bad input, evaluation API."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from pipeline.cli import UserError
+from pipeline.constants import DONE, LOOK_DOWN, MOVE_AHEAD, ROTATE_LEFT, TARGET_CLASSES
+from train.config import INPUT_CACHE, TrainConfig
+from train.env import STEP_PENALTY, SUCCESS_REWARD, GraphTables, NavEnv
+from train.learners import rollout
+from train.model import MVVIN, InteractionLoss, RegionProcessor, masked_softmax
+
+C = len(TARGET_CLASSES)
+SINK = TARGET_CLASSES.index("Sink")
+
+
+def line_world() -> GraphTables:
+    """Hand-made: 3 states in a corridor, MoveAhead 0 -> 1 -> 2, the wall at 2 (MoveAhead
+    fails there), rotations and looks are self-loops; the Sink is visible only from state 2."""
+    nxt = np.array([[1, 0, 0, 0, 0, 0], [2, 1, 1, 1, 1, 1], [2, 2, 2, 2, 2, 2]])
+    vis = np.zeros((3, C), bool)
+    vis[2, SINK] = True
+    opt = np.full((3, C), -1)
+    opt[:, SINK] = [3, 2, 1]
+    present = np.zeros(C, bool)
+    present[SINK] = True
+    return GraphTables.from_arrays(
+        [nxt], [vis], [opt], [np.zeros(3, int)], [present], ["FloorPlan401"], ["bathroom"]
+    )
+
+
+def play(env: NavEnv, actions: list[int]) -> list[float]:
+    rewards = []
+    for a in actions:
+        r, _ = env.step(torch.tensor([a]))
+        rewards.append(round(float(r[0]), 4))
+    return rewards
+
+
+def test_env_golden_episodes():
+    env = NavEnv(line_world())
+    # Walk to the sink and stop: 2 moves then a successful Done, length 3 = optimal, SPL 1.
+    env.reset([0], [SINK], [0], 30)
+    assert play(env, [MOVE_AHEAD, MOVE_AHEAD, DONE]) == [STEP_PENALTY] * 2 + [SUCCESS_REWARD]
+    assert env.success.tolist() == [True] and env.length.tolist() == [3]
+    assert env.done.tolist() == [True] and float(env.spl()[0]) == 1.0
+    # After Done the episode is over: further actions do nothing and earn nothing.
+    assert play(env, [MOVE_AHEAD]) == [0.0] and env.length.tolist() == [3]
+    # Done where the sink is not visible fails, costs a step, and ends the episode.
+    env.reset([0], [SINK], [0], 30)
+    assert play(env, [DONE]) == [STEP_PENALTY]
+    assert env.done.tolist() == [True] and env.success.tolist() == [False]
+    assert float(env.spl()[0]) == 0.0
+    # A failed move (wall at 2) keeps the state; a detour gives SPL 3 / 5.
+    env.reset([0], [SINK], [0], 30)
+    play(env, [MOVE_AHEAD, MOVE_AHEAD, MOVE_AHEAD, ROTATE_LEFT])
+    assert env.state.tolist() == [2] and not env.done[0]
+    play(env, [DONE])
+    assert env.success[0] and abs(float(env.spl()[0]) - 3 / 5) < 1e-6
+    # The step cap ends an episode without success.
+    env.reset([0], [SINK], [0], 2)
+    assert play(env, [LOOK_DOWN, MOVE_AHEAD]) == [STEP_PENALTY] * 2
+    assert env.done.tolist() == [True] and env.success.tolist() == [False]
+
+
+def test_env_steps_many_episodes_at_once():
+    env = NavEnv(line_world())
+    env.reset([0, 0, 0], [SINK] * 3, [0, 1, 2], 30)
+    r, done = env.step(torch.tensor([DONE, MOVE_AHEAD, DONE]))
+    assert r.tolist() == pytest.approx([STEP_PENALTY, STEP_PENALTY, SUCCESS_REWARD])
+    assert done.tolist() == [True, False, True] and env.state.tolist() == [0, 2, 2]
+    env.sample(64, 30, torch.Generator().manual_seed(0))
+    assert (env.target == SINK).all() and (env.state == env.start).all()
+
+
+def shapes_for(*caches, d=12):
+    table = {
+        "rgb": {"features": [512, 7, 7]},
+        "segmentation": {"features": [2048]},
+        "depth": {"features": [1, 48, 64]},
+        "region": {"features": [7, d], "boxes": [7, 4], "mask": [7]},
+    }
+    return {c: table[c] for c in caches}
+
+
+def fake_obs(shapes, n):
+    obs = {}
+    for m, arrays in shapes.items():
+        obs[m] = {k: torch.rand(n, *s) for k, s in arrays.items()}
+        if "mask" in obs[m]:
+            obs[m]["mask"] = torch.rand(n, 7) > 0.3
+    return obs
+
+
+@pytest.mark.parametrize(
+    "inputs, a_channels",
+    [
+        (("rgb",), 64 + 64 + 10),  # SAVN: 138 channels before the pointwise conv
+        (("rgb", "segmentation"), 138 + 64),
+        (("rgb", "depth"), 138 + 64),
+        (("rgb", "region_attention", "region_proposal"), 138 + 64 + 10),
+        (("rgb", "segmentation", "region_feature"), 138 + 64 + 64),
+    ],
+)
+def test_model_shapes_table_i(inputs, a_channels):
+    caches = tuple(dict.fromkeys(INPUT_CACHE[i] for i in inputs))
+    shapes = shapes_for(*caches)
+    model = MVVIN(inputs, shapes, INPUT_CACHE, hidden_size=512)
+    assert model.fuse.in_channels == a_channels and model.fuse.out_channels == 64
+    assert model.lstm.ih.in_features == 64 * 7 * 7 and model.lstm.hh.in_features == 512
+    n = 3
+    obs = fake_obs(shapes, n)
+    e = model.embed(obs, torch.rand(n, 50), torch.rand(n, 6))
+    assert e.shape == (n, 3136)
+    logits, value, hx, cx = model(
+        obs, torch.rand(n, 50), torch.rand(n, 6), *[torch.zeros(n, 512)] * 2
+    )
+    assert logits.shape == (n, 6) and value.shape == (n,) and hx.shape == cx.shape == (n, 512)
+    for name, proc in model.processors.items():
+        x = obs[INPUT_CACHE[name]]
+        x = x if isinstance(proc, torch.nn.Module) and name.startswith("region") else x["features"]
+        assert proc(x).shape == (n, proc.out_channels, 7, 7)
+
+
+def test_depth_stack_is_table_i():
+    model = MVVIN(("depth",), shapes_for("depth"), INPUT_CACHE, hidden_size=8)
+    convs = model.processors["depth"].convs
+    assert [c.stride for c in convs] == [(3, 3), (2, 3), (2, 3), (2, 1), (2, 2)]
+    assert all(c.kernel_size == (3, 3) and c.padding == (0, 0) for c in convs)
+    x = torch.rand(2, 1, 384, 512)
+    for c in convs:
+        x = c(x)
+    assert x.shape == (2, 64, 7, 7)  # the paper's 384x512 map -> exactly 7x7
+
+
+def test_attention_masks_padded_regions():
+    proc = RegionProcessor(12, attention=True)
+    feats = torch.rand(4, 7, 12)
+    mask = torch.tensor([[1, 1, 0, 0, 0, 0, 0]] * 3 + [[0] * 7], dtype=torch.bool)
+    values = torch.relu(proc.fc(feats))
+    w = proc.weights(values, mask)
+    assert (w[~mask] == 0).all()
+    assert torch.allclose(w[:3].sum(-1), torch.ones(3)) and (w[3] == 0).all()
+    # Changing a padded region's feature changes nothing.
+    out = proc({"features": feats, "mask": mask})
+    feats2 = feats.clone()
+    feats2[:, 3:] = 100.0
+    assert torch.equal(out, proc({"features": feats2, "mask": mask}))
+    assert (masked_softmax(torch.zeros(1, 3), torch.zeros(1, 3, dtype=torch.bool)) == 0).all()
+
+
+class ArrayStore:
+    """Features from plain tensors indexed by global state (a FeatureStore stand-in)."""
+
+    def __init__(self, arrays):
+        self.arrays = arrays
+
+    def gather(self, states):
+        return {m: {k: v[states] for k, v in a.items()} for m, a in self.arrays.items()}
+
+
+def test_meta_gradient_matches_finite_differences():
+    """d L_nav(theta - lr * d L_int(theta, phi)/d theta) / d(theta, phi), eq. (5), through two
+    inner steps with create_graph, against central differences (float64, forced actions)."""
+    torch.manual_seed(0)
+    tables = line_world()
+    shapes = {"rgb": {"features": [2, 7, 7]}}
+    store = ArrayStore({"rgb": {"features": torch.rand(3, 2, 7, 7, dtype=torch.float64)}})
+    model = MVVIN(("rgb",), shapes, INPUT_CACHE, hidden_size=4).double()
+    loss_net = InteractionLoss(2).double()
+    cfg = TrainConfig(inner_every=2, inner_max=2, inner_lr=0.5)
+    targets = torch.rand(C, 50, dtype=torch.float64)
+    actions = torch.tensor([[4, 1], [1, 0], [0, 3], [3, 0], [0, 5], [5, 5]])
+    w = torch.rand(3, 6, 2, dtype=torch.float64)
+
+    def outer_loss():
+        env = NavEnv(tables)
+        env.reset([0, 0], [SINK, SINK], [0, 1], 6)
+        ro = rollout(model, env, store, targets, cfg, None, loss_net=loss_net, adapt=True,
+                     actions=actions)  # fmt: skip
+        # A3C's loss detaches its advantages (so finite differences would not see the same
+        # function); a fixed mix of the same per-step terms tests the path through the
+        # inner steps all the same.
+        return (ro.log_prob * w[0] + ro.value**2 * w[1] + ro.entropy * w[2]).sum()
+
+    loss = outer_loss()
+    probes = [(model.actor.weight, (1, 2)), (model.fuse.weight, (3, 0, 0, 0)),
+              (loss_net.conv1.weight, (0, 1, 0)), (model.lstm.ih.weight, (2, 5))]  # fmt: skip
+    grads = torch.autograd.grad(loss, [p for p, _ in probes])
+    eps = 1e-6
+    for (p, idx), g in zip(probes, grads, strict=True):
+        # Not under no_grad: the inner steps differentiate the learned loss themselves.
+        p.data[idx] += eps
+        up = float(outer_loss().detach())
+        p.data[idx] -= 2 * eps
+        down = float(outer_loss().detach())
+        p.data[idx] += eps
+        fd = (up - down) / (2 * eps)
+        assert abs(float(g[idx]) - fd) < 1e-6 * max(1.0, abs(fd)), (idx, float(g[idx]), fd)
+    # phi gets a gradient only through the inner steps: it must be non-zero.
+    assert float(grads[2].abs().sum()) > 0
+
+
+@pytest.fixture(scope="module")
+def tiny_setup(tmp_path_factory, tiny_scene, tiny_cfg):
+    from train.synthetic import write_synthetic_caches
+
+    root = tmp_path_factory.mktemp("features")
+    train_s, val_s = [tiny_scene("FloorPlan401")], [tiny_scene("FloorPlan421")]
+    write_synthetic_caches(root, "train", train_s)
+    write_synthetic_caches(root, "val", val_s, seed=1)
+    return tiny_cfg, root, {"train": train_s, "val": val_s}
+
+
+def with_train(cfg, **overrides):
+    sections = dict(cfg.sections)
+    sections["train"] = {**sections["train"], **overrides}
+    return dataclasses.replace(cfg, sections=sections)
+
+
+@pytest.mark.parametrize("learner", ["a3c", "savn"])
+def test_resume_is_exact(tiny_setup, tmp_path, learner):
+    from train.driver import train
+
+    cfg, root, scenes = tiny_setup
+    cfg = with_train(cfg, features=str(root), learner=learner, episodes=16, num_envs=4,
+                     eval_every=8, dropout=0.25)  # fmt: skip
+    a = train(cfg, "segmentation_region", tmp_path / "a", scenes=scenes, progress=False)
+    train(cfg, "segmentation_region", tmp_path / "b", scenes=scenes, stop_after=2, progress=False)
+    b = train(cfg, "segmentation_region", tmp_path / "b", scenes=scenes, progress=False)
+    assert a["update"] == b["update"] == 4
+    wa = torch.load(tmp_path / "a/checkpoints/last.pt", weights_only=False)
+    wb = torch.load(tmp_path / "b/checkpoints/last.pt", weights_only=False)
+    for k, v in wa["model"].items():
+        assert torch.equal(v, wb["model"][k]), k
+    for k, v in wa["interaction_loss"].items():
+        assert torch.equal(v, wb["interaction_loss"][k]), k
+    assert wa["config"]["train"]["learner"] == learner and "val" in wa["inputs"]
+    assert (tmp_path / "a/checkpoints/best.pt").exists()
+    for f in ("metrics.json", "curves.json", "curves.png"):
+        assert (tmp_path / "a" / f).exists()
+
+
+def test_policy_api_and_bad_input(tiny_setup, tmp_path, monkeypatch):
+    from pipeline.sim.episodes import sample_episodes
+    from train import driver
+    from train.policy import load_policy, run_policy
+
+    cfg, root, scenes = tiny_setup
+    cfg = with_train(cfg, features=str(root), episodes=8, num_envs=4, eval_every=4)
+    driver.train(cfg, "baseline", tmp_path / "m", scenes=scenes, progress=False)
+    policy = load_policy(tmp_path / "m/checkpoints/best.pt")
+    episodes = sample_episodes(scenes["val"], 3, seed=5)
+    results = run_policy(policy, episodes, cfg, split="val", scenes=scenes["val"])
+    assert len(results) == len(episodes)
+    for r, e in zip(results, episodes, strict=True):
+        assert r.episode_id == e.episode_id and len(r.actions) == r.length <= 100
+        assert r.success == (r.actions[-1] == DONE and r.spl > 0)
+    # A variant whose modality has no cache: the error names the featurize stage.
+    cfg_missing = with_train(cfg, features=str(tmp_path / "nowhere"))
+    with pytest.raises(UserError, match=r"dvc repro featurize@rgb"):
+        driver.train(cfg_missing, "baseline", tmp_path / "x", scenes=scenes, progress=False)
+    # A NaN loss stops training and keeps the last good checkpoint.
+    out = tmp_path / "nan"
+    driver.train(cfg, "baseline", out, scenes=scenes, progress=False, stop_after=1)
+    good = (out / "checkpoints/last.pt").read_bytes()
+    monkeypatch.setattr(driver, "a3c_loss", lambda ro, c: (torch.tensor(float("nan")), {}))
+    with pytest.raises(driver.TrainingDiverged):
+        driver.train(cfg, "baseline", out, scenes=scenes, progress=False)
+    assert (out / "checkpoints/last.pt").read_bytes() == good

@@ -1,0 +1,63 @@
+"""``python -m pipeline train --variant V``: train one Table II variant on cached features."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+from pipeline.cli import UserError, add_profile_args
+
+
+def register(sub) -> None:
+    p = sub.add_parser("train", help="train one MVV-IN variant (params.yaml `variants:`)")
+    p.add_argument("--variant", required=True, help="a key of params.yaml `variants:`")
+    p.add_argument("--out", default=None, help="output folder (default datasets/models/VARIANT)")
+    p.add_argument("--fresh", action="store_true", help="ignore an existing last.pt")
+    add_profile_args(p)
+    p.set_defaults(func=cmd_train)
+
+
+def cmd_train(args) -> int:
+    from pipeline.config import load_config
+    from train.config import train_config, variant_config
+    from train.driver import TrainingDiverged, train
+
+    cfg = load_config(args.profile, args.params)
+    tc = train_config(cfg)
+    variant_config(cfg, args.variant)  # unknown variant -> a clear error
+    out = Path(args.out or f"datasets/models/{args.variant}")
+    if tc.variants and args.variant not in tc.variants:
+        # DVC runs every variant's stage; this profile does not train this one: say so.
+        (out / "checkpoints").mkdir(parents=True, exist_ok=True)
+        note = {"variant": args.variant, "trained": False,
+                "reason": f"profile {cfg.profile!r} trains {list(tc.variants)}"}  # fmt: skip
+        (out / "metrics.json").write_text(json.dumps(note, indent=1))
+        (out / "curves.json").write_text("[]")
+        (out / "checkpoints" / "NOT_TRAINED").write_text(note["reason"] + "\n")
+        _blank_png(out / "curves.png")
+        print(f"{args.variant}: not trained in profile {cfg.profile!r}")
+        return 0
+    if "WORLD_SIZE" in os.environ and int(os.environ["WORLD_SIZE"]) > 1:
+        import torch.distributed as dist
+
+        dist.init_process_group("nccl" if tc.device.startswith("cuda") else "gloo")
+    try:
+        state = train(cfg, args.variant, out, fresh=args.fresh)
+    except TrainingDiverged as e:
+        raise UserError(str(e)) from None
+    end = state["curves"][-1] if state["curves"] else {}
+    print(json.dumps({"variant": args.variant, "updates": state["update"], **end}))
+    return 0
+
+
+def _blank_png(path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig = plt.figure(figsize=(2, 1))
+    fig.text(0.1, 0.4, "not trained")
+    fig.savefig(path)
+    plt.close(fig)

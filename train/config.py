@@ -1,0 +1,133 @@
+"""The ``train`` and ``variants`` sections of ``params.yaml`` as typed, checked dataclasses."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from pipeline.config import ConfigError, build
+
+# Inputs a variant may switch on; each has a processor in ``train.model.PROCESSORS`` and reads
+# the cache named here (``datasets/features/<split>/<cache>/``). The target embedding and the
+# previous action are always on (the paper: "aggregated with ... target word embedding").
+INPUT_CACHE: dict[str, str] = {
+    "rgb": "rgb",
+    "segmentation": "segmentation",
+    "depth": "depth",
+    "region_feature": "region",
+    "region_attention": "region",
+    "region_proposal": "region",
+}
+LEARNERS = ("a3c", "savn")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """How one variant is trained (SAVN's A3C / meta-learning settings at base level)."""
+
+    learner: str = "savn"
+    """``a3c`` (non-adaptive) or ``savn`` (learned interaction loss, inner SGD steps)."""
+    variants: tuple[str, ...] = ()
+    """Variants this profile trains; the others' stages write a 'not trained' note."""
+    seed: int = 0
+    """Seed of episode sampling, action sampling and initial weights."""
+    device: str = "cpu"
+    """torch device (``cpu``, ``cuda``); with torchrun each rank takes ``cuda:<local rank>``."""
+    episodes: int = 6_000_000
+    """Training episodes in all processes together (SAVN: 6 million)."""
+    num_envs: int = 16
+    """Episodes stepped at once per process (one update per batch of episodes)."""
+    max_steps: int = 30
+    """Step cap of a training episode (SAVN: 30)."""
+    eval_max_steps: int = 100
+    """Step cap of an evaluation episode (SAVN: 100)."""
+    eval_max_steps_living_room: int = 200
+    """Step cap of an evaluation episode in a living room (SAVN: 200)."""
+    lr: float = 1e-4
+    """Adam learning rate (SAVN: 1e-4)."""
+    adam_eps: float = 1e-3
+    """Adam epsilon (SAVN: 1e-3)."""
+    amsgrad: bool = True
+    """Adam's amsgrad variant (SAVN: on)."""
+    gamma: float = 0.99
+    """Discount (SAVN: 0.99)."""
+    gae_tau: float = 1.0
+    """GAE lambda (SAVN: 1.0)."""
+    entropy_weight: float = 0.01
+    """Entropy bonus weight (SAVN: 0.01)."""
+    value_weight: float = 0.5
+    """Weight of the value loss (SAVN: 0.5)."""
+    grad_clip: float = 100.0
+    """Gradient norm clip (SAVN: 100)."""
+    inner_lr: float = 1e-4
+    """``savn``: SGD step size of the interaction-loss updates (SAVN: 1e-4)."""
+    inner_every: int = 6
+    """``savn``: steps between interaction-loss updates (SAVN: 6)."""
+    inner_max: int = 4
+    """``savn``: most interaction-loss updates per episode (SAVN: 4)."""
+    adapt: tuple[str, ...] = ()
+    """``savn``: name prefixes of the parameters adapted per episode; empty = all (SAVN)."""
+    threads: int = 0
+    """torch CPU threads (0: torch's default); 1 avoids oversubscription on a shared machine."""
+    hidden_size: int = 512
+    """LSTMCell hidden size (paper: 512)."""
+    dropout: float = 0.25
+    """Dropout on the RGB A-tensor (SAVN: 0.25)."""
+    eval_every: int = 100_000
+    """Training episodes between validation runs (and checkpoints)."""
+    val_per_room_type: int = 250
+    """Validation episodes per room type (SAVN's protocol on the val scenes)."""
+    features: str = "datasets/features"
+    """Root of the feature caches (``<root>/<split>/<modality>/``)."""
+    missing_features: str = "error"
+    """A state without a cached frame: ``error``, or ``zero`` (an all-zero row, small profiles)."""
+
+    def __post_init__(self) -> None:
+        if self.learner not in LEARNERS:
+            raise ConfigError(
+                f"train.learner must be one of {list(LEARNERS)}, got {self.learner!r}"
+            )
+        for name in ("episodes", "num_envs", "max_steps", "eval_max_steps", "inner_every"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"train.{name} must be at least 1, got {getattr(self, name)}")
+        if self.eval_max_steps_living_room < 1 or self.val_per_room_type < 1:
+            raise ConfigError("train eval step caps and val_per_room_type must be at least 1")
+        if self.eval_every < 1 or self.inner_max < 0 or self.hidden_size < 1:
+            raise ConfigError("train.eval_every, inner_max and hidden_size out of range")
+        if self.missing_features not in ("error", "zero"):
+            raise ConfigError("train.missing_features must be `error` or `zero`")
+        if not (self.lr > 0 and self.adam_eps > 0 and self.inner_lr >= 0):
+            raise ConfigError("train.lr and adam_eps must be > 0, inner_lr >= 0")
+        if not (0 < self.gamma <= 1 and 0 <= self.gae_tau <= 1 and 0 <= self.dropout < 1):
+            raise ConfigError("train.gamma, gae_tau or dropout out of range")
+
+
+@dataclass(frozen=True)
+class VariantConfig:
+    """One row of the paper's Table II: which inputs are aggregated."""
+
+    inputs: tuple[str, ...] = ("rgb",)
+    """Visual inputs (keys of ``INPUT_CACHE``); target and previous action are always on."""
+    description: str = ""
+    """The Table II row this variant reproduces."""
+
+    def __post_init__(self) -> None:
+        bad = [i for i in self.inputs if i not in INPUT_CACHE]
+        if bad or not self.inputs:
+            raise ConfigError(f"variant inputs {bad or '[]'} unknown; valid: {list(INPUT_CACHE)}")
+        if len(set(self.inputs)) != len(self.inputs):
+            raise ConfigError(f"variant inputs repeat: {list(self.inputs)}")
+
+    @property
+    def caches(self) -> tuple[str, ...]:
+        return tuple(dict.fromkeys(INPUT_CACHE[i] for i in self.inputs))
+
+
+def train_config(cfg) -> TrainConfig:
+    return build(TrainConfig, cfg.section("train"), "train")
+
+
+def variant_config(cfg, name: str) -> VariantConfig:
+    variants = cfg.section("variants")
+    if name not in variants:
+        raise ConfigError(f"unknown variant {name!r}; valid: {sorted(variants)}")
+    return build(VariantConfig, variants[name], f"variants.{name}")

@@ -1,0 +1,320 @@
+"""The training driver: episodes -> loss -> step, validation, checkpoints, curves.
+
+Every update ``u`` seeds its own generators from (seed, rank, u), so a run resumed from a
+checkpoint continues exactly as if it had not stopped (CPU). ``last.pt`` is written after every
+validation, ``best.pt`` when the validation success is the best so far (SAVN keeps the best
+checkpoint). A non-finite loss stops training before the step; ``last.pt`` stays the last good.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.distributed as dist
+from tqdm import tqdm
+
+from pipeline.cli import UserError
+from pipeline.config import dumps
+from pipeline.constants import TARGET_CLASSES
+from pipeline.provenance import provenance
+from pipeline.sim.episodes import sample_episodes
+from pipeline.sim.scene import scene_ids
+from pipeline.sim.store import get_scene
+from train.config import INPUT_CACHE, TrainConfig, VariantConfig, train_config, variant_config
+from train.env import TARGET_INDEX, GraphTables, NavEnv
+from train.features import FeatureStore, array_shapes, fingerprints, open_split_caches
+from train.learners import LEARNERS, a3c_loss, rollout
+from train.model import MVVIN, InteractionLoss
+
+
+class TrainingDiverged(RuntimeError):
+    """The loss became NaN or infinite; the last good checkpoint is kept."""
+
+
+def target_table(device="cpu") -> torch.Tensor:
+    """(C, 50) GloVe embedding of every target class, in TARGET_CLASSES order."""
+    from pipeline.speech.embedding import target_embedding
+
+    return torch.tensor(np.stack([target_embedding(t) for t in TARGET_CLASSES]), device=device)
+
+
+@dataclass
+class Split:
+    """Scenes, graph tables and feature rows of one dataset split, on one device."""
+
+    scenes: list
+    env: NavEnv
+    store: FeatureStore
+    caches: dict
+    targets: torch.Tensor | None = None
+    """(C, 50) target-class embeddings."""
+
+
+def load_split(cfg, tc: TrainConfig, vc: VariantConfig, split: str, device, scenes=None) -> Split:
+    if scenes is None:
+        scenes = [get_scene(i.id, cfg) for i in scene_ids(cfg.scenes) if i.split == split]
+    if not scenes:
+        raise UserError(f"no {split} scenes in profile {cfg.profile!r}")
+    caches = open_split_caches(tc.features, split, vc.caches)
+    tables = GraphTables.from_scenes(scenes).to(device)
+    store = FeatureStore(caches, [s.id for s in scenes], device)
+    store.coverage = store.check_states(tables.num_states, tc.missing_features)
+    return Split(scenes, NavEnv(tables), store, caches)
+
+
+def build_model(vc: VariantConfig, tc: TrainConfig, shapes: dict) -> tuple[MVVIN, InteractionLoss]:
+    model = MVVIN(vc.inputs, shapes, INPUT_CACHE, tc.hidden_size, tc.dropout)
+    return model, InteractionLoss(tc.inner_every)
+
+
+def eval_caps(room_types: list[str], tc: TrainConfig) -> list[int]:
+    return [
+        tc.eval_max_steps_living_room if r == "living_room" else tc.eval_max_steps
+        for r in room_types
+    ]
+
+
+def run_episodes(model, loss_net, split: Split, episodes, tc, learner, seed=0, greedy=False):
+    """Run ``episodes`` (pipeline.sim.episodes.Episode) in one batch with the evaluation caps;
+    ``savn`` adapts at test time with its learned loss (SAVN). Returns the env and rollout."""
+    env, ids = split.env, split.env.tables.scene_ids
+    scene = [ids.index(e.scene_id) for e in episodes]
+    start = [
+        int(env.tables.offset[k]) + e.start_state for k, e in zip(scene, episodes, strict=True)
+    ]
+    target = [TARGET_INDEX[e.target] for e in episodes]
+    env.reset(scene, target, start, eval_caps([e.room_type for e in episodes], tc))
+    gen = torch.Generator(device=env.device).manual_seed(seed)
+    model.eval()
+    adaptive = LEARNERS[learner][1]
+    # savn adapts at test time, so its forward passes keep a (short) graph; a3c needs none.
+    with torch.set_grad_enabled(adaptive):
+        ro = rollout(
+            model, env, split.store, split.targets, tc, gen,
+            loss_net=loss_net, adapt=adaptive, create_graph=False, greedy=greedy,
+        )  # fmt: skip
+    model.train()
+    return env, ro
+
+
+def validate(model, loss_net, split: Split, episodes, tc, learner) -> dict[str, float]:
+    env, ro = run_episodes(model, loss_net, split, episodes, tc, learner, seed=tc.seed)
+    return {
+        "success": float(env.success.float().mean()),
+        "spl": float(env.spl().mean()),
+        "reward": float(ro.reward.sum(0).mean()),
+        "length": float(env.length.float().mean()),
+    }
+
+
+def _world() -> tuple[int, int]:
+    if dist.is_available() and dist.is_initialized():
+        return dist.get_rank(), dist.get_world_size()
+    return 0, 1
+
+
+def average_gradients(params) -> None:
+    """All-reduce the gradients over the processes (torchrun), as one synchronous A3C step."""
+    rank, world = _world()
+    if world == 1:
+        return
+    for p in params:
+        if p.grad is not None:
+            dist.all_reduce(p.grad, op=dist.ReduceOp.SUM)
+            p.grad /= world
+
+
+def _save(path: Path, obj: dict) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+
+
+def update_step(model, loss_net, opt, learner, split: Split, tc, gen) -> dict[str, float]:
+    """One update: N episodes, the A3C loss (through the inner steps for savn), Adam step."""
+    split.env.sample(tc.num_envs, tc.max_steps, gen)
+    ro = LEARNERS[learner][0](model, loss_net, split.env, split.store, split.targets, tc, gen)
+    loss, info = a3c_loss(ro, tc)
+    if not torch.isfinite(loss):
+        raise TrainingDiverged(f"loss is {float(loss)}; the last good checkpoint is kept")
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    params = [p for g in opt.param_groups for p in g["params"]]
+    average_gradients(params)
+    torch.nn.utils.clip_grad_norm_(params, tc.grad_clip)
+    opt.step()
+    env = split.env
+    return {
+        "loss": float(loss.detach()),
+        **info,
+        "success": float(env.success.float().mean()),
+        "reward": float(ro.reward.sum(0).mean()),
+        "env_steps": ro.env_steps,
+    }
+
+
+def train(
+    cfg,
+    variant: str,
+    out: Path,
+    fresh: bool = False,
+    stop_after: int | None = None,
+    scenes: dict[str, list] | None = None,
+    progress: bool = True,
+) -> dict:
+    """Train ``variant`` into ``out``: checkpoints/{last,best}.pt, curves.json, curves.png and
+    metrics.json (DVC tracks the checkpoints folder as an output, the rest as metrics/plots).
+    ``stop_after`` ends this run after that many updates (tests of resuming)."""
+    tc, vc = train_config(cfg), variant_config(cfg, variant)
+    rank, world = _world()
+    device = torch.device(tc.device)
+    if device.type == "cuda" and world > 1:
+        device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", 0)))
+    if tc.threads:
+        torch.set_num_threads(tc.threads)
+    out = Path(out)
+    ckdir = out / "checkpoints"
+    ckdir.mkdir(parents=True, exist_ok=True)
+    train_split = load_split(cfg, tc, vc, "train", device, (scenes or {}).get("train"))
+    val_split = load_split(cfg, tc, vc, "val", device, (scenes or {}).get("val"))
+    targets = target_table(device)
+    train_split.targets = val_split.targets = targets
+    shapes = array_shapes(train_split.caches)
+    if shapes != array_shapes(val_split.caches):
+        raise UserError(
+            f"train and val caches differ in shape: {shapes} vs {array_shapes(val_split.caches)}"
+        )
+    resolved = {
+        "profile": cfg.profile,
+        "variant": variant,
+        "train": dataclasses.asdict(tc),
+        "variants": {variant: dataclasses.asdict(vc)},
+        "world_size": world,
+    }
+    inputs = {"train": fingerprints(train_split.caches), "val": fingerprints(val_split.caches)}
+    torch.manual_seed(tc.seed)
+    model, loss_net = build_model(vc, tc, shapes)
+    model.to(device)
+    loss_net.to(device)
+    learned = LEARNERS[tc.learner][1]
+    params = list(model.parameters()) + (list(loss_net.parameters()) if learned else [])
+    opt = torch.optim.Adam(
+        params, lr=tc.lr, betas=(0.9, 0.999), eps=tc.adam_eps, amsgrad=tc.amsgrad
+    )
+    val_episodes = sample_episodes(val_split.scenes, tc.val_per_room_type, tc.seed)
+    updates = math.ceil(tc.episodes / (tc.num_envs * world))
+    eval_every = max(1, round(tc.eval_every / (tc.num_envs * world)))
+    state = {"update": 0, "env_steps": 0, "seconds": 0.0, "best_success": -1.0, "curves": []}
+    last = ckdir / "last.pt"
+    if last.exists() and not fresh:
+        ck = torch.load(last, map_location=device, weights_only=False)
+        if dumps(ck["config"]) != dumps(resolved) or ck["shapes"] != shapes:
+            raise UserError(
+                f"{last} was made with other settings or caches; pass --fresh to start over"
+            )
+        model.load_state_dict(ck["model"])
+        loss_net.load_state_dict(ck["interaction_loss"])
+        opt.load_state_dict(ck["optimizer"])
+        state = ck["state"]
+
+    def checkpoint(path: Path) -> None:
+        _save(path, {
+            "config": resolved, "shapes": shapes, "inputs": inputs, "state": state,
+            "model": model.state_dict(), "interaction_loss": loss_net.state_dict(),
+            "optimizer": opt.state_dict(),
+            "provenance": provenance(cfg, stage="train", inputs={"caches": dumps(inputs)}),
+        })  # fmt: skip
+
+    bar = tqdm(total=updates, initial=state["update"], disable=not progress or rank > 0,
+               desc=f"train {variant}", unit="upd")  # fmt: skip
+    start_update, t0, window = state["update"], time.perf_counter(), []
+    while state["update"] < updates:
+        u = state["update"]
+        if stop_after is not None and u - start_update >= stop_after:
+            break
+        torch.manual_seed(hash((tc.seed, rank, u)) % (1 << 62))
+        gen = torch.Generator(device=device).manual_seed(hash((tc.seed, rank, u, 1)) % (1 << 62))
+        info = update_step(model, loss_net, opt, tc.learner, train_split, tc, gen)
+        window.append(info)
+        state["update"] = u + 1
+        state["env_steps"] += info["env_steps"] * world
+        bar.update(1)
+        if state["update"] % eval_every == 0 or state["update"] == updates:
+            state["seconds"] += time.perf_counter() - t0
+            t0 = time.perf_counter()
+            if rank == 0:
+                val = validate(model, loss_net, val_split, val_episodes, tc, tc.learner)
+                point = {
+                    "update": state["update"],
+                    "episodes": state["update"] * tc.num_envs * world,
+                    "env_steps": state["env_steps"],
+                    "seconds": round(state["seconds"], 2),
+                    "train_reward": float(np.mean([w["reward"] for w in window])),
+                    "train_success": float(np.mean([w["success"] for w in window])),
+                    "loss": float(np.mean([w["loss"] for w in window])),
+                    **{f"val_{k}": v for k, v in val.items()},
+                }
+                state["curves"].append(point)
+                bar.set_postfix(val_success=f"{val['success']:.2f}", loss=f"{point['loss']:.3f}")
+                if val["success"] > state["best_success"]:
+                    state["best_success"] = val["success"]
+                    checkpoint(ckdir / "best.pt")
+                checkpoint(last)
+            window = []
+    bar.close()
+    state["seconds"] += time.perf_counter() - t0
+    if rank == 0 and state["update"] == updates:
+        write_reports(out, variant, state, resolved)
+    return state
+
+
+def write_reports(out: Path, variant: str, state: dict, resolved: dict) -> None:
+    curves, end = state["curves"], state["curves"][-1] if state["curves"] else {}
+    _atomic_text(out / "curves.json", json.dumps(curves, indent=1))
+    metrics = {
+        "variant": variant,
+        "trained": True,
+        "learner": resolved["train"]["learner"],
+        "updates": state["update"],
+        "env_steps": state["env_steps"],
+        "train_seconds": round(state["seconds"], 2),
+        "env_steps_per_second": round(state["env_steps"] / max(state["seconds"], 1e-9), 1),
+        "best_val_success": state["best_success"],
+        "final": end,
+    }
+    _atomic_text(out / "metrics.json", json.dumps(metrics, indent=1))
+    plot_curves(curves, out / "curves.png", variant)
+
+
+def _atomic_text(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def plot_curves(curves: list[dict], path: Path, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 3, figsize=(11, 3))
+    x = [c["episodes"] for c in curves]
+    for ax, key in zip(axes, ("val_success", "val_spl", "train_reward"), strict=True):
+        ax.plot(x, [c[key] for c in curves], marker=".")
+        ax.set_title(key)
+        ax.set_xlabel("training episodes")
+    fig.suptitle(title)
+    fig.tight_layout()
+    tmp = path.with_name(path.stem + ".tmp.png")
+    fig.savefig(tmp, dpi=80)
+    plt.close(fig)
+    os.replace(tmp, path)

@@ -1,0 +1,208 @@
+"""Learners: one batched episode rollout and its loss, per learner (registry keyed by name).
+
+Both learners run N whole episodes at once (SAVN's A3C rollouts of 50 steps are longer than
+its 30-step training episodes, so each update is one episode per worker there too):
+
+- ``a3c``: the non-adaptive baseline. Loss = policy + 0.5 * value with GAE (gamma 0.99,
+  tau 1.0) and an entropy bonus of 0.01, summed over the episode's steps, averaged over the
+  N episodes (SAVN applies one worker's episode loss per step; averaging is the batched twin).
+- ``savn``: every ``inner_every`` steps, while an episode runs and has made fewer than
+  ``inner_max`` updates, its weights take one SGD step on the learned interaction loss
+  (``create_graph=True``); the A3C loss of the whole trajectory, computed with the weights in
+  use at each step, is then differentiated through those steps to the initial weights theta
+  and to the loss's own weights phi (paper eq. (5)). Each episode has its own adapted weights:
+  a dict of (N, ...) tensors used through ``torch.func.functional_call`` under ``vmap``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from torch.func import functional_call, vmap
+
+from pipeline.constants import NUM_ACTIONS
+
+
+@dataclass
+class Rollout:
+    """(T, N) per-step tensors of one batch of episodes; ``mask`` is 1 while an episode ran."""
+
+    log_prob: torch.Tensor
+    entropy: torch.Tensor
+    value: torch.Tensor
+    reward: torch.Tensor
+    mask: torch.Tensor
+    actions: torch.Tensor
+    env_steps: int
+
+
+def forward(model, params, obs, emb, prev, hx, cx):
+    """Shared weights (``params`` None) run batched; per-episode weights ``params`` (N, ...)
+    run under vmap, with the parameters that are not adapted shared (``in_dims`` None)."""
+    if params is None:
+        return model(obs, emb, prev, hx, cx)
+    shared = {k: v for k, v in model.named_parameters() if k not in params}
+
+    def one(p, s, o, e, a, h, c):
+        return functional_call(model, {**s, **p}, (o, e, a, h, c))
+
+    dims = (0, None, 0, 0, 0, 0, 0)
+    return vmap(one, in_dims=dims, randomness="different")(params, shared, obs, emb, prev, hx, cx)
+
+
+def adapted_names(model, prefixes: tuple[str, ...]) -> list[str]:
+    """Parameters the inner loop adapts: all (SAVN) when ``prefixes`` is empty."""
+    names = [k for k, _ in model.named_parameters()]
+    return [k for k in names if not prefixes or k.startswith(tuple(prefixes))]
+
+
+def inner_update(loss_net, params, history, active, lr: float, create_graph: bool):
+    """One SGD step per episode on the learned interaction loss of its last steps.
+
+    ``history`` (N, steps, H + 6); ``active`` (N,) bool picks the episodes that adapt. The
+    loss's weights phi are not adapted (SAVN). Returns the new per-episode weights."""
+    loss = (loss_net(history) * active).sum()
+    names = list(params)
+    grads = torch.autograd.grad(
+        loss, [params[k] for k in names], create_graph=create_graph, allow_unused=True
+    )
+    if all(g is None for g in grads):
+        raise RuntimeError("the interaction loss does not depend on the adapted weights")
+    step = active.to(loss.dtype)
+    new = {}
+    for k, g in zip(names, grads, strict=True):
+        if g is None:
+            new[k] = params[k]
+        else:
+            new[k] = params[k] - lr * step.view(-1, *[1] * (g.dim() - 1)) * g
+            if not create_graph:
+                new[k] = new[k].detach()
+    return new
+
+
+def rollout(
+    model,
+    env,
+    store,
+    target_table: torch.Tensor,
+    cfg,
+    generator: torch.Generator,
+    loss_net=None,
+    adapt: bool = False,
+    create_graph: bool = True,
+    actions: torch.Tensor | None = None,
+    greedy: bool = False,
+) -> Rollout:
+    """Run the episodes ``env`` was reset to until all are done. ``actions`` (T, N) forces
+    the actions (tests); otherwise they are sampled from the policy (SAVN samples in
+    evaluation too) or, with ``greedy``, its argmax."""
+    n, dev = len(env.state), env.device
+    dtype = next(model.parameters()).dtype
+    hx = torch.zeros(n, model.hidden_size, device=dev, dtype=dtype)
+    cx = torch.zeros_like(hx)
+    prev = torch.zeros(n, NUM_ACTIONS, device=dev, dtype=dtype)  # SAVN: no previous action
+    emb = target_table[env.target].to(dtype)
+    params, updates, history = None, torch.zeros(n, dtype=torch.long, device=dev), []
+    if adapt:
+        # Per-episode views of theta from the first step on: the inner gradient of episode i
+        # must be taken with respect to the weights episode i used.
+        chosen = set(adapted_names(model, cfg.adapt))
+        params = {
+            k: v.unsqueeze(0).expand(n, *v.shape)
+            for k, v in model.named_parameters()
+            if k in chosen
+        }
+    rec = {k: [] for k in ("log_prob", "entropy", "value", "reward", "mask", "actions")}
+    t, env_steps = 0, 0
+    while not bool(env.done.all()):
+        active = ~env.done
+        obs = {
+            m: {k: v.to(dtype) if v.is_floating_point() else v for k, v in a.items()}
+            for m, a in store.gather(env.state).items()
+        }
+        logits, value, hx, cx = forward(model, params, obs, emb, prev, hx, cx)
+        log_probs = F.log_softmax(logits, -1)
+        probs = log_probs.exp()
+        if actions is not None:
+            a = actions[t]
+        elif greedy:
+            a = probs.argmax(-1)
+        else:
+            a = torch.multinomial(probs.detach().float(), 1, generator=generator).squeeze(1)
+        reward, done = env.step(a)
+        rec["log_prob"].append(log_probs.gather(1, a[:, None]).squeeze(1))
+        rec["entropy"].append(-(log_probs * probs).sum(-1))
+        rec["value"].append(value)
+        rec["reward"].append(reward.to(dtype))
+        rec["mask"].append(active.to(dtype))
+        rec["actions"].append(a)
+        env_steps += int(active.sum())
+        # The previous action's probabilities feed the next step (SAVN, not detached).
+        prev = probs
+        t += 1
+        if adapt:
+            history.append(torch.cat([hx, probs], -1))
+            history = history[-cfg.inner_every :]
+            running = ~done & (updates < cfg.inner_max)
+            if t % cfg.inner_every == 0 and bool(running.any()):
+                with torch.enable_grad():
+                    params = inner_update(
+                        loss_net,
+                        params,
+                        torch.stack(history, 1),
+                        running,
+                        cfg.inner_lr,
+                        create_graph,
+                    )
+                updates += running
+            if not create_graph and t % cfg.inner_every == 0:
+                # Test-time adaptation needs no outer gradient: cut the graph once per window,
+                # so it spans just the steps the learned loss sees.
+                hx, cx, prev = hx.detach(), cx.detach(), prev.detach()
+    out = {k: torch.stack(v) for k, v in rec.items()}
+    return Rollout(**out, env_steps=env_steps)
+
+
+def a3c_loss(ro: Rollout, cfg) -> tuple[torch.Tensor, dict[str, float]]:
+    """SAVN's A3C loss with GAE; an episode cut at its step cap bootstraps from 0 (SAVN marks
+    it done). Summed over time, averaged over episodes."""
+    T, N = ro.reward.shape
+    R = torch.zeros(N, dtype=ro.value.dtype, device=ro.value.device)
+    gae = torch.zeros_like(R)
+    next_value = torch.zeros_like(R)
+    policy_loss = value_loss = 0.0
+    for t in reversed(range(T)):
+        m = ro.mask[t]
+        R = (ro.reward[t] + cfg.gamma * R) * m
+        v = ro.value[t]
+        value_loss = value_loss + 0.5 * ((R - v) ** 2 * m).sum()
+        delta = (ro.reward[t] + cfg.gamma * next_value - v.detach()) * m
+        gae = (delta + cfg.gamma * cfg.gae_tau * gae) * m
+        policy_loss = (
+            policy_loss - ((ro.log_prob[t] * gae + cfg.entropy_weight * ro.entropy[t]) * m).sum()
+        )
+        next_value = v.detach() * m
+    loss = (policy_loss + cfg.value_weight * value_loss) / N
+    info = {
+        "policy_loss": float(policy_loss.detach()) / N,
+        "value_loss": float(value_loss.detach()) / N,
+    }
+    return loss, info
+
+
+def a3c_episodes(model, loss_net, env, store, targets, cfg, gen, **kw) -> Rollout:
+    return rollout(model, env, store, targets, cfg, gen, **kw)
+
+
+def savn_episodes(model, loss_net, env, store, targets, cfg, gen, **kw) -> Rollout:
+    return rollout(model, env, store, targets, cfg, gen, loss_net=loss_net, adapt=True, **kw)
+
+
+# name -> (run a batch of episodes, uses the learned interaction loss)
+LEARNERS: dict[str, tuple[Callable[..., Rollout], bool]] = {
+    "a3c": (a3c_episodes, False),
+    "savn": (savn_episodes, True),
+}

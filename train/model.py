@@ -1,0 +1,273 @@
+"""The MVV-IN network (paper Sec. III.B-III.D, Table I).
+
+Each input has a *processor* that turns its cached feature into an aggregatable tensor
+(A-tensor) of shape (C, 7, 7); the A-tensors are concatenated, a pointwise convolution makes
+64x7x7, which is flattened (3136) into an LSTMCell(512) whose hidden state feeds an actor
+(6 logits) and a critic (1). Processors are a registry keyed by input name and are built from
+the cache's per-row array shapes, so adding a modality is adding one entry.
+
+Every op uses negative dimensions, so the network runs on a batch (N, ...) and, under
+``torch.func.vmap`` with per-episode weights (``savn``), on one unbatched example.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from pipeline.constants import NUM_ACTIONS
+
+GRID = 7  # the A-tensors' spatial size (ResNet-18's conv5 map at 224x224)
+RELU_GAIN = math.sqrt(2.0)  # paper Sec. III.C: conv weights scaled for ReLU
+A_CHANNELS = 64  # Table I: Dim (Out) of the visual, segmentation, depth and target processors
+TARGET_DIM = 50  # GloVe 6B 50-d (the paper's 300-d is not available offline; see speech)
+DEPTH_STACK = ((3, 3), (2, 3), (2, 3), (2, 1), (2, 2))  # Table I strides of the 3x3 convs
+DEPTH_INPUT = (384, 512)  # the paper's MonoDepth map: unpadded convs above make it 7x7
+DEPTH_CHANNELS = (16, 32, 64, 64, 64)  # paper silent on the inner widths: chosen, last is 64
+
+PROCESSORS: dict[str, Callable[[dict[str, list[int]]], nn.Module]] = {}
+
+
+def processor(name: str):
+    def wrap(factory):
+        PROCESSORS[name] = factory
+        return factory
+
+    return wrap
+
+
+def tile(v: torch.Tensor) -> torch.Tensor:
+    """(..., C) -> (..., C, 7, 7): a vector A-tensor is repeated over the grid (SAVN)."""
+    return v[..., None, None].expand(*v.shape, GRID, GRID)
+
+
+class VectorProcessor(nn.Module):
+    """Paper eq. (3): T = ReLU(F W + b), then tiled to 7x7."""
+
+    def __init__(self, dim_in: int, dim_out: int = A_CHANNELS):
+        super().__init__()
+        self.fc, self.out_channels = nn.Linear(dim_in, dim_out), dim_out
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return tile(F.relu(self.fc(x)))
+
+
+class MapProcessor(nn.Module):
+    """Paper eq. (4): T = ReLU(conv(F)); Table I's RGB row: 1x1 conv, stride 1, to 64.
+    A map that is not 7x7 is average-pooled to 7x7 first (the paper's maps are 7x7)."""
+
+    def __init__(self, channels: int, dropout: float = 0.0, dim_out: int = A_CHANNELS):
+        super().__init__()
+        self.conv, self.out_channels = nn.Conv2d(channels, dim_out, 1), dim_out
+        self.dropout = nn.Dropout(dropout)  # SAVN: dropout 0.25 after the RGB 1x1 conv
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if tuple(x.shape[-2:]) != (GRID, GRID):
+            x = _batched(lambda y: F.adaptive_avg_pool2d(y, GRID), x)
+        return self.dropout(F.relu(self.conv(x)))
+
+
+def _batched(fn, x: torch.Tensor) -> torch.Tensor:
+    """Apply a 4-D-only op to (C, H, W) or (N, C, H, W)."""
+    return fn(x.unsqueeze(0)).squeeze(0) if x.dim() == 3 else fn(x)
+
+
+class DepthProcessor(nn.Module):
+    """Table I's depth row: five unpadded 3x3 convs with strides 3x3, 2x3, 2x3, 2x1, 2x2 take
+    the paper's 384x512 map to 7x7. A map of another size is resized to 384x512 first
+    (bilinear; our renders are smaller), so the stack is the paper's whatever the cache."""
+
+    def __init__(self, channels: int = 1):
+        super().__init__()
+        widths = (channels, *DEPTH_CHANNELS)
+        self.convs = nn.ModuleList(
+            nn.Conv2d(widths[i], widths[i + 1], 3, stride=s) for i, s in enumerate(DEPTH_STACK)
+        )
+        self.out_channels = DEPTH_CHANNELS[-1]
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if x.dim() == 2 or (x.dim() == 3 and x.shape[-3] != self.convs[0].in_channels):
+            x = x.unsqueeze(-3)  # (H, W) or (N, H, W) depth without a channel axis
+        if tuple(x.shape[-2:]) != DEPTH_INPUT:
+            x = _batched(lambda y: F.interpolate(y, DEPTH_INPUT, mode="bilinear"), x)
+        for conv in self.convs:
+            x = F.relu(conv(x))
+        return x
+
+
+def masked_softmax(scores: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Softmax over the last axis with masked-out entries at exactly 0; all masked -> all 0."""
+    scores = scores.masked_fill(~mask, float("-inf"))
+    w = torch.softmax(scores, dim=-1)
+    return torch.nan_to_num(w, nan=0.0)
+
+
+class RegionProcessor(nn.Module):
+    """Table I's region-feature row: FC per region (D -> 64, ReLU), then pooled over the 7
+    regions into one 64-d vector, tiled. With ``attention`` (Sec. III.D): a two-layer linear
+    scorer (64 -> 64, ReLU, -> 1; the paper does not give its width: chosen 64), softmax over the
+    regions with padded ones masked out, weighted sum. Without attention (Table II's plain
+    "Region (Feature)" row; the paper is silent on the pooling): the mean of the valid regions."""
+
+    def __init__(self, dim_in: int, attention: bool, dim_out: int = A_CHANNELS):
+        super().__init__()
+        self.fc, self.out_channels, self.attention = nn.Linear(dim_in, dim_out), dim_out, attention
+        if attention:
+            self.score = nn.Sequential(
+                nn.Linear(dim_out, dim_out), nn.ReLU(), nn.Linear(dim_out, 1)
+            )
+
+    def weights(self, values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        if self.attention:
+            return masked_softmax(self.score(values).squeeze(-1), mask)
+        m = mask.float()
+        return m / m.sum(-1, keepdim=True).clamp(min=1)
+
+    def forward(self, x: dict[str, torch.Tensor]) -> torch.Tensor:
+        values = F.relu(self.fc(x["features"]))  # (..., 7, 64)
+        w = self.weights(values, x["mask"])
+        return tile((w.unsqueeze(-1) * values).sum(-2))
+
+
+class ProposalProcessor(nn.Module):
+    """Table I's region-proposal row: FC 4 -> 10 (ReLU) per box. The paper does not say how the
+    7 proposals are combined: the mean over the valid (unpadded) boxes, tiled to 7x7."""
+
+    def __init__(self, dim_out: int = 10):
+        super().__init__()
+        self.fc, self.out_channels = nn.Linear(4, dim_out), dim_out
+
+    def forward(self, x: dict[str, torch.Tensor]) -> torch.Tensor:
+        m = x["mask"].float()
+        v = F.relu(self.fc(x["boxes"])) * m.unsqueeze(-1)
+        return tile(v.sum(-2) / m.sum(-1, keepdim=True).clamp(min=1))
+
+
+def _spatial(shapes: dict[str, list[int]], name: str, dropout: float) -> nn.Module:
+    """A cache of vectors gets the vector processor, one of (C, H, W) maps the conv one."""
+    shape = shapes["features"]
+    if len(shape) == 1:
+        return VectorProcessor(shape[0])
+    if len(shape) == 3:
+        return MapProcessor(shape[0], dropout)
+    raise ValueError(f"{name}: cannot process features of shape {shape}")
+
+
+@processor("rgb")
+def _rgb(shapes, dropout=0.0):
+    return _spatial(shapes, "rgb", dropout)
+
+
+@processor("segmentation")
+def _segmentation(shapes, dropout=0.0):
+    # model source: 2048-d vector (Table I: FC -> 64); sensor source: a C x 7 x 7 occupancy map.
+    return _spatial(shapes, "segmentation", 0.0)
+
+
+@processor("depth")
+def _depth(shapes, dropout=0.0):
+    shape = shapes["features"]
+    return DepthProcessor(shape[0] if len(shape) == 3 else 1)
+
+
+@processor("region_feature")
+def _region_feature(shapes, dropout=0.0):
+    return RegionProcessor(shapes["features"][-1], attention=False)
+
+
+@processor("region_attention")
+def _region_attention(shapes, dropout=0.0):
+    return RegionProcessor(shapes["features"][-1], attention=True)
+
+
+@processor("region_proposal")
+def _region_proposal(shapes, dropout=0.0):
+    return ProposalProcessor()
+
+
+class LSTMCell(nn.Module):
+    """A plain LSTM cell (same maths as ``nn.LSTMCell``) written with Linear layers so that
+    ``torch.func.vmap`` over per-episode weights needs no special batching rule."""
+
+    def __init__(self, dim_in: int, hidden: int):
+        super().__init__()
+        self.ih, self.hh = nn.Linear(dim_in, 4 * hidden), nn.Linear(hidden, 4 * hidden)
+
+    def forward(self, x, hx, cx):
+        i, f, g, o = (self.ih(x) + self.hh(hx)).chunk(4, dim=-1)
+        c = torch.sigmoid(f) * cx + torch.sigmoid(i) * torch.tanh(g)
+        return torch.sigmoid(o) * torch.tanh(c), c
+
+
+class MVVIN(nn.Module):
+    """Inputs -> A-tensors -> concat -> 1x1 conv (64x7x7) -> LSTMCell -> actor, critic."""
+
+    def __init__(
+        self,
+        inputs: tuple[str, ...],
+        shapes: dict[str, dict[str, list[int]]],
+        input_cache: dict[str, str],
+        hidden_size: int = 512,
+        dropout: float = 0.0,
+    ):
+        super().__init__()
+        self.inputs, self.input_cache = tuple(inputs), dict(input_cache)
+        self.processors = nn.ModuleDict(
+            {i: PROCESSORS[i](shapes[input_cache[i]], dropout) for i in self.inputs}
+        )
+        self.target = nn.Linear(TARGET_DIM, A_CHANNELS)  # Table I: target FC -> 64
+        self.action = nn.Linear(NUM_ACTIONS, 10)  # Table I: action FC 6 -> 10
+        channels = sum(p.out_channels for p in self.processors.values()) + A_CHANNELS + 10
+        self.fuse = nn.Conv2d(channels, A_CHANNELS, 1)  # Sec. III.C: pointwise aggregation
+        self.lstm = LSTMCell(A_CHANNELS * GRID * GRID, hidden_size)
+        self.actor, self.critic = nn.Linear(hidden_size, NUM_ACTIONS), nn.Linear(hidden_size, 1)
+        self.hidden_size = hidden_size
+        self._init_weights()
+
+    def _init_weights(self) -> None:
+        # SAVN's scheme: Xavier-uniform everywhere, zero biases, conv weights times the ReLU
+        # gain sqrt(2) (paper Sec. III.C), actor columns of norm 0.01 and critic of norm 1.
+        for m in self.modules():
+            if isinstance(m, nn.Conv2d | nn.Linear):
+                nn.init.xavier_uniform_(m.weight)
+                nn.init.zeros_(m.bias)
+                if isinstance(m, nn.Conv2d):
+                    m.weight.data.mul_(RELU_GAIN)
+        for layer, std in ((self.actor, 0.01), (self.critic, 1.0)):
+            w = torch.randn_like(layer.weight)
+            layer.weight.data.copy_(w * std / w.pow(2).sum(1, keepdim=True).sqrt())
+
+    def embed(self, obs: dict, target_emb: torch.Tensor, prev_probs: torch.Tensor):
+        """The embedding e_i of eq. (2): (..., 64 * 7 * 7)."""
+        parts = []
+        for name, proc in self.processors.items():
+            x = obs[self.input_cache[name]]
+            parts.append(
+                proc(x if isinstance(proc, RegionProcessor | ProposalProcessor) else x["features"])
+            )
+        parts.append(tile(F.relu(self.target(target_emb))))
+        parts.append(tile(F.relu(self.action(prev_probs))))
+        return F.relu(self.fuse(torch.cat(parts, dim=-3))).flatten(-3)
+
+    def forward(self, obs, target_emb, prev_probs, hx, cx):
+        hx, cx = self.lstm(self.embed(obs, target_emb, prev_probs), hx, cx)
+        return self.actor(hx), self.critic(hx).squeeze(-1), hx, cx
+
+
+class InteractionLoss(nn.Module):
+    """SAVN's learned interaction loss L_int^phi: the last 6 steps of [hidden ++ policy],
+    (6, H + 6), time steps as Conv1d channels; Conv1d(6->10, k2) + LeakyReLU,
+    Conv1d(10->1, k2, dilation 2) + LeakyReLU, then the L2 norm. One value per episode."""
+
+    def __init__(self, steps: int = 6):
+        super().__init__()
+        self.conv1 = nn.Conv1d(steps, 10, 2)
+        self.conv2 = nn.Conv1d(10, 1, 2, dilation=2)
+
+    def forward(self, history: torch.Tensor) -> torch.Tensor:
+        x = F.leaky_relu(self.conv2(F.leaky_relu(self.conv1(history))))
+        return x.flatten(-2).norm(dim=-1)
