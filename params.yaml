@@ -88,6 +88,50 @@ featurize:
   dtype: float16
   max_frames: 0
 
+# Training of the MVV-IN agent on cached features (train/config.py documents every key), at
+# SAVN's scale and hyper-parameters. `variants` lists the paper's Table II rows; `train.variants`
+# says which of them a profile trains (empty: all). `python -m pipeline train --variant V`.
+train:
+  learner: savn
+  variants: []
+  seed: 0
+  device: cpu
+  episodes: 6000000
+  num_envs: 16
+  max_steps: 30
+  eval_max_steps: 100
+  eval_max_steps_living_room: 200
+  lr: 0.0001
+  adam_eps: 0.001
+  amsgrad: true
+  gamma: 0.99
+  gae_tau: 1.0
+  entropy_weight: 0.01
+  value_weight: 0.5
+  grad_clip: 100.0
+  inner_lr: 0.0001
+  inner_every: 6
+  inner_max: 4
+  adapt: []
+  threads: 0
+  hidden_size: 512
+  dropout: 0.25
+  eval_every: 100000
+  val_per_room_type: 250
+  features: datasets/features
+  missing_features: error
+
+# Table II: every row aggregates RGB and the target embedding (and the previous action).
+variants:
+  baseline: {inputs: [rgb], description: Baseline - SAVN}
+  segmentation: {inputs: [rgb, segmentation], description: Segmentation}
+  depth: {inputs: [rgb, depth], description: Depth}
+  region_feature: {inputs: [rgb, region_feature], description: Region (Feature)}
+  region_attention: {inputs: [rgb, region_attention], description: Region (Feature) with Self-Attention}
+  region_proposal: {inputs: [rgb, region_proposal], description: Region (Proposal)}
+  segmentation_proposal: {inputs: [rgb, segmentation, region_proposal], description: Segmentation + Region (Proposal)}
+  segmentation_region: {inputs: [rgb, segmentation, region_feature], description: Segmentation + Region (Feature)}
+
 profiles:
   # Seconds: what the tests run.
   tiny:
@@ -105,6 +149,12 @@ profiles:
       region: {source: sensor, backbone: efficientnet_lite0}
       workers: 1
       max_frames: 48
+    # Seconds per variant; the caches cover only the visited states (zero rows elsewhere);
+    # savn adapts all but the LSTM (per-episode copies of its 6.4M weights do not fit 2 cores).
+    train: {variants: [baseline, segmentation_region], episodes: 32, num_envs: 8, eval_every: 16,
+      val_per_room_type: 2, hidden_size: 64, threads: 1, eval_max_steps: 30,
+      eval_max_steps_living_room: 30, missing_features: zero,
+      adapt: [processors, target, action, fuse, actor, critic]}
   # `dvc repro` end to end on a 2-core machine within an hour.
   default:
     scenes: {train_per_room_type: 4, val_per_room_type: 1, test_per_room_type: 1, size_scale: 0.85}
@@ -121,5 +171,9 @@ profiles:
       region: {source: sensor, backbone: efficientnet_lite0}
       workers: 1
       max_frames: 600
+    # ~8 minutes per variant on 2 cores: the baseline and the paper's best row.
+    train: {variants: [baseline, segmentation_region], episodes: 4000, num_envs: 16,
+      eval_every: 1000, val_per_room_type: 25, hidden_size: 128, threads: 1,
+      missing_features: zero, adapt: [processors, target, action, fuse, actor, critic]}
   # The paper's scale: 4 room types x 30 scenes (20/5/5), 224x224, 250 episodes per room type.
   paper: {}

@@ -17,6 +17,7 @@ BENCH_MODULES = [
     "pipeline.rollouts.bench",
     "pipeline.speech.bench",
     "featurize.bench",
+    "train.bench",
 ]
 
 

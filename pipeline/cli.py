@@ -16,6 +16,7 @@ COMMAND_MODULES = [
     "pipeline.rollouts.commands",
     "featurize.commands",
     "evaluate.commands",
+    "train.commands",
     "pipeline.bench",
 ]
 
