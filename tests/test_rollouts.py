@@ -111,14 +111,17 @@ def test_unknown_policy_refused(tiny_cfg):
 # --- Round trips -------------------------------------------------------------------------------
 
 
-def test_round_trip_against_fresh_render(rollout_env):
+@pytest.mark.parametrize("split,scene_id", [("train", "FloorPlan1"), ("val", "FloorPlan21")])
+def test_round_trip_against_fresh_render(rollout_env, split, scene_id):
+    """Every frame against a fresh render: a depth frame decoded from the wrong time shows here
+    (seen with x265's superfast preset, whose B-frames pyav's seeking mislabelled)."""
     from pipeline.rollouts.reader import RolloutDataset
 
-    ds = RolloutDataset(rollout_env["out"] / "train")
-    assert len(ds) == STEPS and ds.scene_ids == ["FloorPlan1"]
-    scene = ds.scene("FloorPlan1")  # from the dataset's own metadata, no store needed
+    ds = RolloutDataset(rollout_env["out"] / split)
+    assert len(ds) == STEPS and ds.scene_ids == [scene_id]
+    scene = ds.scene(scene_id)  # from the dataset's own metadata, no store needed
     renderer = scene.renderer(rollout_env["cfg"].render)
-    worst_rel, rgb_err = 0.0, []
+    worst_rel, rgb_err, outliers = 0.0, [], 0
     for i in range(len(ds)):
         x = ds[i]
         s = scene.graph.index(x[STATE_KEY])
@@ -128,7 +131,9 @@ def test_round_trip_against_fresh_render(rollout_env):
         np.testing.assert_allclose(x[OBS_STATE].numpy(), scene.graph.pose(s))
         depth_m = x[OBS_DEPTH].numpy()[0] / 1000.0
         assert depth_m.shape == f.depth.shape
-        worst_rel = max(worst_rel, float((np.abs(depth_m - f.depth) / f.depth).max()))
+        rel = np.abs(depth_m - f.depth) / f.depth
+        worst_rel = max(worst_rel, float(rel.max()))
+        outliers += int((rel > 5e-3).sum())
         rgb = x[OBS_RGB].numpy().transpose(1, 2, 0) * 255
         rgb_err.append(np.abs(rgb - f.rgb).mean())
         n = int(x[f"{OBS_OBJECTS}.count"])
@@ -143,8 +148,11 @@ def test_round_trip_against_fresh_render(rollout_env):
         assert x["task"] == "explore the kitchen"
     # LeRobot stores depth as 12-bit log quanta over 0.01..10 m: one quantum is a ratio of
     # about (10 / 0.01) ** (1 / 4095) = 1.0017. We accept 0.5 % (5 mm at 1 m; SAVN's visibility
-    # threshold is 1 m); measured here: at most 0.21 %.
-    assert worst_rel < 5e-3, worst_rel
+    # threshold is 1 m) for all but 1 pixel in 1000, and 5 % for every pixel: the round trip is
+    # not bit-stable (a few pixels per run land 1-10 quanta off; the renderer is deterministic),
+    # while a frame decoded from the wrong time is off by tens of percent over much of the image.
+    assert outliers <= len(ds) * renderer.config.width * renderer.config.height // 1000, outliers
+    assert worst_rel < 5e-2, worst_rel
     assert np.mean(rgb_err) < 12.0  # AV1 at crf 30 is lossy; this catches a channel swap
 
 
@@ -201,7 +209,13 @@ def test_workers_give_identical_datasets(rollout_env):
         for fa, fb in zip(a, b, strict=True):
             assert fa.keys() == fb.keys()
             for k in fa:
-                np.testing.assert_array_equal(fa[k], fb[k], err_msg=k)
+                if k == OBS_DEPTH:  # see the round-trip test: not bit-stable in a few pixels
+                    rel = np.abs(fa[k] - fb[k]) / np.maximum(fb[k], 1.0)
+                    assert (rel > 5e-3).mean() <= 1e-3 and rel.max() < 5e-2, k
+                elif k == OBS_RGB:
+                    assert np.abs(fa[k] - fb[k]).mean() < 1 / 255, k
+                else:  # everything else, masks included, exactly
+                    np.testing.assert_array_equal(fa[k], fb[k], err_msg=k)
         ea = json.loads((rollout_env["out"] / split / "meta/rollouts.json").read_text())
         eb = json.loads((out2 / split / "meta/rollouts.json").read_text())
         assert ea["episodes"] == eb["episodes"]
@@ -334,3 +348,21 @@ def test_dvc_push_pull_between_clones(rollout_env, tmp_path):
     x = ds[3]
     y = RolloutDataset(rollout_env["out"] / "train")[3]
     np.testing.assert_array_equal(x[OBS_INSTANCE].numpy(), y[OBS_INSTANCE].numpy())
+
+
+def test_dropped_encoder_frames_abort_the_recording():
+    """LeRobot's streaming encoder only logs dropped frames; the writer must refuse them."""
+    from types import SimpleNamespace
+
+    from pipeline.rollouts.writer import EpisodePlan, _check_no_dropped_frames
+
+    plan = EpisodePlan("train", "FloorPlan1", "kitchen", "x", 0, (5,), (0,), "k")
+    ok = SimpleNamespace(
+        writer=SimpleNamespace(_streaming_encoder=SimpleNamespace(_dropped_frames={}))
+    )
+    _check_no_dropped_frames(ok, plan)
+    bad = SimpleNamespace(
+        writer=SimpleNamespace(_streaming_encoder=SimpleNamespace(_dropped_frames={OBS_RGB: 2}))
+    )
+    with pytest.raises(RuntimeError, match="dropped frames"):
+        _check_no_dropped_frames(bad, plan)

@@ -30,8 +30,8 @@ class RolloutsConfig:
     """AV1 quality of the RGB video (lower: better and bigger)."""
     video_gop: int = 2
     """Keyframe interval of both videos (LeRobot: 2; longer GOPs broke pyav frame seeking here)."""
-    depth_preset: str = "superfast"
-    """x265 preset of the lossless depth video: faster presets give bigger files, same values."""
+    depth_preset: str = "medium"
+    """x265 preset of the lossless depth video (superfast decoded wrong frames under pyav here)."""
     chunk_frames: int = 128
     """Frames rendered per worker job (bounds the memory held between render and write)."""
     splits: tuple[str, ...] = SPLITS

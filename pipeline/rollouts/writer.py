@@ -247,7 +247,7 @@ def task_text(room_type: str) -> str:
     return f"explore the {room_type.replace('_', ' ')}"
 
 
-def _create(root: Path, split: str, cfg: PipelineConfig, rcfg: RolloutsConfig):
+def _create(root: Path, split: str, cfg: PipelineConfig, rcfg: RolloutsConfig, longest: int):
     from lerobot.configs.video import DepthEncoderConfig, RGBEncoderConfig
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
@@ -258,10 +258,24 @@ def _create(root: Path, split: str, cfg: PipelineConfig, rcfg: RolloutsConfig):
         root=root,
         use_videos=True,
         # Encode while frames arrive instead of writing PNGs first and encoding at the end.
+        # LeRobot's streaming encoder DROPS frames when its queue is full (only a log warning),
+        # which misaligns video and data; a queue that holds a whole episode never fills.
         streaming_encoding=True,
+        encoder_queue_maxsize=longest + 1,
         rgb_encoder=RGBEncoderConfig(crf=rcfg.rgb_crf, g=rcfg.video_gop),
         depth_encoder=DepthEncoderConfig(g=rcfg.video_gop, preset=rcfg.depth_preset),
     )
+
+
+def _check_no_dropped_frames(ds, plan: EpisodePlan) -> None:
+    # Belt and braces for the queue size above: LeRobot only logs dropped frames.
+    enc = getattr(ds.writer, "_streaming_encoder", None)
+    dropped = dict(getattr(enc, "_dropped_frames", None) or {})
+    if any(dropped.values()):
+        raise RuntimeError(
+            f"LeRobot's video encoder dropped frames {dropped} in {plan.scene_id} episode "
+            f"{plan.number}: the recording would be misaligned"
+        )
 
 
 def record(
@@ -288,13 +302,15 @@ def record(
                 if ds is not None:
                     ds.finalize()
                 split, index = p.split, 0
-                ds = _create(out_dir / split, split, cfg, rcfg)
+                longest = max(len(q.states) for q in plans if q.split == split)
+                ds = _create(out_dir / split, split, cfg, rcfg, longest)
                 episodes[split] = []
             task = task_text(p.room_type)
             for f in frames:
                 ds.add_frame({**f, "task": task})
             bar.update(len(frames))
             if last:
+                _check_no_dropped_frames(ds, p)
                 ds.save_episode()
                 episodes[split].append(
                     {
