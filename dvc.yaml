@@ -73,3 +73,35 @@ stages:
     plots:
       - reports/speech/confusion.png:
           cache: false
+  train:
+    # One stage per Table II row (`dvc repro train@baseline`); a profile trains the rows in its
+    # `train.variants` and writes a "not trained" note for the others. DVC cannot take a list
+    # of deps from params, so every variant depends on the feature caches' folders.
+    foreach: ${variants}
+    do:
+      cmd: python -m pipeline train --variant ${key} --out datasets/models/${key}
+      deps:
+        - datasets/scenes
+        - datasets/features/train
+        - datasets/features/val
+        - train
+        - pipeline/speech/embedding.py
+        - pipeline/config.py
+        - pipeline/constants.py
+      params:
+        - profile
+        - train
+        - variants.${key}
+        - profiles.${profile}
+      outs:
+        - datasets/models/${key}/checkpoints
+      metrics:
+        - datasets/models/${key}/metrics.json:
+            cache: false
+      plots:
+        - datasets/models/${key}/curves.json:
+            cache: false
+            x: episodes
+            y: val_success
+        - datasets/models/${key}/curves.png:
+            cache: false
