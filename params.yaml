@@ -161,7 +161,10 @@ profiles:
     render: {width: 128, height: 128}
     episodes: {per_room_type: 50}
     speech: {dev_per_target: 3, test_per_target: 6}
-    rollouts: {policy: coverage, workers: 1}
+    # Coverage of these 24 scenes is ~83,500 frames: 35-55 min to record on 2 cores, over the
+    # hour budget with the later stages. 600 random steps per scene (14,400 frames) fit; the
+    # paper profile keeps coverage (every state).
+    rollouts: {policy: random, random_steps: 600, workers: 1}
     # Pretrained offline RGB (EfficientNet-Lite0, ~40 ms a frame here) and the simulator's own
     # channels for the rest; max_frames keeps all four stages within ~10 minutes on 2 cores.
     featurize:
