@@ -102,8 +102,11 @@ class RolloutFrames(FrameSource):
                 frames[(sid, s)] = int(frame)
                 items.append((sid, s))
         self.items = evenly(sorted(items), max_frames)
-        # Opened here (imports, metadata) so forked loader workers inherit it, not redo it.
-        self.dataset.lerobot  # noqa: B018
+        # Opened and warmed here (imports, metadata, parquet rows; no video decoded, see LeRobot's
+        # note on decoding before forking) so forked loader workers inherit it, not redo it.
+        import lerobot.datasets.video_utils  # noqa: F401
+
+        self.dataset.lerobot.hf_dataset[0]  # noqa: B018
         self.frames = [frames[it] for it in self.items]
         row_of = {it: r for r, it in enumerate(self.items)}
         keys = table[STATE_KEY].to_numpy()
