@@ -262,6 +262,10 @@ def test_policy_api_and_bad_input(tiny_setup, tmp_path, monkeypatch):
     for r, e in zip(results, episodes, strict=True):
         assert r.episode_id == e.episode_id and len(r.actions) == r.length <= 100
         assert r.success == (r.actions[-1] == DONE and r.spl > 0)
+    # savn adapts at test time over a whole capped episode (Done made unlikely).
+    policy.model.actor.bias.data[DONE] = -1e3
+    long = run_policy(policy, episodes[:2], cfg, split="val", scenes=scenes["val"])
+    assert [r.length for r in long] == [30, 30] and not any(r.success for r in long)
     # A variant whose modality has no cache: the error names the featurize stage.
     cfg_missing = with_train(cfg, features=str(tmp_path / "nowhere"))
     with pytest.raises(UserError, match=r"dvc repro featurize@rgb"):

@@ -78,8 +78,8 @@ def inner_update(loss_net, params, history, active, lr: float, create_graph: boo
             new[k] = params[k]
         else:
             new[k] = params[k] - lr * step.view(-1, *[1] * (g.dim() - 1)) * g
-            if not create_graph:
-                new[k] = new[k].detach()
+            if not create_graph:  # test time: a fresh leaf for the next inner step
+                new[k] = new[k].detach().requires_grad_()
     return new
 
 
