@@ -120,7 +120,8 @@ class RoomBuilder:
         lo, hi = ROOM_SIZE[self.room_type]
 
         def cells(m: float) -> int:
-            return max(10, int(round(m * size_scale / G)))
+            # Never below 3 m a side: smaller rooms cannot hold the furniture a room type needs.
+            return max(12, int(round(m * size_scale / G)))
 
         nx, nz = cells(rng.uniform(lo, hi)), cells(rng.uniform(lo, hi))
         shape = rng.choice(["rect", "l_shape", "alcove"], p=[0.4, 0.3, 0.3])

@@ -26,7 +26,7 @@ from pipeline.sim.graph import StateGraph, build_graph, optimal_lengths
 from pipeline.sim.layout import Instance, PlacementError, build_room
 from pipeline.sim.render import Renderer
 
-GENERATOR_VERSION = 1  # bump when the same seed would give a different scene
+GENERATOR_VERSION = 2  # bump when the same seed would give a different scene
 
 
 class UnknownSceneError(ValueError):
