@@ -11,6 +11,7 @@ from pipeline.speech.config import SpeechConfig
 from pipeline.speech.embedding import class_words, target_embedding, target_embedding_table
 from pipeline.speech.errors import NoTargetError
 from pipeline.speech.extract import extract_target, normalise, similarity
+from pipeline.speech.rescore import candidate_sentences, choose, rescore_target, split_command
 from pipeline.speech.vocabulary import TARGET_NAMES
 
 # (text, room type, target, method): phrasings, names people use, and recognition errors seen
@@ -117,3 +118,40 @@ def test_config_refuses_shared_voices_and_unknown_keys():
         build(SpeechConfig, {"voice": "en-us"}, "speech")
     with pytest.raises(ConfigError, match="backend"):
         build(SpeechConfig, {"backend": "wav2letter"}, "speech")
+
+
+def test_rescore_splits_the_command_around_the_misheard_span():
+    assert split_command("Please find the bok for me.") == ("Please find the", "bok", " for me.")
+    assert split_command("Show me Tabook.") == ("Show me", "Tabook", ".")
+    assert split_command("Go to the.") == ("Go to the", "", ".")
+    sentences = {s for _, _, s in candidate_sentences("Show me Tabook.", "bedroom")}
+    assert {"Show me book.", "Show me the book.", "Show me the alarm clock."} <= sentences
+    # Only the room type's targets are candidates.
+    assert {t for t, _, _ in candidate_sentences("find the bok", "bedroom")} == set(
+        TARGETS["bedroom"]
+    )
+
+
+class _FakeWhisper:
+    """Scores a sentence by whether it holds ``heard`` (no model: the rescoring logic only)."""
+
+    name = "fake"
+
+    def __init__(self, heard: str, gap: float) -> None:
+        self.heard, self.gap = heard, gap
+
+    def sentence_scores(self, audio, sentences):
+        return [-1.0 if f" {self.heard}" in f" {s}" else -1.0 - self.gap for s, _ in sentences]
+
+
+def test_rescore_takes_a_clear_winner_and_refuses_a_close_call():
+    audio = np.zeros(16000, np.float32)
+    found = rescore_target(_FakeWhisper("book", 5.0), audio, "walk over to the work", "bedroom")
+    assert (found.target, found.method) == ("Book", "rescore")
+    assert 0.0 < found.confidence < 1.0
+    with pytest.raises(NoTargetError, match="rescoring"):
+        rescore_target(_FakeWhisper("book", 0.5), audio, "walk over to the work", "bedroom")
+    with pytest.raises(NoTargetError, match="cannot rescore"):
+        rescore_target(object.__new__(type("Ps", (), {"name": "ps"})), audio, "x", "bedroom")
+    with pytest.raises(NoTargetError, match="ahead of"):
+        choose({"Book": -1.0, "Lamp": -2.0}, "walk over to the work", margin=2.5)

@@ -80,6 +80,7 @@ class WhisperRecognizer:
             ) from e
         self.beam_size = cfg.whisper_beam_size
         self.prompt = vocabulary_prompt() if cfg.whisper_prompt else None
+        self._tokenizer = None
 
     def transcribe(self, audio: np.ndarray) -> str:
         # Settings for short commands: no timestamps, no fallback temperatures, no context.
@@ -101,6 +102,32 @@ class WhisperRecognizer:
             max_new_tokens=MAX_COMMAND_TOKENS,
         )
         return "".join(s.text for s in segments).strip()
+
+    def sentence_scores(self, audio: np.ndarray, sentences: list[tuple[str, str]]) -> list[float]:
+        """Log probability of each sentence on ``audio`` per token of its name.
+
+        ``sentences`` are (sentence, name) pairs; Whisper's forced alignment gives the token
+        probabilities (no vocabulary prompt: it would bias the comparison it is asked for).
+        """
+        from faster_whisper.audio import pad_or_trim
+        from faster_whisper.tokenizer import Tokenizer
+
+        if self._tokenizer is None:
+            m = self.model
+            self._tokenizer = Tokenizer(m.hf_tokenizer, m.model.is_multilingual, "transcribe", "en")
+        tok = self._tokenizer
+        features = self.model.feature_extractor(audio.astype(np.float32))
+        frames = min(features.shape[-1] - 1, 3000)
+        encoded = self.model.encode(pad_or_trim(features))
+        start = [*tok.sot_sequence, tok.no_timestamps]
+        out = []
+        for sentence, name in sentences:
+            tokens = tok.encode(" " + sentence)
+            # One sentence per call: batching is slower on CPU for this model.
+            probs = self.model.model.align(encoded, start, [tokens], [frames])[0].text_token_probs
+            total = float(np.sum(np.log(np.maximum(probs, 1e-12))))
+            out.append(total / max(1, len(tok.encode(" " + name))))
+        return out
 
 
 def vocabulary_prompt() -> str:

@@ -44,6 +44,9 @@ class SpeechConfig:
     """Constrain pocketsphinx to a JSGF grammar of the command vocabulary."""
     threads: int = 1
     """CPU threads of the recogniser (latency is reported for this many)."""
+    rescore: bool = True
+    """When a transcript names no target, rescore the room type's names on the audio with the
+    recogniser (Whisper only; :mod:`pipeline.speech.rescore`), refusing unless one class wins."""
     min_confidence: float = 0.72
     """Below this the extractor reports no target rather than a guess."""
     eval_splits: tuple[str, ...] = ("test",)

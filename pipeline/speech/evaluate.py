@@ -17,8 +17,9 @@ from pipeline.speech.asr import get_recognizer
 from pipeline.speech.audio import load_for_asr
 from pipeline.speech.config import SpeechConfig
 from pipeline.speech.corpus import ClipRow
-from pipeline.speech.errors import NoSpeechError
+from pipeline.speech.errors import NoSpeechError, NoTargetError
 from pipeline.speech.extract import edit_distance, extract_target, normalise
+from pipeline.speech.rescore import rescore_target
 from pipeline.speech.synth import synthesize
 
 NO_TARGET = "none"
@@ -43,7 +44,11 @@ class Result:
 
 def recognise(path: Path | str, cfg: SpeechConfig, backend: str | None = None) -> str:
     """WAV file -> transcript; raises SpeechError subclasses on bad or silent audio."""
-    text = get_recognizer(cfg, backend).transcribe(load_for_asr(path))
+    return _recognise(load_for_asr(path), cfg, backend)
+
+
+def _recognise(audio: np.ndarray, cfg: SpeechConfig, backend: str | None) -> str:
+    text = get_recognizer(cfg, backend).transcribe(audio)
     if not text.strip():
         raise NoSpeechError("the recogniser heard no words")
     return text
@@ -52,9 +57,25 @@ def recognise(path: Path | str, cfg: SpeechConfig, backend: str | None = None) -
 def understand(
     path: Path | str, cfg: SpeechConfig, room_type: str | None, backend: str | None = None
 ):
-    """WAV file -> (transcript, Extraction); raises SpeechError subclasses on bad input."""
-    text = recognise(path, cfg, backend)
-    return text, extract_target(text, room_type, cfg.min_confidence)
+    """WAV file -> (transcript, Extraction); raises SpeechError subclasses on bad input.
+
+    With ``speech.rescore`` a transcript that names no target gets a second look: the room
+    type's names rescored on the same audio (:mod:`pipeline.speech.rescore`).
+    """
+    audio = load_for_asr(path)
+    text = _recognise(audio, cfg, backend)
+    try:
+        return text, extract_target(text, room_type, cfg.min_confidence)
+    except NoTargetError as refusal:
+        refusal.transcript = text  # for the word error rate of refused clips
+        if not cfg.rescore:
+            raise
+        try:
+            return text, rescore_target(get_recognizer(cfg, backend), audio, text, room_type)
+        except NoTargetError as second:
+            e = NoTargetError(f"{refusal}; {second}")
+            e.transcript = text
+            raise e from None
 
 
 def warm_up(cfg: SpeechConfig, backend: str, scratch: Path) -> None:
@@ -77,11 +98,11 @@ def run_clips(
         t0 = time.perf_counter()
         hyp, predicted, conf, error = "", NO_TARGET, 0.0, ""
         try:
-            hyp = recognise(corpus_dir / row.path, cfg, backend)
-            found = extract_target(hyp, row.room_type, cfg.min_confidence)
+            hyp, found = understand(corpus_dir / row.path, cfg, row.room_type, backend)
             predicted, conf = found.target, found.confidence
         except ValueError as e:  # SpeechError and friends: a refusal, scored as wrong
             error = str(e)
+            hyp = getattr(e, "transcript", hyp)
         seconds = time.perf_counter() - t0
         out.append(
             Result(
