@@ -48,6 +48,7 @@ speech:
   whisper_prompt: true
   pocketsphinx_grammar: true
   threads: 1
+  rescore: true
   min_confidence: 0.72
   eval_splits: [test]
   max_eval_per_split: 0
