@@ -266,6 +266,15 @@ def test_policy_api_and_bad_input(tiny_setup, tmp_path, monkeypatch):
     policy.model.actor.bias.data[DONE] = -1e3
     long = run_policy(policy, episodes[:2], cfg, split="val", scenes=scenes["val"])
     assert [r.length for r in long] == [30, 30] and not any(r.success for r in long)
+    # A cache whose shape disagrees with the checkpoint is refused.
+    from train.synthetic import write_synthetic_caches
+
+    other = tmp_path / "other"
+    write_synthetic_caches(
+        other, "val", scenes["val"], ("rgb",), shapes={"rgb": {"features": (3, 7, 7)}}
+    )
+    with pytest.raises(UserError, match="checkpoint was trained on"):
+        run_policy(policy, episodes, cfg, split="val", scenes=scenes["val"], features=other)
     # A variant whose modality has no cache: the error names the featurize stage.
     cfg_missing = with_train(cfg, features=str(tmp_path / "nowhere"))
     with pytest.raises(UserError, match=r"dvc repro featurize@rgb"):
