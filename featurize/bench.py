@@ -13,11 +13,9 @@ split recorded here at the profile's render size.
 from __future__ import annotations
 
 import dataclasses
-import multiprocessing as mp
 import shutil
 import tempfile
 import time
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import torch
@@ -45,6 +43,22 @@ def _dir_bytes(path: Path) -> int:
     return sum(f.stat().st_size for f in Path(path).rglob("*") if f.is_file())
 
 
+def synthetic_batch(frames, size: int) -> dict[str, torch.Tensor]:
+    """Zeros shaped like a batch of ``frames`` (render size and object slots from its meta)."""
+    meta = frames.dataset.meta
+    h, w, k = meta["render"]["height"], meta["render"]["width"], meta["rollouts"]["max_objects"]
+    full = {
+        "rgb": torch.zeros(size, h, w, 3, dtype=torch.uint8),
+        "depth": torch.ones(size, h, w),
+        "semantic": torch.zeros(size, h, w, dtype=torch.uint8),
+        "objects.class": torch.full((size, k), -1, dtype=torch.int32),
+        "objects.box": torch.full((size, k, 4), -1, dtype=torch.int32),
+        "objects.pixels": torch.zeros(size, k, dtype=torch.int32),
+        "objects.distance": torch.full((size, k), -1.0),
+    }
+    return {key: full[key] for key in frames.keys}
+
+
 def bench_encoder(frames_root: Path, modality: str, spec, fcfg, out: Path, limit: int) -> dict:
     from featurize.encoders import build_encoder
     from featurize.frames import RolloutFrames
@@ -54,6 +68,8 @@ def bench_encoder(frames_root: Path, modality: str, spec, fcfg, out: Path, limit
     frames = RolloutFrames(frames_root, enc.needs, limit)
     n = len(frames)
     res = {"frames": n}
+    for size in {fcfg.batch_size, n % fcfg.batch_size or fcfg.batch_size}:
+        enc(synthetic_batch(frames, size))  # warm-up: kernels for both batch shapes, no decoding
     # Forked loader workers first: LeRobot warns that decoding video in the parent process
     # before forking workers can crash them.
     if fcfg.threads:
@@ -69,7 +85,6 @@ def bench_encoder(frames_root: Path, modality: str, spec, fcfg, out: Path, limit
     t = time.perf_counter()
     batches = [{k: v for k, v in b.items() if k != "row"} for b in loader]
     res["decode_fps"] = round(n / (time.perf_counter() - t), 2)
-    enc(batches[0])  # warm-up (allocator, lazy init)
     t = time.perf_counter()
     for b in batches:
         enc(b)
@@ -108,10 +123,7 @@ def bench_featurize(args) -> dict:
         for m in fcfg.modalities:
             spec = fcfg.modality(m)
             key = f"{m}/{spec.source}/{encoder_name(m, spec)}"
-            # A fresh process per encoder: no video decoded in a parent before workers fork.
-            with ProcessPoolExecutor(1, mp_context=mp.get_context("spawn")) as pool:
-                job = pool.submit(bench_encoder, root, m, spec, fcfg, tmp / "features" / m, limit)
-                r = job.result()
+            r = bench_encoder(root, m, spec, fcfg, tmp / "features" / m, limit)
             print(key, r, flush=True)
             figures[key] = r
         return figures
