@@ -174,7 +174,7 @@ profiles:
       depth: {source: sensor}
       region: {source: sensor, backbone: efficientnet_lite0}
       workers: 1
-      max_frames: 600
+      max_frames: 400
     # ~8 minutes per variant on 2 cores: the baseline and the paper's best row.
     train: {variants: [baseline, segmentation_region], episodes: 4000, num_envs: 16,
       eval_every: 1000, val_per_room_type: 25, hidden_size: 128, threads: 1,
