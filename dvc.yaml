@@ -105,3 +105,74 @@ stages:
             y: val_success
         - datasets/models/${key}/curves.png:
             cache: false
+
+  commands:
+    # Every test episode's target spoken (held-out phrasings and voices) and recognised once;
+    # all evaluations share it.
+    cmd: python -m pipeline commands --out datasets/commands/commands.jsonl
+    deps:
+      - datasets/scenes
+      - evaluate/voice.py
+      - pipeline/speech
+    params:
+      - profile
+      - episodes
+      - speech
+      - profiles.${profile}
+    outs:
+      - datasets/commands/commands.jsonl
+  reference:
+    # The random agent and the shortest-path oracle (SPL 1.0: a check of the metric code).
+    foreach: [random, oracle]
+    do:
+      cmd: python -m pipeline evaluate --agent ${item} --overwrite --out datasets/eval/${item}
+      deps:
+        - datasets/scenes
+        - evaluate
+      params:
+        - profile
+        - episodes
+        - profiles.${profile}
+      outs:
+        - datasets/eval/${item}
+  evaluate:
+    # Each Table II row on the test split, told the true target and the recognised one.
+    foreach: ${variants}
+    do:
+      cmd: >-
+        python -m pipeline evaluate --agent policy --variant ${key} --overwrite
+        --voice-from datasets/commands/commands.jsonl --out datasets/eval/${key}
+      deps:
+        - datasets/scenes
+        - datasets/features/test
+        - datasets/models/${key}/checkpoints
+        - datasets/commands/commands.jsonl
+        - evaluate
+        - train
+      params:
+        - profile
+        - episodes
+        - profiles.${profile}
+      outs:
+        - datasets/eval/${key}
+  report:
+    cmd: python -m pipeline report --evals datasets/eval --out reports/eval --metrics reports/metrics.json
+    deps:
+      - datasets/eval/baseline
+      - datasets/eval/segmentation
+      - datasets/eval/depth
+      - datasets/eval/region_feature
+      - datasets/eval/region_attention
+      - datasets/eval/region_proposal
+      - datasets/eval/segmentation_proposal
+      - datasets/eval/segmentation_region
+      - datasets/eval/random
+      - datasets/eval/oracle
+      - evaluate/report.py
+    params:
+      - profile
+    outs:
+      - reports/eval
+    metrics:
+      - reports/metrics.json:
+          cache: false

@@ -1,4 +1,4 @@
-"""``python -m pipeline evaluate`` and ``python -m pipeline report``."""
+"""``python -m pipeline evaluate``, ``commands`` and ``report``."""
 
 from __future__ import annotations
 
@@ -15,6 +15,16 @@ from pipeline.provenance import provenance
 from pipeline.sim.store import DEFAULT_STORE
 
 EVAL_ROOT = Path("datasets/eval")
+COMMANDS_FILE = Path("datasets/commands/commands.jsonl")
+SPEECH_KEYS = (
+    "command",
+    "voice",
+    "transcript",
+    "recognised_target",
+    "confidence",
+    "seconds",
+    "error",
+)
 
 
 def register(sub) -> None:
@@ -24,18 +34,25 @@ def register(sub) -> None:
     p.add_argument("--variant", help="with --agent policy: the trained variant to load")
     p.add_argument("--checkpoint", type=Path, help="with --agent policy: a checkpoint file")
     p.add_argument("--split", help="episodes' split (default: episodes.split)")
-    p.add_argument(
-        "--voice", action="store_true", help="also drive the episodes by spoken commands"
-    )
+    p.add_argument("--voice", action="store_true", help="also drive episodes by spoken commands")
+    p.add_argument("--voice-from", type=Path, help="commands already recognised (`commands`)")
     p.add_argument("--scenes", type=Path, default=DEFAULT_STORE)
     p.add_argument("--out", type=Path, help="output folder (default: datasets/eval/NAME)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing output folder")
     p.set_defaults(func=cmd_evaluate)
 
-    p = sub.add_parser("report", help="the Markdown report, plots and DVC metrics from evaluations")
+    p = sub.add_parser("commands", help="speak and recognise each evaluation episode's command")
+    add_profile_args(p)
+    p.add_argument("--split", help="episodes' split (default: episodes.split)")
+    p.add_argument("--scenes", type=Path, default=DEFAULT_STORE)
+    p.add_argument("--out", type=Path, default=COMMANDS_FILE)
+    p.set_defaults(func=cmd_commands)
+
+    p = sub.add_parser("report", help="the Markdown report, plots and DVC metrics of evaluations")
     add_profile_args(p)
     p.add_argument("--evals", type=Path, default=EVAL_ROOT)
-    p.add_argument("--out", type=Path, default=Path("reports"))
+    p.add_argument("--out", type=Path, default=Path("reports/eval"))
+    p.add_argument("--metrics", type=Path, default=Path("reports/metrics.json"))
     p.add_argument("--scenes", type=Path, default=DEFAULT_STORE)
     p.set_defaults(func=cmd_report)
 
@@ -55,108 +72,158 @@ def make_agent(args, cfg):
     raise UserError(f"unknown agent {args.agent!r}; valid: {sorted(AGENTS) + ['policy']}")
 
 
-def evaluate_agent(
-    agent, scenes, episodes, commander=None, progress: bool = True
-) -> tuple[list[dict], list[list[float]]]:
-    """Every episode with the true target, and with the recognised one when ``commander`` is given."""
+def evaluate_agent(agent, scenes, episodes, heard=None, split="test", progress=True):
+    """Every episode with the true target, and with the recognised one when ``heard`` (one
+    record of :func:`evaluate.voice.hear_episodes` per episode) is given. Returns the episode
+    records and each episode's per-step decision times."""
     from tqdm import tqdm
 
     from evaluate.runner import run_episode
 
     by_id = {s.id: s for s in scenes}
+
+    def play(scene, ep, k, target=None):
+        if hasattr(agent, "play"):  # a trained policy plays whole episodes
+            rec, seconds = agent.play(scene, ep, split, scenes, seed=k, target=target)
+            n = max(1, rec["episode_length"])
+            return rec, [seconds / n] * rec["episode_length"]
+        result = run_episode(agent, scene, ep, episode_seed=k, target=target)
+        return result.record, result.seconds
+
     records, timings = [], []
+    name = getattr(agent, "name", "")
     for k, ep in enumerate(
-        tqdm(
-            episodes,
-            desc=f"evaluate {getattr(agent, 'name', '')}",
-            file=sys.stderr,
-            disable=not progress,
-        )
+        tqdm(episodes, desc=f"evaluate {name}", file=sys.stderr, disable=not progress)
     ):
         scene = by_id[ep.scene_id]
-        result = run_episode(agent, scene, ep, episode_seed=k)
-        rec = result.record
-        timings.append(result.seconds)
-        if commander is not None:
-            command = commander.command_for(k, ep.target)
-            heard = commander.hear(command, scene.room_type)
-            rec["speech"] = {
-                "command": command.text,
-                "voice": command.voice,
-                "transcript": heard.transcript,
-                "recognised_target": heard.target,
-                "confidence": heard.confidence,
-                "seconds": round(heard.seconds, 4),
-                "error": heard.error,
-            }
-            if heard.target is None:
+        rec, seconds = play(scene, ep, k)
+        timings.append(seconds)
+        if heard is not None:
+            h = heard[k]
+            if h["episode_id"] != ep.episode_id or h["target"] != ep.target:
+                raise UserError(
+                    f"spoken commands do not match the episodes at {ep.episode_id}: re-run `dvc repro commands`"
+                )
+            rec["speech"] = {key: h[key] for key in SPEECH_KEYS}
+            keys = ("success", "episode_length", "actions", "final_key")
+            if h["recognised_target"] is None:  # nothing usable was heard: the agent never starts
                 voiced = {
                     "success": False,
                     "episode_length": 0,
                     "actions": [],
                     "final_key": ep.start_key,
                 }
-            elif heard.target == ep.target:
-                voiced = {
-                    k2: rec[k2] for k2 in ("success", "episode_length", "actions", "final_key")
-                }
+            elif h["recognised_target"] == ep.target:
+                voiced = {key: rec[key] for key in keys}
             else:
-                other = run_episode(agent, scene, ep, episode_seed=k, target=heard.target).record
-                voiced = {
-                    k2: other[k2] for k2 in ("success", "episode_length", "actions", "final_key")
-                }
+                other, _ = play(scene, ep, k, target=h["recognised_target"])
+                voiced = {key: other[key] for key in keys}
             rec["voice"] = voiced
         records.append(rec)
     return records, timings
 
 
-def _voice_records(records: list[dict]) -> list[dict]:
-    return [{**r, **r["voice"]} for r in records]
-
-
-def cmd_evaluate(args) -> int:
-    from evaluate.metrics import evaluate_metrics
+def _episodes(cfg, split: str, store: Path):
     from pipeline.sim.episodes import sample_episodes
     from pipeline.sim.scene import scene_ids
     from pipeline.sim.store import get_scene
 
-    cfg = load_config(args.profile, args.params)
-    split = args.split or cfg.episodes.split
-    agent, name = make_agent(args, cfg)
-    out = args.out or EVAL_ROOT / name
-    if out.exists() and not args.overwrite:
-        raise UserError(f"{out} exists; pass --overwrite to replace it")
-    scenes = [get_scene(s.id, cfg, args.scenes) for s in scene_ids(cfg.scenes) if s.split == split]
+    scenes = [get_scene(s.id, cfg, store) for s in scene_ids(cfg.scenes) if s.split == split]
     if not scenes:
         raise UserError(f"profile {cfg.profile!r} has no {split} scenes")
-    episodes = sample_episodes(scenes, cfg.episodes.per_room_type, cfg.episodes.seed)
-    commander = None
-    if args.voice:
-        from evaluate.voice import VoiceCommander
-        from pipeline.speech.config import speech_config
+    return scenes, sample_episodes(scenes, cfg.episodes.per_room_type, cfg.episodes.seed)
 
-        commander = VoiceCommander(speech_config(cfg), seed=cfg.episodes.seed)
-    records, timings = evaluate_agent(agent, scenes, episodes, commander)
-    step_s = np.array([t for ts in timings for t in ts]) if timings else np.zeros(0)
+
+def _hear(cfg, episodes) -> list[dict]:
+    from evaluate.voice import VoiceCommander, hear_episodes
+    from pipeline.speech.config import speech_config
+
+    return hear_episodes(VoiceCommander(speech_config(cfg), seed=cfg.episodes.seed), episodes)
+
+
+def _latency(timings: list[list[float]]) -> dict:
+    step_s = np.array([t for ts in timings for t in ts])
+    if not len(step_s):
+        return {"steps": 0, "mean_ms": None, "p50_ms": None, "p95_ms": None, "total_s": 0.0}
+    return {
+        "steps": int(len(step_s)),
+        "mean_ms": float(step_s.mean() * 1e3),
+        "p50_ms": float(np.percentile(step_s, 50) * 1e3),
+        "p95_ms": float(np.percentile(step_s, 95) * 1e3),
+        "total_s": float(step_s.sum()),
+    }
+
+
+def cmd_evaluate(args) -> int:
+    from evaluate.metrics import evaluate_metrics
+    from evaluate.policy import NotTrainedError
+
+    cfg = load_config(args.profile, args.params)
+    split = args.split or cfg.episodes.split
+    out = args.out or EVAL_ROOT / (args.variant or args.agent)
+    if out.exists() and not args.overwrite:
+        raise UserError(f"{out} exists; pass --overwrite to replace it")
+    try:
+        agent, name = make_agent(args, cfg)
+    except NotTrainedError as e:
+        # The profile does not train this Table II row: say so, so the report does too.
+        write_evaluation(
+            out, {"agent": args.variant, "split": split, "not_trained": str(e)}, [], [], cfg, []
+        )
+        print(f"{out}: {e}")
+        return 0
+    scenes, episodes = _episodes(cfg, split, args.scenes)
+    heard = None
+    if args.voice_from:
+        heard = [json.loads(line) for line in Path(args.voice_from).read_text().splitlines()]
+        if len(heard) != len(episodes):
+            raise UserError(
+                f"{args.voice_from} has {len(heard)} commands for {len(episodes)} episodes: re-run `dvc repro commands`"
+            )
+    elif args.voice:
+        heard = _hear(cfg, episodes)
+    records, timings = evaluate_agent(agent, scenes, episodes, heard, split)
     metrics = {
         "agent": name,
         "split": split,
         "true_target": evaluate_metrics(records),
-        "latency": {
-            "steps": int(len(step_s)),
-            "mean_ms": float(step_s.mean() * 1e3) if len(step_s) else None,
-            "p50_ms": float(np.percentile(step_s, 50) * 1e3) if len(step_s) else None,
-            "p95_ms": float(np.percentile(step_s, 95) * 1e3) if len(step_s) else None,
-            "total_s": float(step_s.sum()),
-        },
+        "latency": _latency(timings),
     }
-    if commander is not None:
-        heard = [r["speech"]["recognised_target"] == r["target"] for r in records]
-        metrics["voice"] = evaluate_metrics(_voice_records(records))
+    if heard is not None:
+        metrics["voice"] = evaluate_metrics([{**r, **r["voice"]} for r in records])
         metrics["speech"] = {
-            "target_accuracy": float(np.mean(heard)),
+            "target_accuracy": float(
+                np.mean([r["speech"]["recognised_target"] == r["target"] for r in records])
+            ),
             "mean_seconds": float(np.mean([r["speech"]["seconds"] for r in records])),
         }
+    write_evaluation(out, metrics, records, timings, cfg, [s.id for s in scenes])
+    a, h = metrics["true_target"]["all"], metrics["true_target"]["hard"]
+    line = f"{name}: {a['episodes']} episodes, success {100 * a['success']:.1f}%, SPL {100 * a['spl']:.1f}% (L>=5: {100 * h['success']:.1f}%, {100 * h['spl']:.1f}%)"
+    if heard is not None:
+        v = metrics["voice"]["all"]
+        line += f"; by voice: success {100 * v['success']:.1f}%, SPL {100 * v['spl']:.1f}%, target heard right {100 * metrics['speech']['target_accuracy']:.1f}%"
+    print(f"{out}: {line}")
+    return 0
+
+
+def cmd_commands(args) -> int:
+    cfg = load_config(args.profile, args.params)
+    _, episodes = _episodes(cfg, args.split or cfg.episodes.split, args.scenes)
+    heard = _hear(cfg, episodes)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = args.out.with_name(args.out.name + ".tmp")
+    tmp.write_text("".join(json.dumps(h) + "\n" for h in heard))
+    tmp.replace(args.out)
+    right = np.mean([h["recognised_target"] == h["target"] for h in heard])
+    print(f"{args.out}: {len(heard)} commands, target recognised right in {100 * right:.1f}%")
+    return 0
+
+
+def write_evaluation(
+    out: Path, metrics: dict, records: list, timings: list, cfg, scene_list: list
+) -> None:
+    """Write an evaluation folder atomically (temporary folder, then rename)."""
     tmp = out.with_name(out.name + ".tmp")
     if tmp.exists():
         shutil.rmtree(tmp)
@@ -164,30 +231,19 @@ def cmd_evaluate(args) -> int:
     (tmp / "episodes.jsonl").write_text("".join(json.dumps(r) + "\n" for r in records))
     (tmp / "timing.json").write_text(json.dumps({"episode_step_seconds": timings}))
     (tmp / "metrics.json").write_text(json.dumps(metrics, indent=1))
-    (tmp / "provenance.json").write_text(
-        json.dumps(
-            provenance(
-                cfg, stage="evaluate", inputs={"agent": name, "scenes": [s.id for s in scenes]}
-            ),
-            indent=1,
-        )
+    prov = provenance(
+        cfg, stage="evaluate", inputs={"agent": metrics.get("agent"), "scenes": scene_list}
     )
+    (tmp / "provenance.json").write_text(json.dumps(prov, indent=1))
     if out.exists():
         shutil.rmtree(out)
     tmp.rename(out)
-    m = metrics["true_target"]
-    line = f"{name}: {m['all']['episodes']} episodes, success {100 * m['all']['success']:.1f}%, SPL {100 * m['all']['spl']:.1f}% (L>=5: {100 * m['hard']['success']:.1f}%, {100 * m['hard']['spl']:.1f}%)"
-    if commander is not None:
-        v = metrics["voice"]["all"]
-        line += f"; by voice: success {100 * v['success']:.1f}%, SPL {100 * v['spl']:.1f}%, target accuracy {100 * metrics['speech']['target_accuracy']:.1f}%"
-    print(f"{out}: {line}")
-    return 0
 
 
 def cmd_report(args) -> int:
     from evaluate.report import write_report
 
     cfg = load_config(args.profile, args.params)
-    path = write_report(cfg, args.evals, args.out, args.scenes)
+    path = write_report(cfg, args.evals, args.out, args.scenes, args.metrics)
     print(path)
     return 0

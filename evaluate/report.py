@@ -30,8 +30,11 @@ SAVN_PAPER = {
 REFERENCE_AGENTS = ("random", "oracle")
 
 
-def load_evaluations(root: Path) -> dict[str, dict]:
+def load_evaluations(root: Path, skipped: dict | None = None) -> dict[str, dict]:
+    """Every finished evaluation under ``root``; variants the profile does not train go to
+    ``skipped`` (name -> reason)."""
     out = {}
+    skipped = {} if skipped is None else skipped
     for d in sorted(Path(root).glob("*")):
         if not d.is_dir() or d.name.endswith(".tmp"):
             continue
@@ -40,8 +43,12 @@ def load_evaluations(root: Path) -> dict[str, dict]:
             raise FileNotFoundError(
                 f"{m} is missing: the evaluation in {d} is incomplete; re-run its `evaluate` stage"
             )
+        metrics = json.loads(m.read_text())
+        if "not_trained" in metrics:
+            skipped[d.name] = metrics["not_trained"]
+            continue
         out[d.name] = {
-            "metrics": json.loads(m.read_text()),
+            "metrics": metrics,
             "episodes": [
                 json.loads(line) for line in (d / "episodes.jsonl").read_text().splitlines()
             ],
@@ -99,11 +106,14 @@ def flat_metrics(evals: dict[str, dict]) -> dict:
     return out
 
 
-def write_report(cfg, evals_root: Path, out: Path, scenes_store: Path) -> Path:
+def write_report(
+    cfg, evals_root: Path, out: Path, scenes_store: Path, metrics_path: Path | None = None
+) -> Path:
     import matplotlib
 
     matplotlib.use("Agg")
-    evals = load_evaluations(evals_root)
+    skipped: dict[str, str] = {}
+    evals = load_evaluations(evals_root, skipped)
     tmp = out.with_name(out.name + ".tmp")
     if tmp.exists():
         shutil.rmtree(tmp)
@@ -118,19 +128,27 @@ def write_report(cfg, evals_root: Path, out: Path, scenes_store: Path) -> Path:
         if src.exists():
             shutil.copy(src, tmp / f"attention_{name}.png")
             extra.append(f"![attention of {name}](attention_{name}.png)")
-    md = render_markdown(cfg, evals, samples, extra)
+    md = render_markdown(cfg, evals, samples, extra, skipped)
     (tmp / "report.md").write_text(md)
-    (tmp / "metrics.json").write_text(json.dumps(flat_metrics(evals), indent=1))
+    flat = json.dumps(flat_metrics(evals), indent=1)
+    (tmp / "metrics.json").write_text(flat)
     (tmp / "provenance.json").write_text(
         json.dumps(provenance(cfg, stage="report", inputs={"evaluations": sorted(evals)}), indent=1)
     )
     if out.exists():
         shutil.rmtree(out)
     tmp.rename(out)
+    if metrics_path is not None:  # DVC's metrics file, outside the report folder (an output)
+        metrics_path.parent.mkdir(parents=True, exist_ok=True)
+        t = metrics_path.with_name(metrics_path.name + ".tmp")
+        t.write_text(flat)
+        t.replace(metrics_path)
     return out / "report.md"
 
 
-def render_markdown(cfg, evals: dict[str, dict], samples: list[str], extra: list[str]) -> str:
+def render_markdown(
+    cfg, evals: dict[str, dict], samples: list[str], extra: list[str], skipped: dict | None = None
+) -> str:
     lines = [
         "# MVV-IN evaluation report",
         "",
@@ -144,6 +162,12 @@ def render_markdown(cfg, evals: dict[str, dict], samples: list[str], extra: list
         *table_rows(evals, "true_target"),
         "",
     ]
+    if skipped:
+        lines += [
+            "Not trained in this profile (the `paper` profile trains every row): "
+            + ", ".join(f"`{k}`" for k in sorted(skipped)),
+            "",
+        ]
     if any("voice" in e["metrics"] for e in evals.values()):
         lines += [
             "## Vision and voice: the agent told the target recognised from speech",

@@ -76,3 +76,33 @@ class VoiceCommander:
         except SpeechError as e:
             return Heard("", None, 0.0, time.perf_counter() - t0, str(e))
         return Heard(transcript, found.target, float(found.confidence), time.perf_counter() - t0)
+
+
+def hear_episodes(commander: VoiceCommander, episodes, progress: bool = True) -> list[dict]:
+    """Speak and recognise every episode's command once (variants then share the results)."""
+    import sys
+
+    from tqdm import tqdm
+
+    out = []
+    for k, ep in enumerate(
+        tqdm(episodes, desc="spoken commands", file=sys.stderr, disable=not progress)
+    ):
+        command = commander.command_for(k, ep.target)
+        heard = commander.hear(command, ep.room_type)
+        out.append(
+            {
+                "episode_id": ep.episode_id,
+                "target": ep.target,
+                "command": command.text,
+                "voice": command.voice,
+                "speed": command.speed,
+                "pitch": command.pitch,
+                "transcript": heard.transcript,
+                "recognised_target": heard.target,
+                "confidence": heard.confidence,
+                "seconds": round(heard.seconds, 4),
+                "error": heard.error,
+            }
+        )
+    return out

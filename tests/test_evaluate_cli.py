@@ -124,3 +124,49 @@ def test_spoken_command_round_trip(tiny_cfg):
     heard = commander.hear(commander.command_for(0, "Fridge"), "kitchen")
     assert heard.error is None and heard.target == "Fridge"
     assert commander.hear(commander.command_for(0, "Fridge"), "kitchen") is heard  # cached
+
+
+def test_voice_from_recognised_commands(tmp_path, store, capsys):
+    """The agent is told the recognised target; success is judged on the true one."""
+    from pipeline.config import load_config
+    from pipeline.sim.episodes import sample_episodes
+    from pipeline.sim.store import load_scene
+
+    cfg = load_config("tiny", PARAMS)
+    scenes = [load_scene(store / i, cfg) for i in TEST_IDS]
+    episodes = sample_episodes(scenes, cfg.episodes.per_room_type, cfg.episodes.seed)
+    heard = []
+    for k, e in enumerate(episodes):
+        others = [t for t in next(s for s in scenes if s.id == e.scene_id).targets if t != e.target]
+        recognised = [e.target, None, others[0]][k % 3]
+        row = {
+            "episode_id": e.episode_id,
+            "target": e.target,
+            "command": f"go to the {e.target}",
+            "voice": "en-us",
+        }
+        row.update(
+            transcript="", recognised_target=recognised, confidence=1.0, seconds=0.1, error=None
+        )
+        heard.append(row)
+    commands = tmp_path / "commands.jsonl"
+    commands.write_text("".join(json.dumps(h) + "\n" for h in heard))
+    code, out = evaluate(tmp_path, store, "oracle", "--voice-from", str(commands))
+    assert code == 0
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["true_target"]["all"]["success"] == 1.0
+    assert m["speech"]["target_accuracy"] == pytest.approx(
+        sum(k % 3 == 0 for k in range(len(heard))) / len(heard)
+    )
+    log = [json.loads(line) for line in (out / "episodes.jsonl").read_text().splitlines()]
+    for k, r in enumerate(log):
+        if k % 3 == 0:
+            assert r["voice"]["success"] and r["voice"]["actions"] == r["actions"]
+        elif k % 3 == 1:
+            assert not r["voice"]["success"] and r["voice"]["episode_length"] == 0
+    # The oracle walks to the wrong target; it succeeds only where that is also in sight.
+    assert m["voice"]["all"]["success"] < 0.7
+    bad = tmp_path / "short.jsonl"
+    bad.write_text("".join(json.dumps(h) + "\n" for h in heard[:3]))
+    code, _ = evaluate(tmp_path, store, "random", "--voice-from", str(bad))
+    assert code == 2 and "dvc repro commands" in capsys.readouterr().err

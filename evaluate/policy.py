@@ -1,0 +1,115 @@
+"""A trained MVV-IN checkpoint as an evaluated agent.
+
+Each episode runs on its own (batch of one), so the measured time per step is the policy's
+real per-step latency and the cumulative inference time of the paper's Fig. 7 is measured, not
+estimated. Success is judged on the episode's true target by replaying the actions in the
+scene graph, so a policy told a misrecognised target is scored correctly.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from pathlib import Path
+
+from pipeline.cli import UserError
+from pipeline.constants import ACTIONS, DONE
+
+MODELS_ROOT = Path("datasets/models")
+
+
+def checkpoint_for(variant: str) -> Path:
+    folder = MODELS_ROOT / variant / "checkpoints"
+    best = folder / "best.pt"
+    if best.exists():
+        return best
+    if (folder / "NOT_TRAINED").exists():
+        raise NotTrainedError(
+            f"variant {variant!r} is not trained in this profile: {(folder / 'NOT_TRAINED').read_text().strip()}"
+        )
+    raise UserError(
+        f"{best} not found: run `dvc repro train@{variant}` (or `python -m pipeline train --variant {variant}`)"
+    )
+
+
+class NotTrainedError(UserError):
+    pass
+
+
+class PolicyAgent:
+    """Runs a checkpoint's policy; ``run`` plays a list of episodes."""
+
+    def __init__(self, policy, cfg, checkpoint: Path):
+        self.policy = policy
+        self.cfg = cfg
+        self.checkpoint = checkpoint
+        self.name = policy.variant_name
+        self._split = None
+
+    @classmethod
+    def load(cls, cfg, variant: str | None = None, checkpoint: Path | None = None) -> PolicyAgent:
+        from train.policy import load_policy
+
+        path = Path(checkpoint) if checkpoint else checkpoint_for(variant)
+        return cls(load_policy(path), cfg, path)
+
+    def _data(self, scenes, split: str):
+        from train.driver import load_split, target_table
+        from train.features import array_shapes
+
+        if self._split is None:
+            tc = self.policy.train
+            data = load_split(self.cfg, tc, self.policy.variant, split, tc.device, scenes)
+            shapes = array_shapes(data.caches)
+            if shapes != self.policy.shapes:
+                raise UserError(
+                    f"the {split} feature caches have shapes {shapes} but {self.checkpoint} was trained on "
+                    f"{self.policy.shapes}: re-run featurize with the checkpoint's encoders, or retrain"
+                )
+            data.targets = target_table(tc.device)
+            self._split = data
+        return self._split
+
+    def play(
+        self, scene, episode, split: str, scenes, seed: int, target: str | None = None
+    ) -> tuple[dict, float]:
+        """One episode; returns its record (judged on the true target) and the seconds it took."""
+        from train.driver import run_episodes
+
+        data = self._data(scenes, split)
+        told = dataclasses.replace(episode, target=target) if target else episode
+        t0 = time.perf_counter()
+        _, ro = run_episodes(
+            self.policy.model,
+            self.policy.interaction_loss,
+            data,
+            [told],
+            self.policy.train,
+            self.policy.train.learner,
+            seed,
+        )
+        seconds = time.perf_counter() - t0
+        mask = ro.mask.bool()[:, 0].cpu()
+        actions = [int(a) for a in ro.actions[:, 0].cpu()[mask]]
+        state = episode.start_state
+        success = False
+        for a in actions:
+            if a == DONE:
+                success = bool(scene.target_visible(episode.target)[state])
+                break
+            state = scene.graph.step(state, a)
+        record = {
+            "episode_id": episode.episode_id,
+            "scene": scene.id,
+            "room_type": scene.room_type,
+            "target": episode.target,
+            "told_target": target or episode.target,
+            "start_key": episode.start_key,
+            "actions": [ACTIONS[a] for a in actions],
+            "final_key": scene.graph.key(state),
+            "success": success,
+            "episode_length": len(actions),
+            "optimal_length": episode.optimal_length,
+            "hard": episode.hard,
+        }
+        return record, seconds
