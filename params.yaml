@@ -158,23 +158,25 @@ profiles:
       adapt: [processors, target, action, fuse, actor, critic]}
   # `dvc repro` end to end on a 2-core machine within an hour.
   default:
-    scenes: {train_per_room_type: 4, val_per_room_type: 1, test_per_room_type: 1, size_scale: 0.85}
+    # 16 small rooms (about 19,700 states in all).
+    scenes: {train_per_room_type: 2, val_per_room_type: 1, test_per_room_type: 1, size_scale: 0.6}
     render: {width: 128, height: 128}
     episodes: {per_room_type: 50}
     speech: {dev_per_target: 3, test_per_target: 6}
-    # Coverage of these 24 scenes is ~83,500 frames: 35-55 min to record on 2 cores, over the
-    # hour budget with the later stages. 600 random steps per scene (14,400 frames) fit; the
-    # paper profile keeps coverage (every state).
-    rollouts: {policy: random, random_steps: 600, workers: 1}
+    # Coverage of every state would be ~19,700 frames, and EfficientNet-Lite0 runs at ~25
+    # frames/s here (twice: rgb, region): over the hour. 300 random steps per scene record
+    # 4,800 frames; every distinct recorded state is featurized (states never recorded get
+    # zero features in training). The paper profile records every state.
+    rollouts: {policy: random, random_steps: 300, workers: 1}
     # Pretrained offline RGB (EfficientNet-Lite0, ~40 ms a frame here) and the simulator's own
-    # channels for the rest; max_frames keeps all four stages within ~10 minutes on 2 cores.
+    # channels for the rest.
     featurize:
       rgb: {source: model, encoder: efficientnet_lite0, weights: pretrained}
       segmentation: {source: sensor}
       depth: {source: sensor}
       region: {source: sensor, backbone: efficientnet_lite0}
       workers: 1
-      max_frames: 400
+      max_frames: 0
     # ~8 minutes per variant on 2 cores: the baseline and the paper's best row.
     train: {variants: [baseline, segmentation_region], episodes: 4000, num_envs: 16,
       eval_every: 1000, val_per_room_type: 25, hidden_size: 128, threads: 1,
