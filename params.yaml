@@ -162,7 +162,7 @@ profiles:
     scenes: {train_per_room_type: 2, val_per_room_type: 1, test_per_room_type: 1, size_scale: 0.6}
     render: {width: 128, height: 128}
     episodes: {per_room_type: 50}
-    speech: {dev_per_target: 3, test_per_target: 6}
+    speech: {dev_per_target: 3, test_per_target: 6, max_eval_per_split: 144}
     # Coverage of every state would be ~19,700 frames, and EfficientNet-Lite0 runs at ~25
     # frames/s here (twice: rgb, region): over the hour. 300 random steps per scene record
     # 4,800 frames; every distinct recorded state is featurized (states never recorded get
