@@ -153,6 +153,14 @@ def test_attention_masks_padded_regions():
     feats2[:, 3:] = 100.0
     assert torch.equal(out, proc({"features": feats2, "mask": mask}))
     assert (masked_softmax(torch.zeros(1, 3), torch.zeros(1, 3, dtype=torch.bool)) == 0).all()
+    # A state with nothing in view (every region masked) must not make gradients NaN, also
+    # the second-order ones savn's meta-gradient takes through its inner step.
+    params = list(proc.parameters())
+    (g,) = torch.autograd.grad(
+        proc({"features": feats, "mask": mask}).pow(2).sum(), [params[0]], create_graph=True
+    )
+    g.pow(2).sum().backward()
+    assert all(torch.isfinite(p.grad).all() for p in params if p.grad is not None)
 
 
 class ArrayStore:

@@ -100,10 +100,13 @@ class DepthProcessor(nn.Module):
 
 
 def masked_softmax(scores: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-    """Softmax over the last axis with masked-out entries at exactly 0; all masked -> all 0."""
-    scores = scores.masked_fill(~mask, float("-inf"))
-    w = torch.softmax(scores, dim=-1)
-    return torch.nan_to_num(w, nan=0.0)
+    """Softmax over the last axis with masked-out entries at exactly 0; all masked -> all 0.
+
+    A finite fill, not -inf: with every region masked (a state with nothing in view) a softmax
+    over -inf is NaN, and although its value can be zeroed its gradient stays NaN and poisons
+    the weights. exp(-1e9 - max) is exactly 0 in float32, so partly masked rows are unchanged."""
+    scores = scores.masked_fill(~mask, -1e9)
+    return torch.softmax(scores, dim=-1) * mask
 
 
 class RegionProcessor(nn.Module):
