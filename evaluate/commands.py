@@ -197,7 +197,10 @@ def cmd_evaluate(args) -> int:
             ),
             "mean_seconds": float(np.mean([r["speech"]["seconds"] for r in records])),
         }
-    write_evaluation(out, metrics, records, timings, cfg, [s.id for s in scenes])
+    figures = (
+        _attention_figure(agent, scenes, records, split, cfg) if hasattr(agent, "play") else []
+    )
+    write_evaluation(out, metrics, records, timings, cfg, [s.id for s in scenes], figures)
     a, h = metrics["true_target"]["all"], metrics["true_target"]["hard"]
     line = f"{name}: {a['episodes']} episodes, success {100 * a['success']:.1f}%, SPL {100 * a['spl']:.1f}% (L>=5: {100 * h['success']:.1f}%, {100 * h['spl']:.1f}%)"
     if heard is not None:
@@ -220,14 +223,31 @@ def cmd_commands(args) -> int:
     return 0
 
 
+def _attention_figure(agent, scenes, records, split, cfg) -> list[Path]:
+    """Fig. 6 for a policy with region self-attention: a successful episode, else the first."""
+    import tempfile
+
+    from evaluate.attention import draw_attention
+
+    if not records:
+        return []
+    rec = next((r for r in records if r["success"] and r["episode_length"] > 3), records[0])
+    scene = next(s for s in scenes if s.id == rec["scene"])
+    path = Path(tempfile.mkdtemp(prefix="mvvin-att-")) / "attention.png"
+    drawn = draw_attention(agent, scene, rec, split, scenes, cfg.render, path)
+    return [drawn] if drawn else []
+
+
 def write_evaluation(
-    out: Path, metrics: dict, records: list, timings: list, cfg, scene_list: list
+    out: Path, metrics: dict, records: list, timings: list, cfg, scene_list: list, figures=None
 ) -> None:
     """Write an evaluation folder atomically (temporary folder, then rename)."""
     tmp = out.with_name(out.name + ".tmp")
     if tmp.exists():
         shutil.rmtree(tmp)
     tmp.mkdir(parents=True)
+    for f in figures or []:
+        shutil.copy(f, tmp / Path(f).name)
     (tmp / "episodes.jsonl").write_text("".join(json.dumps(r) + "\n" for r in records))
     (tmp / "timing.json").write_text(json.dumps({"episode_step_seconds": timings}))
     (tmp / "metrics.json").write_text(json.dumps(metrics, indent=1))

@@ -1,0 +1,91 @@
+"""The paper's Fig. 6: frames of an episode with the top-3 self-attention regions and scores.
+
+The attention over regions depends only on the current state's region features (Sec. III.D:
+a scorer on the FC-processed regions, softmax over the valid ones), so it is computed from the
+checkpoint's region processor and the region cache for the states the episode visited. A
+``savn`` policy adapts its processors during an episode; the picture shows the weights before
+adaptation.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+TOP = 3
+COLOURS = [(60, 220, 60), (255, 190, 40), (80, 160, 255)]  # best first (the paper: light green)
+
+
+def attention_weights(processor, features: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """(N, 7) attention of ``processor`` (a RegionProcessor with attention) over N states."""
+    import torch
+    import torch.nn.functional as F
+
+    with torch.no_grad():
+        f = torch.as_tensor(np.asarray(features, np.float32))
+        m = torch.as_tensor(np.asarray(mask, bool))
+        values = F.relu(processor.fc(f))
+        return processor.weights(values, m).numpy()
+
+
+def draw_attention(
+    agent, scene, record: dict, split: str, scenes, render_cfg, path: Path, frames: int = 4
+) -> Path | None:
+    """Draw up to ``frames`` frames of ``record``'s episode; None if the policy has no attention."""
+    import cv2
+
+    from evaluate.report import episode_states
+
+    processors = agent.policy.model.processors  # an nn.ModuleDict: no .get()
+    proc = processors["region_attention"] if "region_attention" in processors else None  # noqa: SIM401
+    if proc is None or not proc.attention:
+        return None
+    data = agent._data(scenes, split)
+    states = episode_states(scene, record)
+    picks = sorted(
+        {int(round(x)) for x in np.linspace(0, len(states) - 1, min(frames, len(states)))}
+    )
+    chosen = [states[i] for i in picks]
+    rows = data.caches["region"].gather(scene.id, np.array(chosen))
+    weights = attention_weights(proc, rows["features"], rows["mask"])
+    renderer = scene.renderer(render_cfg)
+    tiles = []
+    for k, (s, w, boxes, mask) in enumerate(
+        zip(chosen, weights, rows["boxes"], rows["mask"], strict=True)
+    ):
+        frame = renderer.render(*scene.graph.pose(s)).rgb.copy()
+        h, wd = frame.shape[:2]
+        scale = max(1, 320 // max(h, wd))
+        img = cv2.resize(frame, (wd * scale, h * scale), interpolation=cv2.INTER_NEAREST)
+        order = [i for i in np.argsort(-w) if mask[i]][:TOP]
+        for rank, i in enumerate(order):
+            x, y, bw, bh = boxes[i]
+            p0 = (int(x * wd * scale), int(y * h * scale))
+            p1 = (int((x + bw) * wd * scale), int((y + bh) * h * scale))
+            cv2.rectangle(img, p0, p1, COLOURS[rank], 2)
+            cv2.putText(
+                img,
+                f"{w[i]:.2f}",
+                (p0[0] + 2, max(12, p0[1] - 3)),
+                cv2.FONT_HERSHEY_SIMPLEX,
+                0.45,
+                COLOURS[rank],
+                1,
+                cv2.LINE_AA,
+            )
+        cv2.putText(
+            img,
+            f"step {picks[k]}",
+            (4, img.shape[0] - 6),
+            cv2.FONT_HERSHEY_SIMPLEX,
+            0.45,
+            (255, 255, 255),
+            1,
+            cv2.LINE_AA,
+        )
+        tiles.append(img)
+    strip = np.concatenate(tiles, 1)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(path), strip[..., ::-1])
+    return path
