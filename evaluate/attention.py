@@ -42,12 +42,15 @@ def draw_attention(
     if proc is None or not proc.attention:
         return None
     data = agent._data(scenes, split)
-    states = episode_states(scene, record)
-    picks = sorted(
-        {int(round(x)) for x in np.linspace(0, len(states) - 1, min(frames, len(states)))}
-    )
-    chosen = [states[i] for i in picks]
-    rows = data.caches["region"].gather(scene.id, np.array(chosen))
+    cache = data.caches["region"]
+    rows_of = cache.rows_for(scene.id)
+    # Only states that have region features (a profile may featurize a subset of states).
+    steps = [(i, s) for i, s in enumerate(episode_states(scene, record)) if rows_of[s] >= 0]
+    if not steps:
+        return None
+    idx = sorted({int(round(x)) for x in np.linspace(0, len(steps) - 1, min(frames, len(steps)))})
+    picks, chosen = [steps[i][0] for i in idx], [steps[i][1] for i in idx]
+    rows = cache.gather(scene.id, np.array(chosen))
     weights = attention_weights(proc, rows["features"], rows["mask"])
     renderer = scene.renderer(render_cfg)
     tiles = []

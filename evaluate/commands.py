@@ -231,11 +231,14 @@ def _attention_figure(agent, scenes, records, split, cfg) -> list[Path]:
 
     if not records:
         return []
-    rec = next((r for r in records if r["success"] and r["episode_length"] > 3), records[0])
-    scene = next(s for s in scenes if s.id == rec["scene"])
     path = Path(tempfile.mkdtemp(prefix="mvvin-att-")) / "attention.png"
-    drawn = draw_attention(agent, scene, rec, split, scenes, cfg.render, path)
-    return [drawn] if drawn else []
+    # A successful episode of some length reads best; else any episode with features to show.
+    ranked = sorted(records, key=lambda r: (not r["success"], r["episode_length"] <= 3))
+    for rec in ranked[:20]:
+        scene = next(s for s in scenes if s.id == rec["scene"])
+        if draw_attention(agent, scene, rec, split, scenes, cfg.render, path):
+            return [path]
+    return []
 
 
 def write_evaluation(

@@ -87,3 +87,21 @@ def test_oracle_scores_one_and_random_scores_low(tiny_scene):
     # Random episodes end at Done (1 in 6 per step) or at the cap.
     for r in rand:
         assert r["actions"][-1] == "Done" or r["episode_length"] == max_steps(r["room_type"])
+
+
+def test_attention_weights_for_fig6():
+    import torch
+
+    from evaluate.attention import attention_weights
+    from train.model import RegionProcessor
+
+    torch.manual_seed(0)
+    proc = RegionProcessor(16, attention=True)
+    feats = np.random.default_rng(0).normal(size=(3, 7, 16)).astype(np.float32)
+    mask = np.zeros((3, 7), bool)
+    mask[0, :3] = True
+    mask[1, :] = True
+    w = attention_weights(proc, feats, mask)
+    assert w.shape == (3, 7)
+    np.testing.assert_allclose(w[:2].sum(1), 1.0, rtol=1e-5)
+    assert (w[~mask] == 0).all() and (w[2] == 0).all()
