@@ -109,4 +109,6 @@ ACTION = "action"
 # view as fixed-size arrays padded with -1 (LeRobot features have one shape for every frame).
 SCENE_ID = "scene_id"
 STATE_KEY = "state_key"
-OBS_OBJECTS = "observation.objects"  # prefix: .count .instance .class .box .pixels .distance .visible
+OBS_OBJECTS = (
+    "observation.objects"  # prefix: .count .instance .class .box .pixels .distance .visible
+)
