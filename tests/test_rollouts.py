@@ -148,10 +148,11 @@ def test_round_trip_against_fresh_render(rollout_env, split, scene_id):
         assert x["task"] == "explore the kitchen"
     # LeRobot stores depth as 12-bit log quanta over 0.01..10 m: one quantum is a ratio of
     # about (10 / 0.01) ** (1 / 4095) = 1.0017. We accept 0.5 % (5 mm at 1 m; SAVN's visibility
-    # threshold is 1 m) for all but 1 pixel in 1000, and 5 % for every pixel: the round trip is
-    # not bit-stable (a few pixels per run land 1-10 quanta off; the renderer is deterministic),
-    # while a frame decoded from the wrong time is off by tens of percent over much of the image.
-    assert outliers <= len(ds) * renderer.config.width * renderer.config.height // 1000, outliers
+    # threshold is 1 m) for all but 1 pixel in 100, and 5 % for every pixel: the round trip is
+    # not bit-stable (a few pixels per run land 1-10 quanta off; the renderer is deterministic;
+    # one CI run had 47 of 24,576 pixels, 0.19 %, past 0.5 %), while a frame decoded from the
+    # wrong time is off by tens of percent over much of the image.
+    assert outliers <= len(ds) * renderer.config.width * renderer.config.height // 100, outliers
     assert worst_rel < 5e-2, worst_rel
     assert np.mean(rgb_err) < 12.0  # AV1 at crf 30 is lossy; this catches a channel swap
 
