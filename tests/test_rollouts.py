@@ -121,7 +121,7 @@ def test_round_trip_against_fresh_render(rollout_env, split, scene_id):
     assert len(ds) == STEPS and ds.scene_ids == [scene_id]
     scene = ds.scene(scene_id)  # from the dataset's own metadata, no store needed
     renderer = scene.renderer(rollout_env["cfg"].render)
-    worst_rel, rgb_err, outliers = 0.0, [], 0
+    worst_frame, rgb_err, outliers = 0.0, [], 0
     for i in range(len(ds)):
         x = ds[i]
         s = scene.graph.index(x[STATE_KEY])
@@ -132,7 +132,9 @@ def test_round_trip_against_fresh_render(rollout_env, split, scene_id):
         depth_m = x[OBS_DEPTH].numpy()[0] / 1000.0
         assert depth_m.shape == f.depth.shape
         rel = np.abs(depth_m - f.depth) / f.depth
-        worst_rel = max(worst_rel, float(rel.max()))
+        # Share of a frame's pixels more than 5 % off: near 1 for a frame decoded from the wrong
+        # time, a stray pixel or two otherwise.
+        worst_frame = max(worst_frame, float((rel > 5e-2).mean()))
         outliers += int((rel > 5e-3).sum())
         rgb = x[OBS_RGB].numpy().transpose(1, 2, 0) * 255
         rgb_err.append(np.abs(rgb - f.rgb).mean())
@@ -148,12 +150,13 @@ def test_round_trip_against_fresh_render(rollout_env, split, scene_id):
         assert x["task"] == "explore the kitchen"
     # LeRobot stores depth as 12-bit log quanta over 0.01..10 m: one quantum is a ratio of
     # about (10 / 0.01) ** (1 / 4095) = 1.0017. We accept 0.5 % (5 mm at 1 m; SAVN's visibility
-    # threshold is 1 m) for all but 1 pixel in 100, and 5 % for every pixel: the round trip is
-    # not bit-stable (a few pixels per run land 1-10 quanta off; the renderer is deterministic;
-    # one CI run had 47 of 24,576 pixels, 0.19 %, past 0.5 %), while a frame decoded from the
-    # wrong time is off by tens of percent over much of the image.
+    # threshold is 1 m) for all but 1 pixel in 100, and more than 5 % for at most 1 % of any
+    # frame's pixels. The round trip is not bit-stable (the renderer is deterministic, yet a few
+    # pixels per run land off: one CI run had 47 of 24,576 pixels, 0.19 %, past 0.5 %, another
+    # a single pixel 5.8 % off), while a frame decoded from the wrong time is off by tens of
+    # percent over much of the image and fails both bounds.
     assert outliers <= len(ds) * renderer.config.width * renderer.config.height // 100, outliers
-    assert worst_rel < 5e-2, worst_rel
+    assert worst_frame < 1e-2, worst_frame
     assert np.mean(rgb_err) < 12.0  # AV1 at crf 30 is lossy; this catches a channel swap
 
 
