@@ -48,6 +48,14 @@ def register(sub) -> None:
     p.add_argument("--out", type=Path, default=COMMANDS_FILE)
     p.set_defaults(func=cmd_commands)
 
+    p = sub.add_parser("export-eval-mcap", help="an evaluation episode as MCAP for Foxglove")
+    add_profile_args(p)
+    p.add_argument("eval_dir", type=Path, help="an evaluation folder, e.g. datasets/eval/baseline")
+    p.add_argument("--episode", default="0", help="index in episodes.jsonl, or an episode id")
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--scenes", type=Path, default=DEFAULT_STORE)
+    p.set_defaults(func=cmd_export_eval_mcap)
+
     p = sub.add_parser("report", help="the Markdown report, plots and DVC metrics of evaluations")
     add_profile_args(p)
     p.add_argument("--evals", type=Path, default=EVAL_ROOT)
@@ -261,6 +269,38 @@ def write_evaluation(
     if out.exists():
         shutil.rmtree(out)
     tmp.rename(out)
+
+
+def cmd_export_eval_mcap(args) -> int:
+    from evaluate.mcap_export import export_evaluation_episode, policy_attention
+    from pipeline.sim.store import get_scene
+
+    cfg = load_config(args.profile, args.params)
+    log = args.eval_dir / "episodes.jsonl"
+    if not log.exists():
+        raise UserError(f"{log} not found: run the evaluation first (`dvc repro evaluate@NAME`)")
+    records = [json.loads(line) for line in log.read_text().splitlines()]
+    if args.episode.isdigit() and int(args.episode) < len(records):
+        record = records[int(args.episode)]
+    else:
+        found = [r for r in records if r["episode_id"] == args.episode]
+        if not found:
+            raise UserError(
+                f"no episode {args.episode!r} in {log}: give an index below {len(records)} or an id like {records[0]['episode_id']!r}"
+            )
+        record = found[0]
+    scene = get_scene(record["scene"], cfg, args.scenes)
+    metrics = json.loads((args.eval_dir / "metrics.json").read_text())
+    attention = None
+    if metrics.get("agent") not in (None, "random", "oracle"):
+        from evaluate.policy import PolicyAgent
+
+        agent = PolicyAgent.load(cfg, variant=metrics["agent"])
+        scenes = [get_scene(s, cfg, args.scenes) for s in {r["scene"] for r in records}]
+        attention = policy_attention(agent, scene, metrics["split"], scenes)
+    counts = export_evaluation_episode(cfg, record, scene, args.out, attention)
+    print(f"{args.out}: {record['episode_id']} ({sum(counts.values())} messages: {counts})")
+    return 0
 
 
 def cmd_report(args) -> int:

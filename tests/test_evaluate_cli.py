@@ -170,3 +170,66 @@ def test_voice_from_recognised_commands(tmp_path, store, capsys):
     bad.write_text("".join(json.dumps(h) + "\n" for h in heard[:3]))
     code, _ = evaluate(tmp_path, store, "random", "--voice-from", str(bad))
     assert code == 2 and "dvc repro commands" in capsys.readouterr().err
+
+
+def test_export_evaluation_episode_to_mcap(tmp_path, store, tiny_scene, tiny_cfg):
+    import numpy as np
+    from mcap.reader import make_reader
+
+    from evaluate.mcap_export import export_evaluation_episode
+
+    code, out = evaluate(tmp_path, store, "oracle")
+    mcap = tmp_path / "ep.mcap"
+    assert (
+        main(
+            [
+                "export-eval-mcap",
+                str(out),
+                "--episode",
+                "2",
+                "--out",
+                str(mcap),
+                "--profile",
+                "tiny",
+                "--params",
+                PARAMS,
+                "--scenes",
+                str(store),
+            ]
+        )
+        == 0
+    )
+    record = [json.loads(line) for line in (out / "episodes.jsonl").read_text().splitlines()][2]
+    n = record["episode_length"]  # states visited = actions before Done + the start
+    with mcap.open("rb") as f:
+        reader = make_reader(f)
+        schemas = {s.name for s in reader.get_summary().schemas.values()}
+        counts = {}
+        for _, channel, _ in reader.iter_messages():
+            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+    assert {
+        "foxglove.CompressedImage",
+        "foxglove.RawImage",
+        "foxglove.ImageAnnotations",
+        "foxglove.FrameTransform",
+    } <= schemas
+    assert counts["/camera/rgb"] == counts["/camera/depth"] == counts["/camera/objects"] == n
+    assert counts["/tf"] == 2 * n and counts["/map"] == 1 and "/camera/attention" not in counts
+
+    # With a policy's attention, every frame gets its top-3 boxes and scores.
+    def attention(states):
+        k = len(states)
+        w = np.tile([0.5, 0.3, 0.2, 0, 0, 0, 0], (k, 1))
+        boxes = np.tile([0.1, 0.1, 0.2, 0.2], (k, 7, 1))
+        return w, boxes, np.tile([True] * 3 + [False] * 4, (k, 1))
+
+    scene = tiny_scene(record["scene"])
+    counts = export_evaluation_episode(tiny_cfg, record, scene, tmp_path / "att.mcap", attention)
+    assert counts["/camera/attention"] == n
+    with (tmp_path / "att.mcap").open("rb") as f:
+        msgs = [
+            json.loads(m.data)
+            for _, c, m in make_reader(f).iter_messages()
+            if c.topic == "/camera/attention"
+        ]
+    assert [t["text"] for t in msgs[0]["texts"]] == ["0.50", "0.30", "0.20"]
