@@ -12,6 +12,7 @@ import dataclasses
 import time
 from pathlib import Path
 
+from evaluate.runner import episode_record
 from pipeline.cli import UserError
 from pipeline.constants import ACTIONS, DONE
 
@@ -98,18 +99,8 @@ class PolicyAgent:
                 success = bool(scene.target_visible(episode.target)[state])
                 break
             state = scene.graph.step(state, a)
-        record = {
-            "episode_id": episode.episode_id,
-            "scene": scene.id,
-            "room_type": scene.room_type,
-            "target": episode.target,
-            "told_target": target or episode.target,
-            "start_key": episode.start_key,
-            "actions": [ACTIONS[a] for a in actions],
-            "final_key": scene.graph.key(state),
-            "success": success,
-            "episode_length": len(actions),
-            "optimal_length": episode.optimal_length,
-            "hard": episode.hard,
-        }
+        told_name = target or episode.target
+        record = episode_record(
+            scene, episode, told_name, [ACTIONS[a] for a in actions], state, success
+        )
         return record, seconds

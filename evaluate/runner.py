@@ -43,7 +43,15 @@ def run_episode(
             success = bool(visible[state])
             break
         state = scene.graph.step(state, a)
-    record = {
+    record = episode_record(scene, episode, told, actions, state, success)
+    return EpisodeResult(record, seconds)
+
+
+def episode_record(
+    scene, episode, told: str, actions: list[str], final_state: int, success: bool
+) -> dict:
+    """The per-episode log line (``episodes.jsonl``); lengths count Done, as SAVN does."""
+    return {
         "episode_id": episode.episode_id,
         "scene": scene.id,
         "room_type": scene.room_type,
@@ -51,10 +59,9 @@ def run_episode(
         "told_target": told,
         "start_key": episode.start_key,
         "actions": actions,
-        "final_key": scene.graph.key(state),
+        "final_key": scene.graph.key(final_state),
         "success": success,
         "episode_length": len(actions),
         "optimal_length": episode.optimal_length,
         "hard": episode.hard,
     }
-    return EpisodeResult(record, seconds)
