@@ -92,6 +92,8 @@ def test_report_has_table_and_pictures(tmp_path, store):
                 str(out),
                 "--scenes",
                 str(store),
+                "--metrics",
+                str(tmp_path / "dvc_metrics.json"),
             ]
         )
         == 0
@@ -105,6 +107,7 @@ def test_report_has_table_and_pictures(tmp_path, store):
         assert (out / png).stat().st_size > 5000, png
     flat = json.loads((out / "metrics.json").read_text())
     assert flat["oracle"]["spl_all"] == 100.0 and flat["random"]["spl_all"] < 50
+    assert json.loads((tmp_path / "dvc_metrics.json").read_text()) == flat
 
 
 def test_unknown_agent_and_missing_variant(tmp_path, store, capsys):
