@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import base64
 import io
-import json
 from pathlib import Path
 
 import numpy as np
@@ -58,7 +57,6 @@ def export_evaluation_episode(
     """Write one logged episode to ``out``. ``attention(states) -> (weights (N,7), boxes (N,7,4)
     normalised x, y, w, h, mask (N,7))`` adds the policy's attention, or None."""
     import matplotlib.pyplot as plt
-    from mcap.writer import Writer
 
     from evaluate.report import episode_states
     from pipeline.sim.topdown import draw_topdown
@@ -68,23 +66,8 @@ def export_evaluation_episode(
     palette = fox._label_colors(256)
     att = attention(states) if attention else None
     dt = 1_000_000_000 // fps
-    counts = dict.fromkeys(TOPICS, 0)
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(out.name + ".tmp")
-    with tmp.open("wb") as f:
-        w = Writer(f)
-        w.start(profile="", library="mvv-in")
-        schema_ids = {
-            n: w.register_schema(n, "jsonschema", json.dumps(s).encode())
-            for n, s in fox.SCHEMAS.items()
-        }
-        channels = {t: w.register_channel(t, "json", schema_ids[n]) for t, n in TOPICS.items()}
-
-        def put(topic: str, t_ns: int, msg: dict) -> None:
-            w.add_message(channels[topic], t_ns, json.dumps(msg).encode(), t_ns)
-            counts[topic] += 1
-
+    with fox.FoxgloveWriter(out, TOPICS) as w:
+        put = w.put
         verdict = "success" if record["success"] else "failure"
         fig = draw_topdown(
             scene,
@@ -192,9 +175,7 @@ def export_evaluation_episode(
                     "rotation": fox._pitch_quat(hor),
                 },
             )
-        w.finish()
-    tmp.replace(out)
-    return counts
+    return w.counts
 
 
 def policy_attention(agent, scene, split: str, scenes):

@@ -161,12 +161,50 @@ def _annotations(ts: dict, frame: dict) -> dict:
     return {"circles": [], "points": points, "texts": texts}
 
 
+class FoxgloveWriter:
+    """Foxglove JSON messages into an MCAP file, written under a temporary name and renamed when
+    the block ends without error (a reader never sees half a file). ``counts``: per topic."""
+
+    def __init__(self, out: Path, topics: dict[str, str]):
+        self.out, self.topics = Path(out), topics
+        self.tmp = self.out.with_name(self.out.name + ".tmp")
+        self.counts = dict.fromkeys(topics, 0)
+
+    def __enter__(self) -> FoxgloveWriter:
+        from mcap.writer import Writer
+
+        self.out.parent.mkdir(parents=True, exist_ok=True)
+        self._file = self.tmp.open("wb")
+        self._writer = Writer(self._file)
+        self._writer.start(profile="", library="mvv-in")
+        ids = {
+            name: self._writer.register_schema(name, "jsonschema", json.dumps(s).encode())
+            for name, s in SCHEMAS.items()
+        }
+        self._channels = {
+            t: self._writer.register_channel(t, "json", ids[name])
+            for t, name in self.topics.items()
+        }
+        return self
+
+    def put(self, topic: str, t_ns: int, msg: dict) -> None:
+        self._writer.add_message(self._channels[topic], t_ns, json.dumps(msg).encode(), t_ns)
+        self.counts[topic] += 1
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self._writer.finish()
+        self._file.close()
+        if exc_type is None:
+            self.tmp.replace(self.out)
+        else:
+            self.tmp.unlink(missing_ok=True)
+
+
 def export_episode(
     dataset: Path, episode: int, out: Path, max_frames: int | None = None
 ) -> dict[str, int]:
     """Write episode ``episode`` of the split at ``dataset`` to ``out``; message count per topic."""
-    from mcap.writer import Writer
-
     from pipeline.rollouts.reader import RolloutDataset
     from pipeline.sim.topdown import draw_topdown
 
@@ -178,26 +216,9 @@ def export_episode(
     scene = ds.scene(ep["scene_id"])
     palette = _label_colors(256)
     dt = 1_000_000_000 // ds.meta["rollouts"]["fps"]
-    counts = dict.fromkeys(TOPICS, 0)
 
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(out.name + ".tmp")
-    with tmp.open("wb") as f:
-        w = Writer(f)
-        w.start(profile="", library="mvv-in")
-        schema_ids = {
-            name: w.register_schema(name, "jsonschema", json.dumps(s).encode())
-            for name, s in SCHEMAS.items()
-        }
-        channels = {
-            t: w.register_channel(t, "json", schema_ids[name]) for t, name in TOPICS.items()
-        }
-
-        def put(topic: str, t_ns: int, msg: dict) -> None:
-            w.add_message(channels[topic], t_ns, json.dumps(msg).encode(), t_ns)
-            counts[topic] += 1
-
+    with FoxgloveWriter(out, TOPICS) as w:
+        put = w.put
         keys = ds.table["state_key"].to_numpy()
         path = [scene.graph.index(keys[i]) for i in frames]
         fig = draw_topdown(scene, path_states=path, title=f"{scene.id} episode {episode}")
@@ -238,6 +259,4 @@ def export_episode(
                 "translation": {"x": 0.0, "y": 0.0, "z": float(ds.meta["render"]["camera_height"])},
                 "rotation": _pitch_quat(hor),
             })  # fmt: skip
-        w.finish()
-    tmp.replace(out)
-    return counts
+    return w.counts
