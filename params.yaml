@@ -177,8 +177,10 @@ profiles:
       region: {source: sensor, backbone: efficientnet_lite0}
       workers: 1
       max_frames: 0
-    # ~8 minutes per variant on 2 cores: the baseline and the paper's best row.
-    train: {variants: [baseline, segmentation_region], episodes: 4000, num_envs: 16,
+    # The baseline and the paper's best row, a few minutes each on 2 cores. a3c with lr 5e-4:
+    # at this budget savn with SAVN's lr 1e-4 left the policy at its initialisation (4,000
+    # episodes: validation success flat at 0.08), a3c at 5e-4 reached 0.11-0.12 in 12,000.
+    train: {variants: [baseline, segmentation_region], learner: a3c, lr: 0.0005, episodes: 16000, num_envs: 16,
       eval_every: 1000, val_per_room_type: 25, hidden_size: 128, threads: 1,
       missing_features: zero, adapt: [processors, target, action, fuse, actor, critic]}
   # The paper's scale: 4 room types x 30 scenes (20/5/5), 224x224, 250 episodes per room type.
