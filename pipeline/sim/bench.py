@@ -71,10 +71,9 @@ def bench_render(args) -> dict:
     t0 = time.perf_counter()
     graph = build_graph(room.cells, room.origin, room.blocking, cfg.scenes.agent_radius)
     t1 = time.perf_counter()
-    from pipeline.constants import CLASS_INDEX, TARGETS
+    from pipeline.constants import TARGETS
 
-    classes = np.array([0] + [CLASS_INDEX[i.cls] for i in room.instances])
-    renderer = Renderer(room.parts, room.materials, classes, room.light, cfg.render)
+    renderer = Renderer.for_scene(room, cfg.render)
     visible = compute_visibility(renderer, graph, len(room.instances), cfg.visibility)
     t2 = time.perf_counter()
     for t in TARGETS[scene.room_type]:

@@ -114,6 +114,8 @@ class Renderer:
 
     @classmethod
     def for_scene(cls, scene, config: RenderConfig) -> Renderer:
+        """For a Scene, or a layout still being built (anything with parts, materials,
+        instances and light)."""
         classes = np.array([0] + [CLASS_INDEX[i.cls] for i in scene.instances])
         return cls(scene.parts, scene.materials, classes, scene.light, config)
 

@@ -257,8 +257,7 @@ def generate_scene(scene_id: str, cfg: PipelineConfig) -> Scene:
                 }
             )
             continue
-        classes = np.array([0] + [_class_index(i.cls) for i in room.instances])
-        renderer = Renderer(room.parts, room.materials, classes, room.light, cfg.render)
+        renderer = Renderer.for_scene(room, cfg.render)
         visible = compute_visibility(renderer, graph, len(room.instances), cfg.visibility)
         unseen = [
             t
@@ -298,12 +297,6 @@ def generate_scene(scene_id: str, cfg: PipelineConfig) -> Scene:
     raise RuntimeError(
         f"{scene_id}: no valid layout in {sc.max_attempts} attempts; last reasons: {[r['reason'] for r in rejected[-3:]]}"
     )
-
-
-def _class_index(cls: str) -> int:
-    from pipeline.constants import CLASS_INDEX
-
-    return CLASS_INDEX[cls]
 
 
 def scene_config_fingerprint(cfg: PipelineConfig) -> str:
