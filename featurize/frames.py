@@ -7,7 +7,9 @@ A ``DataLoader`` with workers runs ``__getitem__`` (video decoding) in other pro
 encoder runs here.
 
 - :class:`RolloutFrames` reads a recorded split (``pipeline.rollouts.reader.RolloutDataset``,
-  LeRobot v3 through ``video_backend="pyav"``): the first frame recorded at each state.
+  LeRobot v3 through ``video_backend="pyav"``): the first frame recorded at each state. It
+  decodes only the video streams its keys need (``rgb``: the RGB video, ``depth``: the depth
+  video, neither for masks and objects, which are parquet columns).
 - :class:`SimFrames` renders the states with the simulator (tests, benchmarks, no dataset).
 """
 
@@ -41,6 +43,12 @@ FRAME_KEYS = (
     "objects.distance",  # (K,) float32 metres to its nearest pixel
 )
 VIDEO_KEYS = {"rgb": OBS_RGB, "depth": OBS_DEPTH}
+# Frame key -> the LeRobot feature it is read from (rgb and depth: video streams).
+FEATURE_KEYS = {
+    **VIDEO_KEYS,
+    "semantic": OBS_SEMANTIC,
+    **{k: f"{OBS_OBJECTS}.{k.split('.', 1)[1]}" for k in FRAME_KEYS if k.startswith("objects.")},
+}
 
 
 def evenly(items: list, limit: int) -> list:
@@ -104,9 +112,8 @@ class RolloutFrames(FrameSource):
         self.items = evenly(sorted(items), max_frames)
         # Opened and warmed here (imports, metadata, parquet rows; no video decoded, see LeRobot's
         # note on decoding before forking) so forked loader workers inherit it, not redo it.
-        import lerobot.datasets.video_utils  # noqa: F401
-
-        self.dataset.lerobot.hf_dataset[0]  # noqa: B018
+        self.dataset.warm()
+        self._features = [FEATURE_KEYS[k] for k in self.keys if k in FEATURE_KEYS]
         self.frames = [frames[it] for it in self.items]
         row_of = {it: r for r, it in enumerate(self.items)}
         keys = table[STATE_KEY].to_numpy()
@@ -132,11 +139,9 @@ class RolloutFrames(FrameSource):
         return dataset_fingerprint(file_fingerprint(self.root / ROLLOUTS_META), self.max_frames)
 
     def load(self, row):
-        idx = self.frames[row]
-        if any(k in VIDEO_KEYS for k in self.keys):
-            x = self.dataset[idx]  # decodes every video stream of the frame
-        else:  # masks and objects only: read the parquet row, no video decoding
-            x = self.dataset.lerobot.hf_dataset[idx]
+        # Only the features the keys need: no video stream is decoded unless rgb or depth is
+        # asked for, and then only that one (``RolloutDataset.read``).
+        x = self.dataset.read(self.frames[row], self._features)
         out = {}
         if "rgb" in self.keys:
             rgb = x[OBS_RGB].mul(255).round_().clamp_(0, 255).to(torch.uint8)
@@ -147,7 +152,7 @@ class RolloutFrames(FrameSource):
             out["semantic"] = np.asarray(x[OBS_SEMANTIC], np.uint8)
         for k in self.keys:
             if k.startswith("objects."):
-                out[k] = np.asarray(x[f"{OBS_OBJECTS}.{k.split('.', 1)[1]}"])
+                out[k] = np.asarray(x[FEATURE_KEYS[k]])
         return out
 
 

@@ -364,3 +364,48 @@ def test_stage_errors_are_one_line(rollout_env, capsys):
     assert main(["featurize", *env["argv"], "--modality", "rgb", "--rollouts",
                  str(env["root"] / "nowhere")]) == 2  # fmt: skip
     assert "dvc repro rollouts" in capsys.readouterr().err
+
+
+def _count_decodes(monkeypatch) -> list[str]:
+    """Video files LeRobot decodes from here on (its per-key decode function, wrapped)."""
+    import lerobot.datasets.dataset_reader as reader
+
+    calls, decode = [], reader.decode_video_frames
+    monkeypatch.setattr(reader, "decode_video_frames",
+                        lambda path, *a, **k: calls.append(str(path)) or decode(path, *a, **k))  # fmt: skip
+    return calls
+
+
+def test_rollout_frames_decode_only_the_streams_asked_for(rollout_env, monkeypatch):
+    """rgb decodes the rgb video only, depth the depth video only, masks and objects none; the
+    values equal those of the full LeRobot item (every stream decoded) for the same frames."""
+    from featurize.frames import FRAME_KEYS, RolloutFrames
+    from pipeline.constants import OBS_DEPTH, OBS_OBJECTS, OBS_RGB, OBS_SEMANTIC
+
+    root = rollout_env["root"] / "rollouts" / "train"
+    objects = ("objects.class", "objects.box", "objects.pixels", "objects.distance")
+    calls = _count_decodes(monkeypatch)
+    full = RolloutFrames(root, FRAME_KEYS)
+    rows = [0, 1, len(full) // 2, len(full) - 1]
+    for r in rows:
+        x = full.dataset[full.frames[r]]  # LeRobot's whole item, as featurize read it before
+        calls.clear()
+        got = {
+            keys: RolloutFrames(root, keys)[r]
+            for keys in (("rgb",), ("depth",), ("semantic",), objects)
+        }
+        videos = [c.split("/videos/")[1].split("/")[0] for c in calls]
+        assert videos == [OBS_RGB, OBS_DEPTH], videos  # one decode each, for rgb and for depth
+        rgb = x[OBS_RGB].mul(255).round().clamp(0, 255).to(torch.uint8).permute(1, 2, 0).numpy()
+        np.testing.assert_array_equal(got[("rgb",)]["rgb"], rgb)
+        depth = (x[OBS_DEPTH][0].float() / 1000.0).numpy()  # stored in millimetres
+        np.testing.assert_array_equal(got[("depth",)]["depth"], depth)
+        np.testing.assert_array_equal(got[("semantic",)]["semantic"], x[OBS_SEMANTIC].numpy())
+        for k, v in got[objects].items():
+            if k != "row":
+                want = np.asarray(x[f"{OBS_OBJECTS}.{k.split('.', 1)[1]}"])
+                assert v.dtype == want.dtype
+                np.testing.assert_array_equal(v, want)
+        whole = full[r]
+        for k in ("rgb", "depth", "semantic"):
+            np.testing.assert_array_equal(whole[k], got[(k,)][k])

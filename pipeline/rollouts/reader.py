@@ -2,7 +2,9 @@
 
 ``RolloutDataset(root)`` checks the folder before anything reads it (finalised parquet files,
 scene metadata present, frame counts that agree) and raises :class:`CorruptDatasetError`
-naming the file at fault. Frames are read through ``LeRobotDataset(..., video_backend="pyav")``.
+naming the file at fault. Frames are read through ``LeRobotDataset(..., video_backend="pyav")``:
+``dataset[i]`` is LeRobot's whole item (every video stream decoded, every column read);
+``dataset.read(i, keys)`` decodes and reads only the features named, with the same values.
 """
 
 from __future__ import annotations
@@ -90,6 +92,51 @@ class RolloutDataset:
 
     def __getitem__(self, index: int) -> dict:
         return self.lerobot[int(index)]
+
+    def read(self, index: int, keys) -> dict:
+        """Frame ``index`` with only the LeRobot features ``keys``: the video streams among them
+        are decoded (through LeRobot's own per-key decoding, depth dequantised as in
+        ``self[index]``), the other columns read from the parquet rows; nothing else is touched.
+        The values equal those of ``self[index]`` for the same keys."""
+        index, keys = int(index), tuple(keys)
+        lerobot = self.lerobot
+        videos = [k for k in keys if k in lerobot.meta.video_keys]
+        columns = tuple(k for k in keys if k not in videos)
+        out = {}
+        if columns:
+            out.update(self._columns(columns)[index])
+        if videos:
+            ts, ep = float(self._timing["timestamp"][index]), int(self._timing["episode"][index])
+            # DatasetReader._query_videos is what LeRobotDataset.__getitem__ runs for every video
+            # key; given one key it decodes that stream only (lerobot is pinned in pyproject).
+            reader = lerobot._ensure_reader()
+            out.update(reader._query_videos({k: [ts] for k in videos}, ep))
+        return out
+
+    def _columns(self, columns: tuple[str, ...]):
+        """The parquet rows restricted to ``columns`` (LeRobot's torch formatting kept)."""
+        cache = self.__dict__.setdefault("_column_views", {})
+        if columns not in cache:
+            cache[columns] = self.lerobot.hf_dataset.select_columns(list(columns))
+        return cache[columns]
+
+    @cached_property
+    def _timing(self) -> dict[str, np.ndarray]:
+        """Per frame (LeRobot's row order) its timestamp and episode: where its video frame is."""
+        rows = self.lerobot.hf_dataset.select_columns(["index", "timestamp", "episode_index"])
+        rows = rows.with_format("numpy")[:]
+        if not np.array_equal(rows["index"], np.arange(len(rows["index"]))):
+            raise CorruptDatasetError(f"{self.root}: frame indices are not 0..N-1; {REBUILD}")
+        return {"timestamp": rows["timestamp"], "episode": rows["episode_index"]}
+
+    def warm(self) -> None:
+        """Open LeRobot's metadata and parquet rows (and the frame timing) without decoding any
+        video, so forked loader workers inherit them (LeRobot warns against decoding before
+        forking) instead of each doing it again."""
+        import lerobot.datasets.video_utils  # noqa: F401
+
+        self.lerobot.hf_dataset[0]  # noqa: B018
+        self._timing  # noqa: B018
 
     @cached_property
     def table(self):
