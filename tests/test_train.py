@@ -295,3 +295,112 @@ def test_policy_api_and_bad_input(tiny_setup, tmp_path, monkeypatch):
     with pytest.raises(driver.TrainingDiverged):
         driver.train(cfg, "baseline", out, scenes=scenes, progress=False)
     assert (out / "checkpoints/last.pt").read_bytes() == good
+
+
+def branch_world() -> GraphTables:
+    """Hand-made: from state 0 MoveAhead leads to 1 and RotateLeft to 3, both one move from
+    the sink's view at 2 (1 -> 2 by MoveAhead, 3 -> 2 by MoveAhead); RotateRight fails (stays);
+    the looks lead to 4, a dead end from which nothing is reachable. Optimal lengths by hand:
+    2: 1 (Done), 1 and 3: 2, 0: 3, 4: unreachable (-1)."""
+    nxt = np.array(
+        [[1, 3, 0, 4, 4, 0], [2, 1, 1, 1, 1, 1], [2, 2, 2, 2, 2, 2], [2, 3, 3, 3, 3, 3],
+         [4, 4, 4, 4, 4, 4]]
+    )  # fmt: skip
+    vis = np.zeros((5, C), bool)
+    vis[2, SINK] = True
+    opt = np.full((5, C), -1)
+    opt[:, SINK] = [3, 2, 1, 2, -1]
+    present = np.zeros(C, bool)
+    present[SINK] = True
+    return GraphTables.from_arrays(
+        [nxt], [vis], [opt], [np.zeros(5, int)], [present], ["FloorPlan401"], ["bathroom"]
+    )
+
+
+def test_expert_labels_every_shortest_path_action():
+    env = NavEnv(branch_world())
+    env.reset([0] * 5, [SINK] * 5, [0, 1, 2, 3, 4], 30)
+    labels = env.expert().int().tolist()
+    assert labels[0] == [1, 1, 0, 0, 0, 0]  # MoveAhead and RotateLeft both save a step
+    assert labels[1] == [1, 0, 0, 0, 0, 0]
+    assert labels[2] == [0, 0, 0, 0, 0, 1]  # in view: Done alone
+    assert labels[3] == [1, 0, 0, 0, 0, 0]
+    assert labels[4] == [0] * 6  # nothing reachable: no label
+    # Following any labelled action reaches the view and succeeds in the optimal length.
+    env.reset([0], [SINK], [0], 30)
+    while not env.done[0]:
+        env.step(env.expert().float().argmax(-1))
+    assert env.success[0] and float(env.spl()[0]) == 1.0
+
+
+def test_imitation_loss_is_expert_nll():
+    from train.learners import imitation_loss
+
+    torch.manual_seed(0)
+    env = NavEnv(branch_world())
+    shapes = shapes_for("rgb")
+    model = MVVIN(("rgb",), shapes, INPUT_CACHE, hidden_size=8)
+    obs = fake_obs(shapes, 1)
+
+    class Store:
+        def gather(self, states):
+            return {m: {k: v.expand(len(states), *v.shape[1:]) for k, v in a.items()}
+                    for m, a in obs.items()}  # fmt: skip
+
+    cfg = TrainConfig(learner="a3c")
+    env.reset([0, 0], [SINK] * 2, [0, 4], 3)
+    targets = torch.randn(C, 50)
+    ro = rollout(model, env, Store(), targets, cfg, torch.Generator(), expert=True,
+                 actions=torch.tensor([[MOVE_AHEAD, ROTATE_LEFT], [MOVE_AHEAD, MOVE_AHEAD],
+                                       [DONE, DONE]]))  # fmt: skip
+    # Episode 0: states 0, 1, 2 with expert sets {Ahead, Left}, {Ahead}, {Done}; episode 1
+    # sits in the dead end (no label, so no imitation term) until its cap.
+    assert ro.imitation[:, 1].tolist() == [0.0, 0.0, 0.0]
+    assert (ro.imitation[:, 0] > 0).all()
+    loss, info = imitation_loss(ro, cfg)
+    assert info["imitation_loss"] == pytest.approx(
+        float(ro.imitation[:, 0].detach().sum()) / 2, rel=1e-5
+    )
+    loss.backward()
+    assert model.actor.weight.grad.abs().sum() > 0
+
+
+def test_feature_standardisation_is_in_the_checkpoint():
+    from train.model import feature_stats
+
+    shapes = shapes_for("rgb", "region")
+    rgb = np.random.default_rng(0).normal(3.0, 2.0, (64, 512, 7, 7)).astype(np.float16)
+    region = np.random.default_rng(1).normal(-1.0, 0.5, (64, 7, 12)).astype(np.float32)
+    mask = np.zeros((64, 7), bool)
+    mask[:, :3] = True
+    region[~mask] = 0
+    stats = feature_stats({"rgb": {"features": rgb}, "region": {"features": region, "mask": mask}})
+    assert stats["rgb"][0].shape == (512, 1, 1) and stats["region"][0].shape == (12,)
+    assert float(stats["rgb"][0].mean()) == pytest.approx(3.0, abs=0.05)
+    assert float(stats["region"][0].mean()) == pytest.approx(-1.0, abs=0.05)  # valid rows only
+    # Folded into the first layers, the standardisation gives what a plain model gives on
+    # standardised inputs, and it travels in the state dict.
+    inputs = ("rgb", "region_attention")
+    torch.manual_seed(0)
+    model = MVVIN(inputs, shapes, INPUT_CACHE, hidden_size=8, normalize=True)
+    model.set_feature_stats(stats)
+    again = MVVIN(inputs, shapes, INPUT_CACHE, hidden_size=8, normalize=True)
+    again.load_state_dict(model.state_dict())
+    plain = MVVIN(inputs, shapes, INPUT_CACHE, hidden_size=8)
+    plain.load_state_dict(model.state_dict(), strict=False)
+    for m in (again, plain):
+        m.eval()
+    raw = {
+        "rgb": {"features": torch.from_numpy(rgb[:2]).float()},
+        "region": {"features": torch.from_numpy(region[:2]), "mask": torch.from_numpy(mask[:2]),
+                   "boxes": torch.rand(2, 7, 4)},
+    }  # fmt: skip
+    std = {
+        "rgb": {"features": (raw["rgb"]["features"] - stats["rgb"][0]) / stats["rgb"][1]},
+        "region": {**raw["region"],
+                   "features": (raw["region"]["features"] - stats["region"][0]) / stats["region"][1]},
+    }  # fmt: skip
+    args = (torch.randn(2, 50), torch.zeros(2, 6), torch.zeros(2, 8), torch.zeros(2, 8))
+    a, b = again(raw, *args), plain(std, *args)
+    for x, y in zip(a, b, strict=True):
+        assert torch.allclose(x, y, atol=1e-4)

@@ -80,6 +80,17 @@ class TrainConfig:
     """Root of the feature caches (``<root>/<split>/<modality>/``)."""
     missing_features: str = "error"
     """A state without a cached frame: ``error``, or ``zero`` (an all-zero row, small profiles)."""
+    imitation_episodes: int = 0
+    """Warm start, not in the paper (0: none, pure RL as SAVN): the first this many training
+    episodes learn by imitation of the shortest-path expert, DAgger-style: the policy's own
+    sampled actions are executed and every visited state is labelled with the actions on a
+    shortest path to a view of the target (Done where it is in view); the loss is
+    -log P(any expert action) plus the value loss. The learner (``a3c``/``savn``) takes over after."""
+    imitation_lr: float = 0.0
+    """Adam learning rate during the warm start (0: ``lr``)."""
+    normalize_features: bool = False
+    """Standardise every cached feature per channel with the training caches' mean and std (kept
+    in the checkpoint). Not in the paper (off at its scale); it speeds learning up at small ones."""
 
     def __post_init__(self) -> None:
         if self.learner not in LEARNERS:
@@ -93,9 +104,15 @@ class TrainConfig:
             raise ConfigError("train eval step caps and val_per_room_type must be at least 1")
         if self.eval_every < 1 or self.inner_max < 0 or self.hidden_size < 1:
             raise ConfigError("train.eval_every, inner_max and hidden_size out of range")
+        if self.imitation_episodes < 0:
+            raise ConfigError(
+                f"train.imitation_episodes must be >= 0, got {self.imitation_episodes}"
+            )
         if self.missing_features not in ("error", "zero"):
             raise ConfigError("train.missing_features must be `error` or `zero`")
-        if not (self.lr > 0 and self.adam_eps > 0 and self.inner_lr >= 0):
+        if not (
+            self.lr > 0 and self.adam_eps > 0 and self.inner_lr >= 0 and self.imitation_lr >= 0
+        ):
             raise ConfigError("train.lr and adam_eps must be > 0, inner_lr >= 0")
         if not (0 < self.gamma <= 1 and 0 <= self.gae_tau <= 1 and 0 <= self.dropout < 1):
             raise ConfigError("train.gamma, gae_tau or dropout out of range")

@@ -31,8 +31,8 @@ from pipeline.sim.store import get_scene
 from train.config import INPUT_CACHE, TrainConfig, VariantConfig, train_config, variant_config
 from train.env import TARGET_INDEX, GraphTables, NavEnv
 from train.features import FeatureStore, array_shapes, fingerprints, open_split_caches
-from train.learners import LEARNERS, a3c_loss, rollout
-from train.model import MVVIN, InteractionLoss
+from train.learners import LEARNERS, a3c_loss, imitation_loss, rollout
+from train.model import MVVIN, InteractionLoss, feature_stats
 
 
 class TrainingDiverged(RuntimeError):
@@ -71,7 +71,7 @@ def load_split(cfg, tc: TrainConfig, vc: VariantConfig, split: str, device, scen
 
 
 def build_model(vc: VariantConfig, tc: TrainConfig, shapes: dict) -> tuple[MVVIN, InteractionLoss]:
-    model = MVVIN(vc.inputs, shapes, INPUT_CACHE, tc.hidden_size, tc.dropout)
+    model = MVVIN(vc.inputs, shapes, INPUT_CACHE, tc.hidden_size, tc.dropout, tc.normalize_features)
     return model, InteractionLoss(tc.inner_every)
 
 
@@ -138,11 +138,18 @@ def _save(path: Path, obj: dict) -> None:
     os.replace(tmp, path)
 
 
-def update_step(model, loss_net, opt, learner, split: Split, tc, gen) -> dict[str, float]:
-    """One update: N episodes, the A3C loss (through the inner steps for savn), Adam step."""
+def update_step(
+    model, loss_net, opt, learner, split: Split, tc, gen, imitate: bool = False
+) -> dict[str, float]:
+    """One update: N episodes, the A3C loss (through the inner steps for savn), Adam step.
+    ``imitate``: the warm start's update instead (no adaptation, expert labels, imitation_loss)."""
     split.env.sample(tc.num_envs, tc.max_steps, gen)
-    ro = LEARNERS[learner][0](model, loss_net, split.env, split.store, split.targets, tc, gen)
-    loss, info = a3c_loss(ro, tc)
+    if imitate:
+        ro = rollout(model, split.env, split.store, split.targets, tc, gen, expert=True)
+        loss, info = imitation_loss(ro, tc)
+    else:
+        ro = LEARNERS[learner][0](model, loss_net, split.env, split.store, split.targets, tc, gen)
+        loss, info = a3c_loss(ro, tc)
     if not torch.isfinite(loss):
         raise TrainingDiverged(f"loss is {float(loss)}; the last good checkpoint is kept")
     opt.zero_grad(set_to_none=True)
@@ -202,6 +209,8 @@ def train(
     inputs = {"train": fingerprints(train_split.caches), "val": fingerprints(val_split.caches)}
     torch.manual_seed(tc.seed)
     model, loss_net = build_model(vc, tc, shapes)
+    if tc.normalize_features:
+        model.set_feature_stats(feature_stats(train_split.store.arrays))
     model.to(device)
     loss_net.to(device)
     learned = LEARNERS[tc.learner][1]
@@ -242,7 +251,10 @@ def train(
             break
         torch.manual_seed(hash((tc.seed, rank, u)) % (1 << 62))
         gen = torch.Generator(device=device).manual_seed(hash((tc.seed, rank, u, 1)) % (1 << 62))
-        info = update_step(model, loss_net, opt, tc.learner, train_split, tc, gen)
+        imitate = u * tc.num_envs * world < tc.imitation_episodes
+        for group in opt.param_groups:
+            group["lr"] = (tc.imitation_lr or tc.lr) if imitate else tc.lr
+        info = update_step(model, loss_net, opt, tc.learner, train_split, tc, gen, imitate)
         window.append(info)
         state["update"] = u + 1
         state["env_steps"] += info["env_steps"] * world
@@ -260,6 +272,7 @@ def train(
                     "train_reward": float(np.mean([w["reward"] for w in window])),
                     "train_success": float(np.mean([w["success"] for w in window])),
                     "loss": float(np.mean([w["loss"] for w in window])),
+                    "phase": "imitation" if imitate else tc.learner,
                     **{f"val_{k}": v for k, v in val.items()},
                 }
                 state["curves"].append(point)

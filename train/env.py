@@ -164,6 +164,22 @@ class NavEnv:
         self.done = self.done | (active & (is_done | (self.steps >= self.max_steps)))
         return reward, self.done
 
+    def expert(self) -> torch.Tensor:
+        """(N, 6) bool: the actions on a shortest path from each episode's state to a view of
+        its target (Done alone where the target is in view; a move that fails never is). All
+        False where no view of the target is reachable (SAVN does not check reachability)."""
+        t = self.tables
+        target = self.target[:, None]
+        after = t.optimal[t.next_state[self.state], target]  # (N, 6) optimal length after a
+        after = torch.where(after < 0, torch.iinfo(after.dtype).max, after)
+        after[:, DONE] = torch.iinfo(after.dtype).max
+        here = t.optimal[self.state, self.target]
+        moves = (after == after.min(1, keepdim=True).values) & (after < here[:, None])
+        seen = t.visible[self.state, self.target][:, None]
+        done = torch.zeros_like(moves)
+        done[:, DONE] = True
+        return torch.where(seen, done, moves & (here >= 0)[:, None])
+
     @property
     def length(self) -> torch.Tensor:
         """Episode lengths in actions, Done included (SAVN's count)."""

@@ -41,8 +41,9 @@ def fingerprints(caches: dict[str, FeatureCache]) -> dict[str, dict]:
 class FeatureStore:
     """Rows of every modality's cache for the global states of ``GraphTables``.
 
-    Arrays stay memory-mapped on the host; ``gather`` fancy-indexes the rows of a batch of
-    states and moves them to the device as float32 (the caches may be float16).
+    Caches up to ``preload_bytes`` in all are copied to the device once, in their stored dtype
+    (float16 stays float16: half the memory); ``gather`` indexes the rows of a batch of states
+    and returns float32. Larger ones stay memory-mapped and are read row by row.
     """
 
     def __init__(
@@ -50,7 +51,7 @@ class FeatureStore:
         caches: dict[str, FeatureCache],
         scene_ids: list[str],
         device="cpu",
-        preload_bytes: int = 1 << 30,
+        preload_bytes: int = 6 << 30,
     ):
         self.device = torch.device(device)
         self.rows, self.arrays = {}, {}
@@ -67,7 +68,9 @@ class FeatureStore:
             # One extra all-zero row at the end stands for the states without a frame.
             self.tensors = {
                 m: {
-                    k: self._to_torch(np.concatenate([np.asarray(a), np.zeros_like(a[:1])]))
+                    k: self._to_torch(
+                        np.concatenate([np.asarray(a), np.zeros_like(a[:1])]), keep_dtype=True
+                    )
                     for k, a in self.arrays[m].items()
                 }
                 for m in self.modalities
@@ -79,9 +82,11 @@ class FeatureStore:
                 for m, r in self.rows.items()
             }
 
-    def _to_torch(self, a: np.ndarray) -> torch.Tensor:
-        dtype = torch.float32 if a.dtype.kind == "f" else torch.bool
-        return torch.from_numpy(a).to(self.device, dtype)
+    def _to_torch(self, a: np.ndarray, keep_dtype: bool = False) -> torch.Tensor:
+        if a.dtype.kind != "f":
+            return torch.from_numpy(a).to(self.device, torch.bool)
+        t = torch.from_numpy(a)
+        return t.to(self.device) if keep_dtype else t.to(self.device, torch.float32)
 
     def check_states(self, num_states: int, missing: str = "error") -> float:
         """Refuse a cache made from other scenes; states without a frame are an error or,
@@ -109,7 +114,8 @@ class FeatureStore:
             out = {}
             for m, arrays in self.tensors.items():
                 r = self.row_tensors[m][states]
-                out[m] = {k: a[r] for k, a in arrays.items()}
+                out[m] = {k: a[r].float() if a.is_floating_point() else a[r]
+                          for k, a in arrays.items()}  # fmt: skip
             return out
         idx = states.cpu().numpy()
         out = {}

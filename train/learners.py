@@ -37,6 +37,9 @@ class Rollout:
     mask: torch.Tensor
     actions: torch.Tensor
     env_steps: int
+    imitation: torch.Tensor | None = None
+    """(T, N) -log P(any expert action) per step (rollouts with ``expert=True``; 0 where the
+    target cannot be reached, so there is no expert action)."""
 
 
 def forward(model, params, obs, emb, prev, hx, cx):
@@ -95,6 +98,7 @@ def rollout(
     create_graph: bool = True,
     actions: torch.Tensor | None = None,
     greedy: bool = False,
+    expert: bool = False,
 ) -> Rollout:
     """Run the episodes ``env`` was reset to until all are done. ``actions`` (T, N) forces
     the actions (tests); otherwise they are sampled from the policy (SAVN samples in
@@ -115,7 +119,8 @@ def rollout(
             for k, v in model.named_parameters()
             if k in chosen
         }
-    rec = {k: [] for k in ("log_prob", "entropy", "value", "reward", "mask", "actions")}
+    keys = ("log_prob", "entropy", "value", "reward", "mask", "actions")
+    rec = {k: [] for k in keys + (("imitation",) if expert else ())}
     t, env_steps = 0, 0
     while not bool(env.done.all()):
         active = ~env.done
@@ -132,6 +137,10 @@ def rollout(
             a = probs.argmax(-1)
         else:
             a = torch.multinomial(probs.detach().float(), 1, generator=generator).squeeze(1)
+        if expert:  # labels of the state the action is taken in, before the step
+            label = env.expert()
+            nll = -torch.logsumexp(log_probs.masked_fill(~label, -1e9), -1)
+            rec["imitation"].append(torch.where(label.any(-1), nll, torch.zeros_like(nll)))
         reward, done = env.step(a)
         rec["log_prob"].append(log_probs.gather(1, a[:, None]).squeeze(1))
         rec["entropy"].append(-(log_probs * probs).sum(-1))
@@ -191,6 +200,25 @@ def a3c_loss(ro: Rollout, cfg) -> tuple[torch.Tensor, dict[str, float]]:
         "value_loss": float(value_loss.detach()) / N,
     }
     return loss, info
+
+
+def imitation_loss(ro: Rollout, cfg) -> tuple[torch.Tensor, dict[str, float]]:
+    """The warm start's loss (``train.imitation_episodes``): the expert actions' negative log
+    likelihood at every visited state plus the critic's value loss on the returns of the actions
+    taken (so the critic is ready when RL takes over). Summed over time, averaged over episodes."""
+    T, N = ro.reward.shape
+    R = torch.zeros(N, dtype=ro.value.dtype, device=ro.value.device)
+    value_loss = 0.0
+    for t in reversed(range(T)):
+        m = ro.mask[t]
+        R = (ro.reward[t] + cfg.gamma * R) * m
+        value_loss = value_loss + 0.5 * ((R - ro.value[t]) ** 2 * m).sum()
+    nll = (ro.imitation * ro.mask).sum()
+    loss = (nll + cfg.value_weight * value_loss) / N
+    return loss, {
+        "imitation_loss": float(nll.detach()) / N,
+        "value_loss": float(value_loss.detach()) / N,
+    }
 
 
 def a3c_episodes(model, loss_net, env, store, targets, cfg, gen, **kw) -> Rollout:

@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -45,18 +46,50 @@ def tile(v: torch.Tensor) -> torch.Tensor:
     return v[..., None, None].expand(*v.shape, GRID, GRID)
 
 
-class VectorProcessor(nn.Module):
+class Standardised(nn.Module):
+    """A processor whose input may be standardised per channel, (x - mean) / std, folded into
+    its first layer (``first``: a Linear or an unpadded Conv2d over the channels): W' = W / std,
+    b' = b - W' mean, so a step costs no extra pass over the features. Exact for the layers
+    here: what comes before them (average pooling, bilinear resizing) commutes with a
+    per-channel affine map, and padded region slots are masked out after the first layer."""
+
+    standardised = False
+
+    def standardise(self, channels: int) -> None:
+        self.standardised = True
+        self.register_buffer("in_mean", torch.zeros(channels))
+        self.register_buffer("in_std", torch.ones(channels))
+
+    def first(self) -> nn.Module:
+        raise NotImplementedError
+
+    def first_layer(self, x: torch.Tensor) -> torch.Tensor:
+        layer = self.first()
+        w, b = layer.weight, layer.bias
+        if self.standardised:
+            shape = (1, -1) + (1,) * (w.dim() - 2)
+            w = w / self.in_std.view(shape)
+            b = b - (w * self.in_mean.view(shape)).flatten(1).sum(1)
+        if isinstance(layer, nn.Conv2d):
+            return F.conv2d(x, w, b, layer.stride)
+        return F.linear(x, w, b)
+
+
+class VectorProcessor(Standardised):
     """Paper eq. (3): T = ReLU(F W + b), then tiled to 7x7."""
 
     def __init__(self, dim_in: int, dim_out: int = A_CHANNELS):
         super().__init__()
         self.fc, self.out_channels = nn.Linear(dim_in, dim_out), dim_out
 
+    def first(self):
+        return self.fc
+
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return tile(F.relu(self.fc(x)))
+        return tile(F.relu(self.first_layer(x)))
 
 
-class MapProcessor(nn.Module):
+class MapProcessor(Standardised):
     """Paper eq. (4): T = ReLU(conv(F)); Table I's RGB row: 1x1 conv, stride 1, to 64.
     A map that is not 7x7 is average-pooled to 7x7 first (the paper's maps are 7x7)."""
 
@@ -65,10 +98,13 @@ class MapProcessor(nn.Module):
         self.conv, self.out_channels = nn.Conv2d(channels, dim_out, 1), dim_out
         self.dropout = nn.Dropout(dropout)  # SAVN: dropout 0.25 after the RGB 1x1 conv
 
+    def first(self):
+        return self.conv
+
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if tuple(x.shape[-2:]) != (GRID, GRID):
             x = _batched(lambda y: F.adaptive_avg_pool2d(y, GRID), x)
-        return self.dropout(F.relu(self.conv(x)))
+        return self.dropout(F.relu(_batched(self.first_layer, x)))
 
 
 def _batched(fn, x: torch.Tensor) -> torch.Tensor:
@@ -76,7 +112,7 @@ def _batched(fn, x: torch.Tensor) -> torch.Tensor:
     return fn(x.unsqueeze(0)).squeeze(0) if x.dim() == 3 else fn(x)
 
 
-class DepthProcessor(nn.Module):
+class DepthProcessor(Standardised):
     """Table I's depth row: five unpadded 3x3 convs with strides 3x3, 2x3, 2x3, 2x1, 2x2 take
     the paper's 384x512 map to 7x7. A map of another size is resized to 384x512 first
     (bilinear; our renders are smaller), so the stack is the paper's whatever the cache."""
@@ -94,9 +130,13 @@ class DepthProcessor(nn.Module):
             x = x.unsqueeze(-3)  # (H, W) or (N, H, W) depth without a channel axis
         if tuple(x.shape[-2:]) != DEPTH_INPUT:
             x = _batched(lambda y: F.interpolate(y, DEPTH_INPUT, mode="bilinear"), x)
-        for conv in self.convs:
+        x = F.relu(_batched(self.first_layer, x))
+        for conv in self.convs[1:]:
             x = F.relu(conv(x))
         return x
+
+    def first(self):
+        return self.convs[0]
 
 
 def masked_softmax(scores: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
@@ -109,7 +149,7 @@ def masked_softmax(scores: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     return torch.softmax(scores, dim=-1) * mask
 
 
-class RegionProcessor(nn.Module):
+class RegionProcessor(Standardised):
     """Table I's region-feature row: FC per region (D -> 64, ReLU), then pooled over the 7
     regions into one 64-d vector, tiled. With ``attention`` (Sec. III.D): a two-layer linear
     scorer (64 -> 64, ReLU, -> 1; the paper does not give its width: chosen 64), softmax over the
@@ -124,6 +164,9 @@ class RegionProcessor(nn.Module):
                 nn.Linear(dim_out, dim_out), nn.ReLU(), nn.Linear(dim_out, 1)
             )
 
+    def first(self):
+        return self.fc
+
     def weights(self, values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         if self.attention:
             return masked_softmax(self.score(values).squeeze(-1), mask)
@@ -131,7 +174,7 @@ class RegionProcessor(nn.Module):
         return m / m.sum(-1, keepdim=True).clamp(min=1)
 
     def forward(self, x: dict[str, torch.Tensor]) -> torch.Tensor:
-        values = F.relu(self.fc(x["features"]))  # (..., 7, 64)
+        values = F.relu(self.first_layer(x["features"]))  # (..., 7, 64)
         w = self.weights(values, x["mask"])
         return tile((w.unsqueeze(-1) * values).sum(-2))
 
@@ -216,12 +259,21 @@ class MVVIN(nn.Module):
         input_cache: dict[str, str],
         hidden_size: int = 512,
         dropout: float = 0.0,
+        normalize: bool = False,
     ):
         super().__init__()
         self.inputs, self.input_cache = tuple(inputs), dict(input_cache)
         self.processors = nn.ModuleDict(
             {i: PROCESSORS[i](shapes[input_cache[i]], dropout) for i in self.inputs}
         )
+        # Per-channel standardisation of each cached feature (not in the paper; off at its
+        # scale), folded into each processor's first linear layer (``Standardised``): buffers,
+        # so a checkpoint carries the training caches' statistics with it.
+        self.normalize = normalize
+        if normalize:
+            for name, proc in self.processors.items():
+                if isinstance(proc, Standardised):
+                    proc.standardise(stat_shape(shapes[input_cache[name]]["features"])[0])
         self.target = nn.Linear(TARGET_DIM, A_CHANNELS)  # Table I: target FC -> 64
         self.action = nn.Linear(NUM_ACTIONS, 10)  # Table I: action FC 6 -> 10
         channels = sum(p.out_channels for p in self.processors.values()) + A_CHANNELS + 10
@@ -244,6 +296,14 @@ class MVVIN(nn.Module):
             w = torch.randn_like(layer.weight)
             layer.weight.data.copy_(w * std / w.pow(2).sum(1, keepdim=True).sqrt())
 
+    def set_feature_stats(self, stats: dict[str, tuple[torch.Tensor, torch.Tensor]]) -> None:
+        """``{cache: (mean, std)}`` of the training features (``feature_stats``)."""
+        for name, proc in self.processors.items():
+            if isinstance(proc, Standardised) and proc.standardised:
+                mean, std = stats[self.input_cache[name]]
+                proc.in_mean.copy_(mean.flatten())
+                proc.in_std.copy_(std.flatten())
+
     def embed(self, obs: dict, target_emb: torch.Tensor, prev_probs: torch.Tensor):
         """The embedding e_i of eq. (2): (..., 64 * 7 * 7)."""
         parts = []
@@ -259,6 +319,34 @@ class MVVIN(nn.Module):
     def forward(self, obs, target_emb, prev_probs, hx, cx):
         hx, cx = self.lstm(self.embed(obs, target_emb, prev_probs), hx, cx)
         return self.actor(hx), self.critic(hx).squeeze(-1), hx, cx
+
+
+def stat_shape(feature_shape: list[int]) -> tuple[int, ...]:
+    """Shape of per-channel statistics: (C, 1, 1) for maps, (D,) for vectors and regions."""
+    if len(feature_shape) == 3:
+        return (feature_shape[0], 1, 1)
+    return (feature_shape[-1],)
+
+
+def feature_stats(arrays: dict[str, dict], rows: int = 4096) -> dict[str, tuple]:
+    """Per-channel mean and std of each cache's ``features`` over up to ``rows`` evenly spaced
+    rows (regions: over the valid ones only); std floored at 1e-3 (constant channels)."""
+    out = {}
+    for cache, arrs in arrays.items():
+        a = arrs["features"]
+        step = max(1, len(a) // rows)
+        x = torch.as_tensor(np.asarray(a[::step]), dtype=torch.float32)
+        if x.dim() == 4:  # (N, C, H, W)
+            x = x.transpose(0, 1).flatten(1)
+            mean, std = x.mean(1), x.std(1)
+            mean, std = mean[:, None, None], std[:, None, None]
+        else:
+            if x.dim() == 3:  # (N, R, D) regions: the valid ones
+                valid = torch.as_tensor(np.asarray(arrs["mask"][::step]), dtype=torch.bool)
+                x = x[valid] if valid.any() else x.flatten(0, 1)
+            mean, std = x.mean(0), x.std(0)
+        out[cache] = (mean, std.nan_to_num(1.0).clamp(min=1e-3))
+    return out
 
 
 class InteractionLoss(nn.Module):
