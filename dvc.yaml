@@ -1,4 +1,14 @@
 # Stages run in order by `dvc repro`; the active profile is `profile:` in params.yaml.
+vars:
+  # What each featurize@MODALITY reads, per split, besides datasets/rollouts: its rollout split,
+  # and for region the rgb caches it pools from (featurize.region.backbone: cache), so that it
+  # runs after featurize@rgb and again when they change. DVC cannot make a dep conditional on a
+  # param, so region depends on them whatever its backbone. The keys are featurize.modalities.
+  - featurize_inputs:
+      rgb: {train: datasets/rollouts/train, val: datasets/rollouts/val, test: datasets/rollouts/test}
+      segmentation: {train: datasets/rollouts/train, val: datasets/rollouts/val, test: datasets/rollouts/test}
+      depth: {train: datasets/rollouts/train, val: datasets/rollouts/val, test: datasets/rollouts/test}
+      region: {train: datasets/features/train/rgb, val: datasets/features/val/rgb, test: datasets/features/test/rgb}
 stages:
   scenes:
     cmd: python -m pipeline generate --out datasets/scenes
@@ -33,12 +43,15 @@ stages:
   featurize:
     # Per-frame tensors of one modality per stage (`dvc repro featurize@rgb`): adding a modality
     # runs only its own stage. Training memory-maps these caches and never runs an encoder.
-    foreach: ${featurize.modalities}
+    foreach: ${featurize_inputs}
     do:
-      cmd: python -m pipeline featurize --modality ${item} --rollouts datasets/rollouts
+      cmd: python -m pipeline featurize --modality ${key} --rollouts datasets/rollouts
         --out datasets/features
       deps:
         - datasets/rollouts
+        - ${item.train}
+        - ${item.val}
+        - ${item.test}
         - featurize
         - pipeline/rollouts/reader.py
         - pipeline/config.py
@@ -48,9 +61,9 @@ stages:
         - featurize
         - profiles.${profile}
       outs:
-        - datasets/features/train/${item}
-        - datasets/features/val/${item}
-        - datasets/features/test/${item}
+        - datasets/features/train/${key}
+        - datasets/features/val/${key}
+        - datasets/features/test/${key}
   speech:
     # Spoken-command corpus (espeak-ng) -> recognition -> target extraction; the figures of
     # issue 5. Needs nothing from the other stages.

@@ -143,11 +143,13 @@ profiles:
     # workers 1: on 2 cores the encoder threads need the second core (rendering is not the
     # bottleneck; `python -m pipeline bench rollouts`).
     rollouts: {policy: random, random_steps: 40, workers: 1}
+    # Region appearance features pooled from the rgb cache (backbone: cache: no second
+    # EfficientNet pass, no video decoded).
     featurize:
       rgb: {source: model, encoder: efficientnet_lite0, weights: pretrained}
       segmentation: {source: sensor}
       depth: {source: sensor}
-      region: {source: sensor, backbone: efficientnet_lite0}
+      region: {source: sensor, backbone: cache}
       workers: 1
       max_frames: 48
     # Seconds per variant; the caches cover only the visited states (zero rows elsewhere);
@@ -169,12 +171,12 @@ profiles:
     # zero features in training). The paper profile records every state.
     rollouts: {policy: random, random_steps: 300, workers: 1}
     # Pretrained offline RGB (EfficientNet-Lite0, ~40 ms a frame here) and the simulator's own
-    # channels for the rest.
+    # channels for the rest; regions RoIAligned from the rgb cache (backbone: cache).
     featurize:
       rgb: {source: model, encoder: efficientnet_lite0, weights: pretrained}
       segmentation: {source: sensor}
       depth: {source: sensor}
-      region: {source: sensor, backbone: efficientnet_lite0}
+      region: {source: sensor, backbone: cache}
       workers: 1
       max_frames: 0
     # The baseline and the paper's best row, a few minutes each on 2 cores. a3c with lr 5e-4:

@@ -48,6 +48,7 @@ def synthetic_batch(frames, size: int) -> dict[str, torch.Tensor]:
     meta = frames.dataset.meta
     h, w, k = meta["render"]["height"], meta["render"]["width"], meta["rollouts"]["max_objects"]
     full = {
+        "image_size": torch.tensor([[h, w]] * size),
         "rgb": torch.zeros(size, h, w, 3, dtype=torch.uint8),
         "depth": torch.ones(size, h, w),
         "semantic": torch.zeros(size, h, w, dtype=torch.uint8),
@@ -56,16 +57,25 @@ def synthetic_batch(frames, size: int) -> dict[str, torch.Tensor]:
         "objects.pixels": torch.zeros(size, k, dtype=torch.int32),
         "objects.distance": torch.full((size, k), -1.0),
     }
+    if frames.rgb_cache is not None:
+        full["rgb_map"] = torch.zeros(size, *frames.rgb_cache.shape, dtype=torch.float16)
     return {key: full[key] for key in frames.keys}
 
 
-def bench_encoder(frames_root: Path, modality: str, spec, fcfg, out: Path, limit: int) -> dict:
+def bench_encoder(
+    frames_root: Path, modality: str, spec, fcfg, out: Path, limit: int, rgb_cache=None
+) -> dict:
+    from featurize.cache import open_cache
     from featurize.encoders import build_encoder
     from featurize.frames import RolloutFrames
     from featurize.stage import featurize_split
 
     enc = build_encoder(modality, spec, fcfg.device)
     frames = RolloutFrames(frames_root, enc.needs, limit)
+    if "rgb_map" in enc.needs:  # region pooled from the rgb cache the rgb bench just wrote
+        if rgb_cache is None:
+            raise ValueError(f"{modality} pools from the rgb cache: bench rgb first")
+        frames.use_rgb_cache(open_cache(rgb_cache))
     n = len(frames)
     res = {"frames": n}
     for size in {fcfg.batch_size, n % fcfg.batch_size or fcfg.batch_size}:
@@ -120,10 +130,13 @@ def bench_featurize(args) -> dict:
             "render": f"{cfg.render.width}x{cfg.render.height}",
             "dataset": str(root) if tmp not in root.parents else "recorded here (random policy)",
         }
-        for m in fcfg.modalities:
+        rgb_cache = None
+        for m in sorted(fcfg.modalities, key=lambda m: m != "rgb"):  # rgb first: region uses it
             spec = fcfg.modality(m)
             key = f"{m}/{spec.source}/{encoder_name(m, spec)}"
-            r = bench_encoder(root, m, spec, fcfg, tmp / "features" / m, limit)
+            r = bench_encoder(root, m, spec, fcfg, tmp / "features" / m, limit, rgb_cache)
+            if m == "rgb":
+                rgb_cache = tmp / "features" / m / "w0" / "train" / m
             print(key, r, flush=True)
             figures[key] = r
         return figures

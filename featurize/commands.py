@@ -23,7 +23,7 @@ def register(sub) -> None:
 def cmd_featurize(args) -> int:
     import time
 
-    from featurize.cache import open_cache
+    from featurize.cache import CacheError, open_cache
     from featurize.config import MODALITIES, featurize_config
     from featurize.stage import run_featurize
     from pipeline.config import load_config
@@ -36,7 +36,10 @@ def cmd_featurize(args) -> int:
         raise UserError(f"unknown modality {bad[0]!r}; valid: {list(MODALITIES)} or all")
     for m in mods:
         t = time.perf_counter()
-        paths = run_featurize(cfg, m, args.rollouts, args.out, args.device, args.workers)
+        try:
+            paths = run_featurize(cfg, m, args.rollouts, args.out, args.device, args.workers)
+        except CacheError as e:  # e.g. the rgb cache the region sensor pools from
+            raise UserError(str(e)) from None
         dt = time.perf_counter() - t
         for p in paths:
             c = open_cache(p)

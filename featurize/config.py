@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 from pipeline.config import ConfigError, PipelineConfig, build
@@ -9,6 +10,10 @@ from pipeline.constants import CLASSES, SPLITS
 
 MODALITIES: tuple[str, ...] = ("rgb", "segmentation", "depth", "region")
 SOURCES: tuple[str, ...] = ("model", "sensor")
+BACKBONE_CACHE = "cache"
+"""``region.backbone`` value: pool from the rgb modality's feature cache (see ``backbone``)."""
+CACHE_PREFIX = "cache:"
+"""Prefix of a resolved cache backbone, ``cache:<rgb encoder>`` (``FeaturizeConfig.modality``)."""
 
 
 @dataclass(frozen=True)
@@ -24,7 +29,9 @@ class ModalityConfig:
     input_size: tuple[int, ...] = (224, 224)
     """(height, width) the RGB frame is resized to before a network sees it."""
     map_size: tuple[int, ...] = (384, 512)
-    """(height, width) of a depth map output (paper: 384x512)."""
+    """(height, width) of a depth map output (paper: 384x512). The training side resizes any
+    map to 384x512 itself, so a smaller map (e.g. the render size) stores the same depth in
+    fewer bytes."""
     grid: int = 7
     """Cells per side of the semantic occupancy grid."""
     regions: int = 7
@@ -32,9 +39,16 @@ class ModalityConfig:
     order: str = "nearest"
     """Which ground-truth instances fill the region slots first: `nearest` or `largest`."""
     backbone: str = "efficientnet_lite0"
-    """RGB encoder whose feature map the sensor region features are pooled from."""
+    """RGB encoder whose feature map the sensor region features are RoIAligned from, run on the
+    frames by this stage (``resnet18``, ``efficientnet_lite0``); or ``cache``: pool from the rgb
+    modality's own feature cache (``FEATURES/SPLIT/rgb``, made by ``featurize@rgb``), so no
+    network runs and no video is decoded (the region stage reads parquet object columns only).
+    With ``cache`` the backbone, its weights and input size are ``featurize.rgb``'s (this
+    mapping's ``backbone_weights`` and ``input_size`` are ignored), the stage refuses an rgb
+    cache made from another dataset, subset or encoder than ``featurize.rgb`` asks for, and the
+    region cache records the rgb cache's fingerprint (``rgb_cache`` in its meta.json)."""
     backbone_weights: str = "pretrained"
-    """Weights of that backbone (same meaning as ``weights``)."""
+    """Weights of a backbone this stage runs (same meaning as ``weights``)."""
     exclude_classes: tuple[str, ...] = ("Floor", "Wall", "Ceiling")
     """Ground-truth classes never taken as regions."""
 
@@ -104,9 +118,23 @@ class FeaturizeConfig:
             raise ConfigError(f"featurize.dtype must be float16 or float32, got {self.dtype!r}")
 
     def modality(self, name: str) -> ModalityConfig:
+        """The spec of one modality as the encoders take it. A region sensor with
+        ``backbone: cache`` comes back with ``backbone: cache:<rgb encoder>`` and the rgb
+        modality's weights and input size: what its features were pooled from."""
         if name not in MODALITIES:
             raise ConfigError(f"unknown modality {name!r}; valid: {list(MODALITIES)}")
-        return getattr(self, name)
+        spec = getattr(self, name)
+        if name == "region" and spec.source == "sensor" and spec.backbone == BACKBONE_CACHE:
+            from featurize.encoders import encoder_name
+
+            rgb = self.rgb
+            spec = dataclasses.replace(
+                spec,
+                backbone=CACHE_PREFIX + encoder_name("rgb", rgb),
+                backbone_weights=rgb.weights,
+                input_size=rgb.input_size,
+            )
+        return spec
 
 
 def featurize_config(cfg: PipelineConfig | dict) -> FeaturizeConfig:

@@ -474,9 +474,30 @@ class FasterRCNN(RegionEncoder):
 @register("region", "sensor", "gt_instances", default=True)
 class GroundTruthRegions(RegionEncoder):
     """The ``regions`` nearest (or largest) ground-truth instances in view, each with appearance
-    features RoIAligned from the RGB backbone's map and its box; empty slots are zero, masked."""
+    features RoIAligned from the RGB backbone's map and its box; empty slots are zero, masked.
 
-    needs = ("rgb", "objects.class", "objects.box", "objects.pixels", "objects.distance")
+    The map is the backbone run here on the frame, or (``backbone: cache:<rgb encoder>``, what
+    ``backbone: cache`` resolves to) the rgb cache's map of the state, the ``rgb_map`` frame key:
+    then no network runs and only the object columns (and the frame size) are read."""
+
+    OBJECT_KEYS = ("objects.class", "objects.box", "objects.pixels", "objects.distance")
+    needs = ("rgb", *OBJECT_KEYS)
+
+    @classmethod
+    def backbone_of(cls, spec: ModalityConfig) -> tuple[str, bool]:
+        """(RGB encoder name, whether its map comes from the rgb cache)."""
+        from featurize.config import CACHE_PREFIX
+
+        cached = spec.backbone.startswith(CACHE_PREFIX)
+        name = spec.backbone.removeprefix(CACHE_PREFIX)
+        if name not in RGB_BACKBONES:
+            what = "featurize.rgb.encoder (region backbone: cache)" if cached else (
+                "featurize.region.backbone")  # fmt: skip
+            raise ValueError(
+                f"{what}: {name!r} gives no feature map to pool regions from; valid: "
+                f"{sorted(RGB_BACKBONES)}{'' if cached else ' or cache'}"
+            )
+        return name, cached
 
     @classmethod
     def backbone_spec(cls, spec: ModalityConfig) -> ModalityConfig:
@@ -484,21 +505,23 @@ class GroundTruthRegions(RegionEncoder):
 
     @classmethod
     def fingerprint(cls, spec):
-        if spec.backbone not in RGB_BACKBONES:
-            raise ValueError(
-                f"featurize.region.backbone: unknown {spec.backbone!r}; valid: {sorted(RGB_BACKBONES)}"
-            )
-        return (
-            f"{spec.backbone}:{RGB_BACKBONES[spec.backbone].fingerprint(cls.backbone_spec(spec))}"
-        )
+        name, _ = cls.backbone_of(spec)
+        return f"{spec.backbone}:{RGB_BACKBONES[name].fingerprint(cls.backbone_spec(spec))}"
 
     def __init__(self, spec, device="cpu"):
         super().__init__(spec, device)
-        self.backbone = RGB_BACKBONES[spec.backbone](self.backbone_spec(spec), device)
+        name, self.cached = self.backbone_of(spec)
+        if self.cached:
+            self.backbone = None
+            self.needs = ("rgb_map", "image_size", *self.OBJECT_KEYS)
+            channels = RGB_BACKBONES[name].channels
+        else:
+            self.backbone = RGB_BACKBONES[name](self.backbone_spec(spec), device)
+            channels = self.backbone.channels
         self.excluded = torch.tensor(
             [CLASS_INDEX[c] for c in spec.exclude_classes], dtype=torch.long
         )
-        self.outputs = self.region_outputs(self.backbone.channels)
+        self.outputs = self.region_outputs(channels)
 
     def select(self, batch) -> tuple[torch.Tensor, torch.Tensor]:
         """(B, R) slot -> object column (-1: empty), and (B, R) mask."""
@@ -521,9 +544,17 @@ class GroundTruthRegions(RegionEncoder):
     def encode(self, batch):
         from torchvision.ops import roi_align
 
-        rgb = batch["rgb"]
-        b, height, width = rgb.shape[:3]
-        fmap = self.backbone.feature_map(rgb)
+        if self.cached:  # the rgb cache's map (float16 there) and the frame size
+            fmap = batch["rgb_map"].float()
+            sizes = batch["image_size"]
+            if not (sizes == sizes[:1]).all():
+                raise ValueError("a batch of frames of different sizes")
+            height, width = (int(v) for v in sizes[0])
+        else:
+            rgb = batch["rgb"]
+            height, width = rgb.shape[1:3]
+            fmap = self.backbone.feature_map(rgb)
+        b = len(fmap)
         cols, mask = self.select(batch)
         px = torch.gather(
             batch["objects.box"].float(), 1, cols.clamp(min=0)[..., None].expand(-1, -1, 4)

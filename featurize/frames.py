@@ -11,6 +11,10 @@ encoder runs here.
   decodes only the video streams its keys need (``rgb``: the RGB video, ``depth``: the depth
   video, neither for masks and objects, which are parquet columns).
 - :class:`SimFrames` renders the states with the simulator (tests, benchmarks, no dataset).
+
+Either may be given the rgb modality's feature cache (:meth:`FrameSource.use_rgb_cache`), which
+supplies the ``rgb_map`` key: the cached RGB feature map of the row's state, so the region
+sensor pools from it instead of running the backbone again (``featurize.region.backbone: cache``).
 """
 
 from __future__ import annotations
@@ -41,7 +45,11 @@ FRAME_KEYS = (
     "objects.box",  # (K, 4) int32 inclusive pixel box x0, y0, x1, y1
     "objects.pixels",  # (K,) int32 pixels of the instance in view
     "objects.distance",  # (K,) float32 metres to its nearest pixel
+    "image_size",  # (2,) int64 height, width of the frame (the boxes' pixel grid)
+    "rgb_map",  # (C, h, w) float16 the rgb cache's feature map of the state (use_rgb_cache)
 )
+# What a source gives by default: everything read from the frames themselves.
+DEFAULT_KEYS = tuple(k for k in FRAME_KEYS if k != "rgb_map")
 VIDEO_KEYS = {"rgb": OBS_RGB, "depth": OBS_DEPTH}
 # Frame key -> the LeRobot feature it is read from (rgb and depth: video streams).
 FEATURE_KEYS = {
@@ -63,6 +71,7 @@ class FrameSource(torch.utils.data.Dataset):
     items: list[tuple[str, int]]
     num_states: dict[str, int]
     keys: tuple[str, ...]
+    rgb_cache = None  # the FeatureCache ``rgb_map`` rows come from (use_rgb_cache)
 
     def __len__(self) -> int:
         return len(self.items)
@@ -77,6 +86,29 @@ class FrameSource(torch.utils.data.Dataset):
     def fingerprint(self) -> str:
         raise NotImplementedError
 
+    def use_rgb_cache(self, cache) -> None:
+        """Take ``rgb_map`` from ``cache`` (the rgb modality's ``FeatureCache`` of the same
+        frames): every row's state must have a row there."""
+        from featurize.cache import CacheError
+
+        index = {sid: cache.rows_for(sid) for sid in {sid for sid, _ in self.items}}
+        rows = []
+        for sid, s in self.items:
+            r = int(index[sid][s]) if s < len(index[sid]) else -1
+            if r < 0:
+                raise CacheError(
+                    f"{cache.path}: no rgb features for state {s} of {sid} (the rgb cache covers "
+                    f"other states); re-run `dvc repro featurize@rgb`"
+                )
+            rows.append(r)
+        self.rgb_cache, self._rgb_rows = cache, rows
+
+    def inputs(self) -> dict:
+        """What else the rows are made from (recorded in the cache's plan and metadata)."""
+        if self.rgb_cache is None:
+            return {}
+        return {"rgb_cache": cache_fingerprint(self.rgb_cache)}
+
     def row_meta(self) -> dict:
         """Per-row lookups stored in the cache metadata (beyond ``index``)."""
         return {"items": [[sid, s] for sid, s in self.items]}
@@ -85,14 +117,19 @@ class FrameSource(torch.utils.data.Dataset):
         raise NotImplementedError
 
     def __getitem__(self, row: int) -> dict[str, np.ndarray]:
-        out = self.load(int(row))
+        row = int(row)
+        out = self.load(row)
+        if "rgb_map" in self.keys:
+            if self.rgb_cache is None:
+                raise RuntimeError("rgb_map asked for, but no rgb cache was given (use_rgb_cache)")
+            out["rgb_map"] = np.array(self.rgb_cache.features[self._rgb_rows[row]])  # a copy
         return {**{k: out[k] for k in self.keys}, "row": np.int64(row)}
 
 
 class RolloutFrames(FrameSource):
     """The distinct states of a recorded rollout split, each read from its first frame."""
 
-    def __init__(self, root: Path | str, keys=FRAME_KEYS, max_frames: int = 0):
+    def __init__(self, root: Path | str, keys=DEFAULT_KEYS, max_frames: int = 0):
         from pipeline.rollouts.reader import RolloutDataset
 
         self.root = Path(root)
@@ -114,6 +151,8 @@ class RolloutFrames(FrameSource):
         # note on decoding before forking) so forked loader workers inherit it, not redo it.
         self.dataset.warm()
         self._features = [FEATURE_KEYS[k] for k in self.keys if k in FEATURE_KEYS]
+        h, w = self.dataset.lerobot.meta.features[OBS_RGB]["shape"][:2]
+        self._image_size = np.array([h, w], np.int64)
         self.frames = [frames[it] for it in self.items]
         row_of = {it: r for r, it in enumerate(self.items)}
         keys = table[STATE_KEY].to_numpy()
@@ -153,13 +192,15 @@ class RolloutFrames(FrameSource):
         for k in self.keys:
             if k.startswith("objects."):
                 out[k] = np.asarray(x[FEATURE_KEYS[k]])
+        if "image_size" in self.keys:
+            out["image_size"] = self._image_size
         return out
 
 
 class SimFrames(FrameSource):
     """Render the given states of generated scenes (no dataset needed)."""
 
-    def __init__(self, scenes: dict, render, states: dict[str, list[int]], keys=FRAME_KEYS):
+    def __init__(self, scenes: dict, render, states: dict[str, list[int]], keys=DEFAULT_KEYS):
         self.scenes, self.render, self.keys = scenes, render, tuple(keys)
         self.num_states = {sid: sc.graph.num_states for sid, sc in scenes.items()}
         self.items = sorted({(sid, int(s)) for sid, ss in states.items() for s in ss})
@@ -188,12 +229,26 @@ def frame_dict(f, instance_classes: list[int], max_objects: int = 64) -> dict[st
     box[:n], pix[:n], dist[:n] = f.boxes, f.pixels, f.distance
     return {
         "rgb": f.rgb,
+        "image_size": np.array(f.rgb.shape[:2], np.int64),
         "depth": f.depth.astype(np.float32),
         "semantic": f.semantic.astype(np.uint8),
         "objects.class": cls,
         "objects.box": box,
         "objects.pixels": pix,
         "objects.distance": dist,
+    }
+
+
+def cache_fingerprint(cache) -> dict:
+    """What identifies a feature cache another one is made from: its metadata file (which holds
+    its index, settings and provenance) and what made it."""
+    from pipeline.provenance import file_fingerprint
+
+    keys = ("modality", "encoder", "weights_fingerprint", "input_size", "dataset_fingerprint")
+    return {
+        "path": str(cache.path),
+        "meta_fingerprint": file_fingerprint(Path(cache.path) / "meta.json"),
+        **{k: cache.meta.get(k) for k in keys},
     }
 
 

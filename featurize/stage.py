@@ -97,6 +97,7 @@ def featurize_split(
         "encoder": desc,
         "dataset_fingerprint": frames.fingerprint(),
         "items": hashlib.sha256(dumps(frames.items).encode()).hexdigest(),
+        "inputs": frames.inputs(),
         "shard_size": fcfg.shard_size,
         "batch_size": fcfg.batch_size,
         "dtypes": {k: str(v) for k, v in dtypes.items()},
@@ -162,6 +163,7 @@ def featurize_split(
         "input_size": desc["input_size"],
         "dataset_fingerprint": plan["dataset_fingerprint"],
         "split": out.parent.name,
+        **plan["inputs"],
         **frames.row_meta(),
         "shard_size": fcfg.shard_size,
         **(meta or {}),
@@ -204,9 +206,14 @@ def run_featurize(
     if fcfg.threads:
         torch.set_num_threads(fcfg.threads)
     encoder = build_encoder(modality, spec, device or fcfg.device)
+    rgb_caches = {}
+    if "rgb_map" in encoder.needs:  # every split's rgb cache checked before any work
+        rgb_caches = {s: open_rgb_cache(cfg, out, s, rollouts) for s in roots}
     paths = []
     for split, root in roots.items():
         frames = RolloutFrames(root, encoder.needs, fcfg.max_frames)
+        if split in rgb_caches:
+            frames.use_rgb_cache(rgb_caches[split])
         inputs = {str(root / ROLLOUTS_META): file_fingerprint(root / ROLLOUTS_META)}
         meta = {
             "featurize": dataclasses.asdict(fcfg),
@@ -215,6 +222,22 @@ def run_featurize(
         path = cache_path(out, split, modality)
         paths.append(featurize_split(frames, encoder, path, fcfg, meta, on_shard, progress))
     return paths
+
+
+def open_rgb_cache(cfg, out: Path, split: str, rollouts: Path = DEFAULT_ROLLOUTS):
+    """The rgb cache of ``split`` that the region sensor pools from (``backbone: cache``),
+    refused (CacheError naming ``featurize@rgb``) when it is missing or was made from another
+    dataset, subset, encoder, weights or input size than ``featurize.rgb`` asks for now."""
+    from featurize.cache import open_cache
+
+    path = cache_path(out, split, "rgb")
+    try:
+        return open_cache(path, expect=expected_for(cfg, "rgb", split, rollouts))
+    except CacheError as e:
+        raise CacheError(
+            f"the region features are pooled from the rgb cache (featurize.region.backbone: "
+            f"cache), and it is not usable: {e}"
+        ) from None
 
 
 def expected_for(cfg, modality: str, split: str, rollouts: Path = DEFAULT_ROLLOUTS) -> dict:

@@ -288,6 +288,46 @@ def test_partial_of_other_settings_is_discarded(sim_frames, tmp_path):
     assert shards == [0, 1, 2] and open_cache(out).features.dtype == np.float32
 
 
+def test_region_from_rgb_cache_equals_running_the_backbone(sim_frames, tmp_path):
+    """``backbone: cache`` RoIAligns the rgb cache's (float16) map: the features running the
+    backbone on the same frames gives, to float16 precision; boxes and masks exactly."""
+    rgb_spec = tiny_spec("model", "resnet18", input_size=(32, 32))
+    fcfg = dataclasses.replace(small_cfg(), rgb=rgb_spec,
+                               region=tiny_spec("sensor", "gt_instances", backbone="cache"))  # fmt: skip
+    spec = fcfg.modality("region")
+    assert (spec.backbone, spec.backbone_weights) == ("cache:resnet18", "random")
+    assert spec.input_size == (32, 32)
+    rgb = featurize_split(sim_frames, build_encoder("rgb", rgb_spec), tmp_path / "train" / "rgb",
+                          fcfg, progress=False)  # fmt: skip
+    live = build_encoder("region", tiny_spec("sensor", "gt_instances", input_size=(32, 32)))
+    want = open_cache(featurize_split(sim_frames, live, tmp_path / "live" / "region", fcfg,
+                                      progress=False), mmap=False)  # fmt: skip
+    enc = build_encoder("region", spec)
+    assert enc.backbone is None and "rgb" not in enc.needs and "rgb_map" in enc.needs
+    frames = SimFrames(sim_frames.scenes, sim_frames.render, {SCENE: [s for _, s in sim_frames.items]},
+                       keys=enc.needs)  # fmt: skip
+    frames.use_rgb_cache(open_cache(rgb))
+    got = open_cache(featurize_split(frames, enc, tmp_path / "train" / "region", fcfg,
+                                     progress=False), mmap=False)  # fmt: skip
+    assert got.meta["index"] == want.meta["index"] and got.features.shape == want.features.shape
+    scale = float(np.abs(want.features.astype(np.float32)).max())
+    assert scale > 0
+    np.testing.assert_allclose(got.features.astype(np.float32), want.features.astype(np.float32),
+                               rtol=1e-2, atol=2e-3 * scale)  # fmt: skip
+    np.testing.assert_array_equal(got.arrays["boxes"], want.arrays["boxes"])
+    np.testing.assert_array_equal(got.arrays["mask"], want.arrays["mask"])
+    from pipeline.provenance import file_fingerprint
+
+    rec = got.meta["rgb_cache"]
+    assert rec["meta_fingerprint"] == file_fingerprint(rgb / "meta.json")
+    assert rec["encoder"] == "resnet18" and rec["path"] == str(rgb)
+    assert got.meta["weights_fingerprint"] == "cache:resnet18:random-seed0"
+    # A state the rgb cache lacks is refused, naming the stage that makes it.
+    other = SimFrames(sim_frames.scenes, sim_frames.render, {SCENE: [1, 2]}, keys=enc.needs)
+    with pytest.raises(CacheError, match=r"dvc repro featurize@rgb"):
+        other.use_rgb_cache(open_cache(rgb))
+
+
 # --- The stage on a recorded LeRobot split ---------------------------------------------------------
 
 
@@ -379,13 +419,13 @@ def _count_decodes(monkeypatch) -> list[str]:
 def test_rollout_frames_decode_only_the_streams_asked_for(rollout_env, monkeypatch):
     """rgb decodes the rgb video only, depth the depth video only, masks and objects none; the
     values equal those of the full LeRobot item (every stream decoded) for the same frames."""
-    from featurize.frames import FRAME_KEYS, RolloutFrames
+    from featurize.frames import DEFAULT_KEYS, RolloutFrames
     from pipeline.constants import OBS_DEPTH, OBS_OBJECTS, OBS_RGB, OBS_SEMANTIC
 
     root = rollout_env["root"] / "rollouts" / "train"
     objects = ("objects.class", "objects.box", "objects.pixels", "objects.distance")
     calls = _count_decodes(monkeypatch)
-    full = RolloutFrames(root, FRAME_KEYS)
+    full = RolloutFrames(root, DEFAULT_KEYS)
     rows = [0, 1, len(full) // 2, len(full) - 1]
     for r in rows:
         x = full.dataset[full.frames[r]]  # LeRobot's whole item, as featurize read it before
@@ -409,3 +449,72 @@ def test_rollout_frames_decode_only_the_streams_asked_for(rollout_env, monkeypat
         whole = full[r]
         for k in ("rgb", "depth", "semantic"):
             np.testing.assert_array_equal(whole[k], got[(k,)][k])
+        assert whole["image_size"].tolist() == [32, 32]
+
+
+def _params_with(env, root: Path, **featurize) -> list[str]:
+    params = yaml.safe_load((env["root"] / "params.yaml").read_text())
+    params["profiles"]["tiny"]["featurize"].update(featurize)
+    path = root / "params.yaml"
+    path.write_text(yaml.safe_dump(params))
+    return ["--profile", "tiny", "--params", str(path)]
+
+
+def test_region_stage_pools_from_the_rgb_cache(rollout_env, tmp_path, monkeypatch, capsys):
+    env = rollout_env
+    io = ["--rollouts", str(env["root"] / "rollouts"), "--out", str(tmp_path / "features")]
+    cached = _params_with(env, tmp_path, region={"source": "sensor", "backbone": "cache"})
+    # No rgb cache yet: refused, naming the stage that makes it.
+    assert main(["featurize", *cached, "--modality", "region", *io]) == 2
+    err = capsys.readouterr().err
+    assert "dvc repro featurize@rgb" in err and "backbone: cache" in err
+    assert main(["featurize", *env["argv"], "--modality", "rgb", *io]) == 0
+    assert main(["featurize", *env["argv"], "--modality", "region", *io]) == 0  # live backbone
+    live = open_cache(tmp_path / "features" / "train" / "region", mmap=False)
+    monkeypatch.setattr("lerobot.datasets.dataset_reader.DatasetReader._query_videos",
+                        lambda *a, **k: pytest.fail("the region stage decoded video"))  # fmt: skip
+    assert main(["featurize", *cached, "--modality", "region", *io]) == 0
+    capsys.readouterr()
+    from pipeline.config import load_config
+    from pipeline.provenance import file_fingerprint
+
+    cfg = load_config("tiny", tmp_path / "params.yaml")
+    c = open_cache(tmp_path / "features" / "train" / "region", mmap=False,
+                   expect=expected_for(cfg, "region", "train", env["root"] / "rollouts"))  # fmt: skip
+    rgb_meta = tmp_path / "features" / "train" / "rgb" / "meta.json"
+    assert c.meta["rgb_cache"]["meta_fingerprint"] == file_fingerprint(rgb_meta)
+    assert c.meta["weights_fingerprint"].startswith("cache:resnet18:")
+    scale = float(np.abs(live.features.astype(np.float32)).max())
+    np.testing.assert_allclose(c.features.astype(np.float32), live.features.astype(np.float32),
+                               rtol=1e-2, atol=2e-3 * scale)  # fmt: skip
+    np.testing.assert_array_equal(c.arrays["mask"], live.arrays["mask"])
+    np.testing.assert_array_equal(c.arrays["boxes"], live.arrays["boxes"])
+    # An rgb cache of another encoder, or of another subset of the states, is refused.
+    other = _params_with(env, tmp_path, region={"source": "sensor", "backbone": "cache"},
+                         rgb={"source": "model", "encoder": "efficientnet_lite0",
+                              "weights": "random", "input_size": [32, 32]})  # fmt: skip
+    assert main(["featurize", *other, "--modality", "region", *io]) == 2
+    err = capsys.readouterr().err
+    assert "encoder='resnet18'" in err and "dvc repro featurize@rgb" in err
+    subset = _params_with(env, tmp_path, region={"source": "sensor", "backbone": "cache"},
+                          max_frames=3)  # fmt: skip
+    assert main(["featurize", *subset, "--modality", "region", *io]) == 2
+    assert "dataset_fingerprint" in capsys.readouterr().err
+
+
+def test_dvc_region_stage_runs_after_rgb():
+    """featurize@MODALITY for every modality of params; region depends on every split's rgb
+    cache (it pools from them), no stage on its own outputs."""
+    dvc = yaml.safe_load((REPO / "dvc.yaml").read_text())
+    params = yaml.safe_load((REPO / "params.yaml").read_text())
+    inputs = next(v["featurize_inputs"] for v in dvc["vars"] if "featurize_inputs" in v)
+    assert list(inputs) == params["featurize"]["modalities"]
+    stage = dvc["stages"]["featurize"]
+    assert stage["foreach"] == "${featurize_inputs}"
+    for m, extra in inputs.items():
+        deps = [d.replace("${item.", "").rstrip("}") for d in stage["do"]["deps"]]
+        deps = [extra.get(d, d) for d in deps]
+        outs = [o.replace("${key}", m) for o in stage["do"]["outs"]]
+        assert "datasets/rollouts" in deps and not set(deps) & set(outs), m
+        if m == "region":
+            assert {f"datasets/features/{s}/rgb" for s in ("train", "val", "test")} <= set(deps)
