@@ -144,11 +144,12 @@ profiles:
     # bottleneck; `python -m pipeline bench rollouts`).
     rollouts: {policy: random, random_steps: 40, workers: 1}
     # Region appearance features pooled from the rgb cache (backbone: cache: no second
-    # EfficientNet pass, no video decoded).
+    # EfficientNet pass, no video decoded); depth stored at the render size (the training side
+    # resizes it to 384x512).
     featurize:
       rgb: {source: model, encoder: efficientnet_lite0, weights: pretrained}
       segmentation: {source: sensor}
-      depth: {source: sensor}
+      depth: {source: sensor, map_size: [64, 64]}
       region: {source: sensor, backbone: cache}
       workers: 1
       max_frames: 48
@@ -171,11 +172,13 @@ profiles:
     # zero features in training). The paper profile records every state.
     rollouts: {policy: random, random_steps: 300, workers: 1}
     # Pretrained offline RGB (EfficientNet-Lite0, ~40 ms a frame here) and the simulator's own
-    # channels for the rest; regions RoIAligned from the rgb cache (backbone: cache).
+    # channels for the rest: depth at the render size (the training side resizes it to
+    # 384x512; 32 KB a state instead of 393 KB), regions RoIAligned from the rgb cache
+    # (backbone: cache).
     featurize:
       rgb: {source: model, encoder: efficientnet_lite0, weights: pretrained}
       segmentation: {source: sensor}
-      depth: {source: sensor}
+      depth: {source: sensor, map_size: [128, 128]}
       region: {source: sensor, backbone: cache}
       workers: 1
       max_frames: 0

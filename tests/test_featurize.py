@@ -174,6 +174,16 @@ def test_semantic_grid_and_depth_map_values():
     np.testing.assert_array_equal(depth(b)["features"][:, 0], b["depth"])
 
 
+@pytest.mark.parametrize("profile", ["tiny", "default"])
+def test_profiles_store_depth_at_the_render_size(profile):
+    """No upsampled copy on disk (training resizes any map to 384x512 itself)."""
+    from pipeline.config import load_config
+
+    cfg = load_config(profile, REPO / "params.yaml")
+    spec = featurize_config(cfg).modality("depth")
+    assert spec.source == "sensor" and spec.map_size == (cfg.render.height, cfg.render.width)
+
+
 # --- Stage: cache, dedup, NaN, resume ------------------------------------------------------------
 
 
