@@ -237,12 +237,15 @@ def test_resume_is_exact(tiny_setup, tmp_path, learner):
     from train.driver import train
 
     cfg, root, scenes = tiny_setup
+    # Every phase: behaviour cloning, DAgger (the first 8 episodes), then the learner.
     cfg = with_train(cfg, features=str(root), learner=learner, episodes=16, num_envs=4,
-                     eval_every=8, dropout=0.25)  # fmt: skip
+                     eval_every=8, dropout=0.25, pretrain_updates=2, pretrain_batch=8,
+                     imitation_episodes=8, normalize_features=True)  # fmt: skip
     a = train(cfg, "segmentation_region", tmp_path / "a", scenes=scenes, progress=False)
     train(cfg, "segmentation_region", tmp_path / "b", scenes=scenes, stop_after=2, progress=False)
     b = train(cfg, "segmentation_region", tmp_path / "b", scenes=scenes, progress=False)
     assert a["update"] == b["update"] == 4
+    assert [c["phase"] for c in a["curves"]] == ["pretrain", "imitation", learner]
     wa = torch.load(tmp_path / "a/checkpoints/last.pt", weights_only=False)
     wb = torch.load(tmp_path / "b/checkpoints/last.pt", weights_only=False)
     for k, v in wa["model"].items():
@@ -404,3 +407,44 @@ def test_feature_standardisation_is_in_the_checkpoint():
     a, b = again(raw, *args), plain(std, *args)
     for x, y in zip(a, b, strict=True):
         assert torch.allclose(x, y, atol=1e-4)
+
+
+def test_behaviour_cloning_step(tiny_setup):
+    import copy
+
+    from train.config import variant_config
+    from train.driver import build_model, load_split, pretrain_step, target_table
+
+    cfg, root, scenes = tiny_setup
+    cfg = with_train(cfg, features=str(root), pretrain_batch=256, dropout=0.0)
+    tc, vc = train_config_of(cfg), variant_config(cfg, "baseline")
+    split = load_split(cfg, tc, vc, "train", "cpu", scenes["train"])
+    split.targets = target_table()
+    torch.manual_seed(0)
+    model, _ = build_model(vc, tc, {"rgb": {"features": list(split.caches["rgb"].shape)}})
+    before = copy.deepcopy(model)
+    opt = torch.optim.Adam(model.parameters(), lr=1e-3)
+    loss = pretrain_step(model, opt, split, tc, torch.Generator().manual_seed(0))
+    env = split.env  # holds the batch: states drawn from the whole scene, not only starts
+    assert len(set(env.state.tolist())) > 100
+    assert (env.tables.present[env.scene, env.target]).all()
+    label = env.expert()
+    n = len(env.state)
+    obs = split.store.gather(env.state)
+    with torch.no_grad():
+        logits = before(obs, split.targets[env.target], torch.zeros(n, 6),
+                        torch.zeros(n, tc.hidden_size), torch.zeros(n, tc.hidden_size))[0]  # fmt: skip
+    p = logits.softmax(-1)
+    ok = label.any(-1)
+    expect = -torch.log((p * label).sum(-1))[ok].mean()
+    assert loss == pytest.approx(float(expect), rel=1e-4)
+    moved = [
+        not torch.equal(a, b) for a, b in zip(model.parameters(), before.parameters(), strict=True)
+    ]
+    assert any(moved)
+
+
+def train_config_of(cfg):
+    from train.config import train_config
+
+    return train_config(cfg)

@@ -80,6 +80,13 @@ class TrainConfig:
     """Root of the feature caches (``<root>/<split>/<modality>/``)."""
     missing_features: str = "error"
     """A state without a cached frame: ``error``, or ``zero`` (an all-zero row, small profiles)."""
+    pretrain_updates: int = 0
+    """Warm start, not in the paper (0: none): this many behaviour-cloning steps on single
+    states before any episode: ``pretrain_batch`` random (scene, target, state) of the training
+    scenes, labelled with the shortest-path expert's actions (see ``imitation_episodes``), with
+    a zero LSTM state; it teaches what to do where from every state, not only visited ones."""
+    pretrain_batch: int = 256
+    """States per behaviour-cloning step."""
     imitation_episodes: int = 0
     """Warm start, not in the paper (0: none, pure RL as SAVN): the first this many training
     episodes learn by imitation of the shortest-path expert, DAgger-style: the policy's own
@@ -88,6 +95,9 @@ class TrainConfig:
     -log P(any expert action) plus the value loss. The learner (``a3c``/``savn``) takes over after."""
     imitation_lr: float = 0.0
     """Adam learning rate during the warm start (0: ``lr``)."""
+    precision: str = "float32"
+    """``float32``, or ``bfloat16``: matrix products and convolutions under torch.autocast (CPUs
+    with AVX-512 BF16/AMX and GPUs run them faster); the LSTM gates and the losses stay float32."""
     normalize_features: bool = False
     """Standardise every cached feature per channel with the training caches' mean and std (kept
     in the checkpoint). Not in the paper (off at its scale); it speeds learning up at small ones."""
@@ -104,6 +114,12 @@ class TrainConfig:
             raise ConfigError("train eval step caps and val_per_room_type must be at least 1")
         if self.eval_every < 1 or self.inner_max < 0 or self.hidden_size < 1:
             raise ConfigError("train.eval_every, inner_max and hidden_size out of range")
+        if self.precision not in ("float32", "bfloat16"):
+            raise ConfigError(
+                f"train.precision must be float32 or bfloat16, got {self.precision!r}"
+            )
+        if self.pretrain_updates < 0 or self.pretrain_batch < 1:
+            raise ConfigError("train.pretrain_updates must be >= 0 and pretrain_batch >= 1")
         if self.imitation_episodes < 0:
             raise ConfigError(
                 f"train.imitation_episodes must be >= 0, got {self.imitation_episodes}"

@@ -115,6 +115,22 @@ def validate(model, loss_net, split: Split, episodes, tc, learner) -> dict[str, 
     }
 
 
+def random_reference(split: Split, episodes, tc, seed: int = 0) -> dict[str, float]:
+    """A uniformly random agent (Done included) on the validation episodes, with the same caps:
+    the bar the learning goal is measured against."""
+    env, ids = split.env, split.env.tables.scene_ids
+    scene = [ids.index(e.scene_id) for e in episodes]
+    start = [
+        int(env.tables.offset[k]) + e.start_state for k, e in zip(scene, episodes, strict=True)
+    ]
+    target = [TARGET_INDEX[e.target] for e in episodes]
+    env.reset(scene, target, start, eval_caps([e.room_type for e in episodes], tc))
+    gen = torch.Generator(device=env.device).manual_seed(seed)
+    while not bool(env.done.all()):
+        env.step(torch.randint(0, 6, (len(start),), generator=gen, device=env.device))
+    return {"success": float(env.success.float().mean()), "spl": float(env.spl().mean())}
+
+
 def _world() -> tuple[int, int]:
     if dist.is_available() and dist.is_initialized():
         return dist.get_rank(), dist.get_world_size()
@@ -130,6 +146,56 @@ def average_gradients(params) -> None:
         if p.grad is not None:
             dist.all_reduce(p.grad, op=dist.ReduceOp.SUM)
             p.grad /= world
+
+
+def pretrain_step(model, opt, split: Split, tc, gen) -> float:
+    """One behaviour-cloning step on single states: ``pretrain_batch`` (scene, target, state)
+    drawn uniformly (a scene, a target class present in it, any of its states), the LSTM state
+    and previous action zero, loss -log P(any expert action) where an expert action exists."""
+    env, t = split.env, split.env.tables
+    n = tc.pretrain_batch
+    env.sample(n, tc.max_steps, gen)
+    ends = torch.cat([t.offset[1:], torch.tensor([t.num_states], device=t.offset.device)])
+    size = (ends - t.offset)[env.scene]
+    pick = (torch.rand(n, generator=gen, device=env.device) * size).long()
+    env.reset(env.scene, env.target, t.offset[env.scene] + pick, tc.max_steps)
+    label = env.expert()
+    ok = label.any(-1)
+    obs = split.store.gather(env.state)
+    hx = torch.zeros(n, model.hidden_size, device=env.device)
+    prev = torch.zeros(n, label.shape[1], device=env.device)
+    with torch.autocast(env.device.type, torch.bfloat16, enabled=tc.precision == "bfloat16"):
+        logits = model(obs, split.targets[env.target], prev, hx, hx)[0]
+    log_probs = torch.log_softmax(logits.float(), -1)
+    nll = -torch.logsumexp(log_probs.masked_fill(~label, -1e9), -1)
+    loss = (nll * ok).sum() / ok.sum().clamp(min=1)
+    if not torch.isfinite(loss):
+        raise TrainingDiverged(f"pretraining loss is {float(loss)}")
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    params = [p for g in opt.param_groups for p in g["params"]]
+    average_gradients(params)
+    torch.nn.utils.clip_grad_norm_(params, tc.grad_clip)
+    opt.step()
+    return float(loss.detach())
+
+
+def pretrain(model, opt, split: Split, tc, rank: int, start: int, progress: bool) -> list[float]:
+    """``train.pretrain_updates`` behaviour-cloning steps (``pretrain_step``), seeded per step."""
+    for group in opt.param_groups:
+        group["lr"] = tc.imitation_lr or tc.lr
+    losses = []
+    bar = tqdm(range(start, tc.pretrain_updates), disable=not progress or rank > 0,
+               desc="pretrain (behaviour cloning)", unit="upd")  # fmt: skip
+    for k in bar:
+        torch.manual_seed(hash((tc.seed, rank, "pretrain", k)) % (1 << 62))
+        gen = torch.Generator(device=split.env.device).manual_seed(
+            hash((tc.seed, rank, "pretrain", k, 1)) % (1 << 62)
+        )
+        losses.append(pretrain_step(model, opt, split, tc, gen))
+        if k % 20 == 0:
+            bar.set_postfix(loss=f"{np.mean(losses[-20:]):.3f}")
+    return losses
 
 
 def _save(path: Path, obj: dict) -> None:
@@ -222,6 +288,7 @@ def train(
     updates = math.ceil(tc.episodes / (tc.num_envs * world))
     eval_every = max(1, round(tc.eval_every / (tc.num_envs * world)))
     state = {"update": 0, "env_steps": 0, "seconds": 0.0, "best_success": -1.0, "curves": []}
+    state["random_val"] = random_reference(val_split, val_episodes, tc, tc.seed)
     last = ckdir / "last.pt"
     if last.exists() and not fresh:
         ck = torch.load(last, map_location=device, weights_only=False)
@@ -244,6 +311,22 @@ def train(
 
     bar = tqdm(total=updates, initial=state["update"], disable=not progress or rank > 0,
                desc=f"train {variant}", unit="upd")  # fmt: skip
+    if state.setdefault("pretrain", 0) < tc.pretrain_updates:
+        t0 = time.perf_counter()
+        losses = pretrain(model, opt, train_split, tc, rank, state["pretrain"], progress)
+        state["pretrain"] = tc.pretrain_updates
+        state["seconds"] += time.perf_counter() - t0
+        if rank == 0:
+            val = validate(model, loss_net, val_split, val_episodes, tc, tc.learner)
+            state["curves"].append({
+                "update": 0, "episodes": 0, "env_steps": 0,
+                "seconds": round(state["seconds"], 2), "train_reward": 0.0,
+                "train_success": 0.0, "loss": float(np.mean(losses[-50:])), "phase": "pretrain",
+                **{f"val_{k}": v for k, v in val.items()},
+            })  # fmt: skip
+            state["best_success"] = val["success"]
+            checkpoint(ckdir / "best.pt")
+            checkpoint(last)
     start_update, t0, window = state["update"], time.perf_counter(), []
     while state["update"] < updates:
         u = state["update"]
@@ -301,10 +384,12 @@ def write_reports(out: Path, variant: str, state: dict, resolved: dict) -> None:
         "train_seconds": round(state["seconds"], 2),
         "env_steps_per_second": round(state["env_steps"] / max(state["seconds"], 1e-9), 1),
         "best_val_success": state["best_success"],
+        "random_val_success": state.get("random_val", {}).get("success"),
+        "random_val_spl": state.get("random_val", {}).get("spl"),
         "final": end,
     }
     _atomic_text(out / "metrics.json", json.dumps(metrics, indent=1))
-    plot_curves(curves, out / "curves.png", variant)
+    plot_curves(curves, out / "curves.png", variant, state.get("random_val"))
 
 
 def _atomic_text(path: Path, text: str) -> None:
@@ -313,7 +398,7 @@ def _atomic_text(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
-def plot_curves(curves: list[dict], path: Path, title: str) -> None:
+def plot_curves(curves: list[dict], path: Path, title: str, random: dict | None = None) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -323,6 +408,10 @@ def plot_curves(curves: list[dict], path: Path, title: str) -> None:
     x = [c["episodes"] for c in curves]
     for ax, key in zip(axes, ("val_success", "val_spl", "train_reward"), strict=True):
         ax.plot(x, [c[key] for c in curves], marker=".")
+        ref = (random or {}).get(key.removeprefix("val_")) if key.startswith("val_") else None
+        if ref is not None:
+            ax.axhline(ref, color="grey", linestyle="--", label="random agent")
+            ax.legend(loc="best", fontsize=7)
         ax.set_title(key)
         ax.set_xlabel("training episodes")
     fig.suptitle(title)

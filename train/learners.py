@@ -128,7 +128,9 @@ def rollout(
             m: {k: v.to(dtype) if v.is_floating_point() else v for k, v in a.items()}
             for m, a in store.gather(env.state).items()
         }
-        logits, value, hx, cx = forward(model, params, obs, emb, prev, hx, cx)
+        with torch.autocast(dev.type, torch.bfloat16, enabled=cfg.precision == "bfloat16"):
+            logits, value, hx, cx = forward(model, params, obs, emb, prev, hx, cx)
+        logits, value = logits.to(dtype), value.to(dtype)
         log_probs = F.log_softmax(logits, -1)
         probs = log_probs.exp()
         if actions is not None:

@@ -244,7 +244,8 @@ class LSTMCell(nn.Module):
         self.ih, self.hh = nn.Linear(dim_in, 4 * hidden), nn.Linear(hidden, 4 * hidden)
 
     def forward(self, x, hx, cx):
-        i, f, g, o = (self.ih(x) + self.hh(hx)).chunk(4, dim=-1)
+        # Gates in the state's dtype (float32 under bfloat16 autocast): the cell runs 200 steps.
+        i, f, g, o = (self.ih(x) + self.hh(hx)).to(hx.dtype).chunk(4, dim=-1)
         c = torch.sigmoid(f) * cx + torch.sigmoid(i) * torch.tanh(g)
         return torch.sigmoid(o) * torch.tanh(c), c
 
@@ -335,14 +336,14 @@ def feature_stats(arrays: dict[str, dict], rows: int = 4096) -> dict[str, tuple]
     for cache, arrs in arrays.items():
         a = arrs["features"]
         step = max(1, len(a) // rows)
-        x = torch.as_tensor(np.asarray(a[::step]), dtype=torch.float32)
+        x = torch.tensor(np.asarray(a[::step]), dtype=torch.float32)
         if x.dim() == 4:  # (N, C, H, W)
             x = x.transpose(0, 1).flatten(1)
             mean, std = x.mean(1), x.std(1)
             mean, std = mean[:, None, None], std[:, None, None]
         else:
             if x.dim() == 3:  # (N, R, D) regions: the valid ones
-                valid = torch.as_tensor(np.asarray(arrs["mask"][::step]), dtype=torch.bool)
+                valid = torch.tensor(np.asarray(arrs["mask"][::step]), dtype=torch.bool)
                 x = x[valid] if valid.any() else x.flatten(0, 1)
             mean, std = x.mean(0), x.std(0)
         out[cache] = (mean, std.nan_to_num(1.0).clamp(min=1e-3))
