@@ -15,7 +15,7 @@ import torch
 from pipeline.bench import benchmark
 
 
-def _setup(cfg, learner: str, num_envs: int, hidden: int, device: str):
+def _setup(cfg, learner: str, num_envs: int, hidden: int, device: str, precision="float32"):
     from pipeline.sim.store import get_scene
     from train.config import TrainConfig, VariantConfig
     from train.driver import build_model, load_split, target_table
@@ -27,8 +27,8 @@ def _setup(cfg, learner: str, num_envs: int, hidden: int, device: str):
         root, "train", [scene], ("rgb",), shapes={"rgb": {"features": (512, 7, 7)}}
     )
     tc = TrainConfig(learner=learner, num_envs=num_envs, hidden_size=hidden, features=root,
-                     device=device, adapt=("processors", "target", "action", "fuse", "actor",
-                                           "critic"))  # fmt: skip
+                     device=device, precision=precision,
+                     adapt=("processors", "target", "action", "fuse", "actor", "critic"))  # fmt: skip
     vc = VariantConfig(inputs=("rgb",))
     split = load_split(cfg, tc, vc, "train", device, [scene])
     split.targets = target_table(device)
@@ -117,7 +117,9 @@ def bare_loss(model, loss_net, obs, split, tc, acts, ro, forward, a3c_loss) -> N
                   if k in chosen}  # fmt: skip
     lp, ent, val, hist = [], [], [], []
     for t, (o, a) in enumerate(zip(obs, acts, strict=True)):
-        logits, v, hx, cx = forward(model, params, o, emb, prev, hx, cx)
+        with torch.autocast(acts.device.type, torch.bfloat16, enabled=tc.precision == "bfloat16"):
+            logits, v, hx, cx = forward(model, params, o, emb, prev, hx, cx)
+        logits, v = logits.float(), v.float()
         logp = F.log_softmax(logits, -1)
         prev = logp.exp()
         lp.append(logp.gather(1, a[:, None]).squeeze(1))
@@ -161,5 +163,11 @@ def bench_train(args) -> dict:
     tc, split, model, loss_net = _setup(cfg, "savn", n_env, 512, device)
     savn = training(tc, split, model, loss_net, updates, device)
     out["savn_env_steps_per_s"], out["savn_bare_over_full"] = savn.values()
+    # The same under bfloat16 autocast (train.precision), side by side in this run.
+    for learner in ("a3c", "savn"):
+        tc, split, model, loss_net = _setup(cfg, learner, n_env, 512, device, "bfloat16")
+        r = training(tc, split, model, loss_net, updates, device)
+        out[f"{learner}_bf16_env_steps_per_s"] = r["env_steps_per_s"]
+        out[f"{learner}_bf16_over_fp32"] = r["env_steps_per_s"] / out[f"{learner}_env_steps_per_s"]
     out["savn_adapted"] = list(tc.adapt)
     return {k: round(v, 3) if isinstance(v, float) else v for k, v in out.items()}

@@ -115,20 +115,24 @@ def validate(model, loss_net, split: Split, episodes, tc, learner) -> dict[str, 
     }
 
 
-def random_reference(split: Split, episodes, tc, seed: int = 0) -> dict[str, float]:
-    """A uniformly random agent (Done included) on the validation episodes, with the same caps:
-    the bar the learning goal is measured against."""
+def random_reference(split: Split, episodes, tc, seed: int = 0, repeats: int = 8) -> dict:
+    """A uniformly random agent (Done included) on the validation episodes, with the same caps,
+    averaged over ``repeats`` seeds: the bar the learning goal is measured against."""
     env, ids = split.env, split.env.tables.scene_ids
     scene = [ids.index(e.scene_id) for e in episodes]
     start = [
         int(env.tables.offset[k]) + e.start_state for k, e in zip(scene, episodes, strict=True)
     ]
     target = [TARGET_INDEX[e.target] for e in episodes]
-    env.reset(scene, target, start, eval_caps([e.room_type for e in episodes], tc))
-    gen = torch.Generator(device=env.device).manual_seed(seed)
-    while not bool(env.done.all()):
-        env.step(torch.randint(0, 6, (len(start),), generator=gen, device=env.device))
-    return {"success": float(env.success.float().mean()), "spl": float(env.spl().mean())}
+    success = spl = 0.0
+    for r in range(repeats):
+        env.reset(scene, target, start, eval_caps([e.room_type for e in episodes], tc))
+        gen = torch.Generator(device=env.device).manual_seed(seed + r)
+        while not bool(env.done.all()):
+            env.step(torch.randint(0, 6, (len(start),), generator=gen, device=env.device))
+        success += float(env.success.float().mean()) / repeats
+        spl += float(env.spl().mean()) / repeats
+    return {"success": success, "spl": spl}
 
 
 def _world() -> tuple[int, int]:
