@@ -166,15 +166,17 @@ profiles:
     render: {width: 128, height: 128}
     episodes: {per_room_type: 50}
     speech: {dev_per_target: 3, test_per_target: 6, max_eval_per_split: 144}
-    # Coverage of every state would be ~19,700 frames, and EfficientNet-Lite0 runs at ~25
-    # frames/s here (twice: rgb, region): over the hour. 300 random steps per scene record
-    # 4,800 frames; every distinct recorded state is featurized (states never recorded get
-    # zero features in training). The paper profile records every state.
-    rollouts: {policy: random, random_steps: 300, workers: 1}
-    # Pretrained offline RGB (EfficientNet-Lite0, ~40 ms a frame here) and the simulator's own
-    # channels for the rest: depth at the render size (the training side resizes it to
-    # 384x512; 32 KB a state instead of 393 KB), regions RoIAligned from the rgb cache
-    # (backbone: cache).
+    # Coverage: every state of every scene is recorded (25,941 frames, 19,728 distinct states)
+    # and featurized (max_frames 0), so training reads no zero rows for unvisited states.
+    # That fits the hour on 2 cores because EfficientNet-Lite0 runs once per state (rgb, ~45-55
+    # frames/s here when the cores are free: ~7 min), region pools from the rgb cache (~1 min)
+    # and each stage decodes only the video stream it needs (segmentation, depth ~2 min each).
+    # Rollouts: ~6.5 min; workers 1, as 2 render workers were slower (38-40 against 43-45
+    # frames/s in `python -m pipeline bench rollouts`: the video encoders need the second core).
+    rollouts: {policy: coverage, workers: 1}
+    # Pretrained offline RGB (EfficientNet-Lite0) and the simulator's own channels for the rest:
+    # depth at the render size (the training side resizes it to 384x512; 32 KB a state instead
+    # of 393 KB), regions RoIAligned from the rgb cache (backbone: cache).
     featurize:
       rgb: {source: model, encoder: efficientnet_lite0, weights: pretrained}
       segmentation: {source: sensor}
