@@ -157,7 +157,8 @@ profiles:
     # savn adapts all but the LSTM (per-episode copies of its 6.4M weights do not fit 2 cores).
     train: {variants: [baseline, segmentation_region], episodes: 32, num_envs: 8, eval_every: 16,
       val_per_room_type: 2, hidden_size: 64, threads: 1, eval_max_steps: 30,
-      eval_max_steps_living_room: 30, missing_features: zero,
+      eval_max_steps_living_room: 30, missing_features: zero, pretrain_updates: 2,
+      pretrain_batch: 16, imitation_episodes: 16, normalize_features: true,
       adapt: [processors, target, action, fuse, actor, critic]}
   # `dvc repro` end to end on a 2-core machine within an hour.
   default:
@@ -184,11 +185,16 @@ profiles:
       region: {source: sensor, backbone: cache}
       workers: 1
       max_frames: 0
-    # The baseline and the paper's best row, a few minutes each on 2 cores. a3c with lr 5e-4:
-    # at this budget savn with SAVN's lr 1e-4 left the policy at its initialisation (4,000
-    # episodes: validation success flat at 0.08), a3c at 5e-4 reached 0.11-0.12 in 12,000.
-    train: {variants: [baseline, segmentation_region], learner: a3c, lr: 0.0005, episodes: 16000, num_envs: 16,
-      eval_every: 1000, val_per_room_type: 25, hidden_size: 128, threads: 1,
-      missing_features: zero, adapt: [processors, target, action, fuse, actor, critic]}
+    # The baseline and the paper's best row, ~10 minutes each on 2 cores. From scratch, SAVN's
+    # recipe did not learn at this budget (savn, lr 1e-4, 4,000 episodes: validation success
+    # flat at 0.08; a3c, lr 5e-4, 16,000 episodes: 0.08 -> 0.14), so the default profile warm
+    # starts from the shortest-path expert (not in the paper; train/README.md): 1,500 steps of
+    # behaviour cloning on single states, DAgger for the first 8,000 episodes, then a3c. The
+    # caches cover every state, so a missing row is an error.
+    train: {variants: [baseline, segmentation_region], learner: a3c, lr: 0.0005, episodes: 14000,
+      num_envs: 32, eval_every: 1000, val_per_room_type: 25, hidden_size: 128, threads: 2,
+      missing_features: error, pretrain_updates: 1500, pretrain_batch: 256,
+      imitation_episodes: 8000, imitation_lr: 0.002, normalize_features: true,
+      adapt: [processors, target, action, fuse, actor, critic]}
   # The paper's scale: 4 room types x 30 scenes (20/5/5), 224x224, 250 episodes per room type.
   paper: {}

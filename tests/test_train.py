@@ -290,7 +290,8 @@ def test_policy_api_and_bad_input(tiny_setup, tmp_path, monkeypatch):
     cfg_missing = with_train(cfg, features=str(tmp_path / "nowhere"))
     with pytest.raises(UserError, match=r"dvc repro featurize@rgb"):
         driver.train(cfg_missing, "baseline", tmp_path / "x", scenes=scenes, progress=False)
-    # A NaN loss stops training and keeps the last good checkpoint.
+    # A NaN loss stops training and keeps the last good checkpoint (the RL phase: no warm start).
+    cfg = with_train(cfg, pretrain_updates=0, imitation_episodes=0)
     out = tmp_path / "nan"
     driver.train(cfg, "baseline", out, scenes=scenes, progress=False, stop_after=1)
     good = (out / "checkpoints/last.pt").read_bytes()
