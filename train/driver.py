@@ -82,16 +82,22 @@ def eval_caps(room_types: list[str], tc: TrainConfig) -> list[int]:
     ]
 
 
-def run_episodes(model, loss_net, split: Split, episodes, tc, learner, seed=0, greedy=False):
-    """Run ``episodes`` (pipeline.sim.episodes.Episode) in one batch with the evaluation caps;
-    ``savn`` adapts at test time with its learned loss (SAVN). Returns the env and rollout."""
-    env, ids = split.env, split.env.tables.scene_ids
+def reset_to(env: NavEnv, episodes, tc) -> NavEnv:
+    """Reset ``env`` to ``episodes`` (pipeline.sim.episodes.Episode) with the evaluation caps."""
+    ids = env.tables.scene_ids
     scene = [ids.index(e.scene_id) for e in episodes]
     start = [
         int(env.tables.offset[k]) + e.start_state for k, e in zip(scene, episodes, strict=True)
     ]
     target = [TARGET_INDEX[e.target] for e in episodes]
     env.reset(scene, target, start, eval_caps([e.room_type for e in episodes], tc))
+    return env
+
+
+def run_episodes(model, loss_net, split: Split, episodes, tc, learner, seed=0, greedy=False):
+    """Run ``episodes`` (pipeline.sim.episodes.Episode) in one batch with the evaluation caps;
+    ``savn`` adapts at test time with its learned loss (SAVN). Returns the env and rollout."""
+    env = reset_to(split.env, episodes, tc)
     gen = torch.Generator(device=env.device).manual_seed(seed)
     model.eval()
     adaptive = LEARNERS[learner][1]
@@ -118,18 +124,12 @@ def validate(model, loss_net, split: Split, episodes, tc, learner) -> dict[str, 
 def random_reference(split: Split, episodes, tc, seed: int = 0, repeats: int = 8) -> dict:
     """A uniformly random agent (Done included) on the validation episodes, with the same caps,
     averaged over ``repeats`` seeds: the bar the learning goal is measured against."""
-    env, ids = split.env, split.env.tables.scene_ids
-    scene = [ids.index(e.scene_id) for e in episodes]
-    start = [
-        int(env.tables.offset[k]) + e.start_state for k, e in zip(scene, episodes, strict=True)
-    ]
-    target = [TARGET_INDEX[e.target] for e in episodes]
     success = spl = 0.0
     for r in range(repeats):
-        env.reset(scene, target, start, eval_caps([e.room_type for e in episodes], tc))
+        env = reset_to(split.env, episodes, tc)
         gen = torch.Generator(device=env.device).manual_seed(seed + r)
         while not bool(env.done.all()):
-            env.step(torch.randint(0, 6, (len(start),), generator=gen, device=env.device))
+            env.step(torch.randint(0, 6, (len(episodes),), generator=gen, device=env.device))
         success += float(env.success.float().mean()) / repeats
         spl += float(env.spl().mean()) / repeats
     return {"success": success, "spl": spl}
@@ -150,6 +150,19 @@ def average_gradients(params) -> None:
         if p.grad is not None:
             dist.all_reduce(p.grad, op=dist.ReduceOp.SUM)
             p.grad /= world
+
+
+def optimizer_step(opt, loss: torch.Tensor, tc, what: str) -> None:
+    """Refuse a non-finite loss (before any weight changes), then backward, the all-reduce of
+    the gradients over the processes, the norm clip and the Adam step."""
+    if not torch.isfinite(loss):
+        raise TrainingDiverged(f"{what} is {float(loss)}; the last good checkpoint is kept")
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    params = [p for g in opt.param_groups for p in g["params"]]
+    average_gradients(params)
+    torch.nn.utils.clip_grad_norm_(params, tc.grad_clip)
+    opt.step()
 
 
 def pretrain_step(model, opt, split: Split, tc, gen) -> float:
@@ -173,14 +186,7 @@ def pretrain_step(model, opt, split: Split, tc, gen) -> float:
     log_probs = torch.log_softmax(logits.float(), -1)
     nll = -torch.logsumexp(log_probs.masked_fill(~label, -1e9), -1)
     loss = (nll * ok).sum() / ok.sum().clamp(min=1)
-    if not torch.isfinite(loss):
-        raise TrainingDiverged(f"pretraining loss is {float(loss)}")
-    opt.zero_grad(set_to_none=True)
-    loss.backward()
-    params = [p for g in opt.param_groups for p in g["params"]]
-    average_gradients(params)
-    torch.nn.utils.clip_grad_norm_(params, tc.grad_clip)
-    opt.step()
+    optimizer_step(opt, loss, tc, "pretraining loss")
     return float(loss.detach())
 
 
@@ -220,14 +226,7 @@ def update_step(
     else:
         ro = LEARNERS[learner][0](model, loss_net, split.env, split.store, split.targets, tc, gen)
         loss, info = a3c_loss(ro, tc)
-    if not torch.isfinite(loss):
-        raise TrainingDiverged(f"loss is {float(loss)}; the last good checkpoint is kept")
-    opt.zero_grad(set_to_none=True)
-    loss.backward()
-    params = [p for g in opt.param_groups for p in g["params"]]
-    average_gradients(params)
-    torch.nn.utils.clip_grad_norm_(params, tc.grad_clip)
-    opt.step()
+    optimizer_step(opt, loss, tc, "loss")
     env = split.env
     return {
         "loss": float(loss.detach()),
