@@ -103,7 +103,7 @@ def bare_loss(model, loss_net, obs, split, tc, acts, ro, forward, a3c_loss) -> N
     """Forward over recorded observations and actions, the A3C loss, backward."""
     import torch.nn.functional as F
 
-    from train.learners import Rollout, adapted_names, inner_update
+    from train.learners import Rollout, adapted_names, autocast, inner_update
 
     n = acts.shape[1]
     hx = torch.zeros(n, model.hidden_size, device=acts.device)
@@ -117,7 +117,7 @@ def bare_loss(model, loss_net, obs, split, tc, acts, ro, forward, a3c_loss) -> N
                   if k in chosen}  # fmt: skip
     lp, ent, val, hist = [], [], [], []
     for t, (o, a) in enumerate(zip(obs, acts, strict=True)):
-        with torch.autocast(acts.device.type, torch.bfloat16, enabled=tc.precision == "bfloat16"):
+        with autocast(tc, acts.device):
             logits, v, hx, cx = forward(model, params, o, emb, prev, hx, cx)
         logits, v = logits.float(), v.float()
         logp = F.log_softmax(logits, -1)

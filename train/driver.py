@@ -31,7 +31,7 @@ from pipeline.sim.store import get_scene
 from train.config import INPUT_CACHE, TrainConfig, VariantConfig, train_config, variant_config
 from train.env import TARGET_INDEX, GraphTables, NavEnv
 from train.features import FeatureStore, array_shapes, fingerprints, open_split_caches
-from train.learners import LEARNERS, a3c_loss, imitation_loss, rollout
+from train.learners import LEARNERS, a3c_loss, autocast, expert_nll, imitation_loss, rollout
 from train.model import MVVIN, InteractionLoss, feature_stats
 
 
@@ -177,15 +177,13 @@ def pretrain_step(model, opt, split: Split, tc, gen) -> float:
     pick = (torch.rand(n, generator=gen, device=env.device) * size).long()
     env.reset(env.scene, env.target, t.offset[env.scene] + pick, tc.max_steps)
     label = env.expert()
-    ok = label.any(-1)
     obs = split.store.gather(env.state)
     hx = torch.zeros(n, model.hidden_size, device=env.device)
     prev = torch.zeros(n, label.shape[1], device=env.device)
-    with torch.autocast(env.device.type, torch.bfloat16, enabled=tc.precision == "bfloat16"):
+    with autocast(tc, env.device):
         logits = model(obs, split.targets[env.target], prev, hx, hx)[0]
-    log_probs = torch.log_softmax(logits.float(), -1)
-    nll = -torch.logsumexp(log_probs.masked_fill(~label, -1e9), -1)
-    loss = (nll * ok).sum() / ok.sum().clamp(min=1)
+    nll = expert_nll(torch.log_softmax(logits.float(), -1), label)
+    loss = nll.sum() / label.any(-1).sum().clamp(min=1)
     optimizer_step(opt, loss, tc, "pretraining loss")
     return float(loss.detach())
 
@@ -291,7 +289,6 @@ def train(
     updates = math.ceil(tc.episodes / (tc.num_envs * world))
     eval_every = max(1, round(tc.eval_every / (tc.num_envs * world)))
     state = {"update": 0, "env_steps": 0, "seconds": 0.0, "best_success": -1.0, "curves": []}
-    state["random_val"] = random_reference(val_split, val_episodes, tc, tc.seed)
     last = ckdir / "last.pt"
     if last.exists() and not fresh:
         ck = torch.load(last, map_location=device, weights_only=False)
@@ -303,6 +300,8 @@ def train(
         loss_net.load_state_dict(ck["interaction_loss"])
         opt.load_state_dict(ck["optimizer"])
         state = ck["state"]
+    if "random_val" not in state:  # once per run, not again on resuming
+        state["random_val"] = random_reference(val_split, val_episodes, tc, tc.seed)
 
     def checkpoint(path: Path) -> None:
         _save(path, {

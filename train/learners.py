@@ -42,6 +42,18 @@ class Rollout:
     target cannot be reached, so there is no expert action)."""
 
 
+def autocast(cfg, device: torch.device):
+    """``train.precision``'s autocast context for the model's forward pass (off for float32)."""
+    return torch.autocast(device.type, torch.bfloat16, enabled=cfg.precision == "bfloat16")
+
+
+def expert_nll(log_probs: torch.Tensor, label: torch.Tensor) -> torch.Tensor:
+    """-log P(any expert action) per row of (N, 6) log-probabilities and (N, 6) bool labels
+    (``NavEnv.expert``); 0 where a row has no expert action."""
+    nll = -torch.logsumexp(log_probs.masked_fill(~label, -1e9), -1)
+    return torch.where(label.any(-1), nll, torch.zeros_like(nll))
+
+
 def forward(model, params, obs, emb, prev, hx, cx):
     """Shared weights (``params`` None) run batched; per-episode weights ``params`` (N, ...)
     run under vmap, with the parameters that are not adapted shared (``in_dims`` None)."""
@@ -128,7 +140,7 @@ def rollout(
             m: {k: v.to(dtype) if v.is_floating_point() else v for k, v in a.items()}
             for m, a in store.gather(env.state).items()
         }
-        with torch.autocast(dev.type, torch.bfloat16, enabled=cfg.precision == "bfloat16"):
+        with autocast(cfg, dev):
             logits, value, hx, cx = forward(model, params, obs, emb, prev, hx, cx)
         logits, value = logits.to(dtype), value.to(dtype)
         log_probs = F.log_softmax(logits, -1)
@@ -140,9 +152,7 @@ def rollout(
         else:
             a = torch.multinomial(probs.detach().float(), 1, generator=generator).squeeze(1)
         if expert:  # labels of the state the action is taken in, before the step
-            label = env.expert()
-            nll = -torch.logsumexp(log_probs.masked_fill(~label, -1e9), -1)
-            rec["imitation"].append(torch.where(label.any(-1), nll, torch.zeros_like(nll)))
+            rec["imitation"].append(expert_nll(log_probs, env.expert()))
         reward, done = env.step(a)
         rec["log_prob"].append(log_probs.gather(1, a[:, None]).squeeze(1))
         rec["entropy"].append(-(log_probs * probs).sum(-1))

@@ -270,11 +270,11 @@ class MVVIN(nn.Module):
         # Per-channel standardisation of each cached feature (not in the paper; off at its
         # scale), folded into each processor's first linear layer (``Standardised``): buffers,
         # so a checkpoint carries the training caches' statistics with it.
-        self.normalize = normalize
         if normalize:
             for name, proc in self.processors.items():
                 if isinstance(proc, Standardised):
-                    proc.standardise(stat_shape(shapes[input_cache[name]]["features"])[0])
+                    shape = shapes[input_cache[name]]["features"]
+                    proc.standardise(shape[0] if len(shape) == 3 else shape[-1])
         self.target = nn.Linear(TARGET_DIM, A_CHANNELS)  # Table I: target FC -> 64
         self.action = nn.Linear(NUM_ACTIONS, 10)  # Table I: action FC 6 -> 10
         channels = sum(p.out_channels for p in self.processors.values()) + A_CHANNELS + 10
@@ -320,13 +320,6 @@ class MVVIN(nn.Module):
     def forward(self, obs, target_emb, prev_probs, hx, cx):
         hx, cx = self.lstm(self.embed(obs, target_emb, prev_probs), hx, cx)
         return self.actor(hx), self.critic(hx).squeeze(-1), hx, cx
-
-
-def stat_shape(feature_shape: list[int]) -> tuple[int, ...]:
-    """Shape of per-channel statistics: (C, 1, 1) for maps, (D,) for vectors and regions."""
-    if len(feature_shape) == 3:
-        return (feature_shape[0], 1, 1)
-    return (feature_shape[-1],)
 
 
 def feature_stats(arrays: dict[str, dict], rows: int = 4096) -> dict[str, tuple]:
