@@ -1,4 +1,8 @@
-"""What produced an output: config, package versions, code revision, input fingerprints."""
+"""What produced an output: config, package versions, code revision, input fingerprints.
+
+Nothing here changes from run to run (no times, no host names): outputs that DVC hashes embed
+it, and the same inputs must give the same bytes.
+"""
 
 from __future__ import annotations
 
@@ -6,7 +10,6 @@ import hashlib
 import platform
 import subprocess
 import sys
-import time
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -51,7 +54,6 @@ def file_fingerprint(path: Path) -> str:
 def provenance(cfg: Any, stage: str, inputs: dict[str, str] | None = None) -> dict[str, Any]:
     return {
         "stage": stage,
-        "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "config": cfg.to_dict() if hasattr(cfg, "to_dict") else cfg,
         "python": sys.version.split()[0],
         "platform": platform.platform(),
