@@ -100,8 +100,6 @@ train:
   episodes: 6000000
   num_envs: 16
   max_steps: 30
-  eval_max_steps: 100
-  eval_max_steps_living_room: 200
   lr: 0.0001
   adam_eps: 0.001
   amsgrad: true
@@ -156,8 +154,8 @@ profiles:
     # Seconds per variant; the caches cover only the visited states (zero rows elsewhere);
     # savn adapts all but the LSTM (per-episode copies of its 6.4M weights do not fit 2 cores).
     train: {variants: [baseline, segmentation_region], episodes: 32, num_envs: 8, eval_every: 16,
-      val_per_room_type: 2, hidden_size: 64, threads: 1, eval_max_steps: 30,
-      eval_max_steps_living_room: 30, missing_features: zero, pretrain_updates: 2,
+      val_per_room_type: 2, hidden_size: 64, threads: 1,
+      missing_features: zero, pretrain_updates: 2,
       pretrain_batch: 16, imitation_episodes: 16, normalize_features: true,
       adapt: [processors, target, action, fuse, actor, critic]}
   # `dvc repro` end to end on a 2-core machine within an hour.

@@ -13,19 +13,11 @@ from typing import Any
 
 import numpy as np
 
+from pipeline.protocol import HARD_MIN_LENGTH, is_hard, spl_terms
+
+__all__ = ["HARD_MIN_LENGTH", "evaluate_metrics", "spl_terms", "summarize"]
+
 Z95 = 1.959963984540054
-HARD_MIN_LENGTH = 5
-
-
-def spl_terms(
-    success: np.ndarray, episode_length: np.ndarray, optimal_length: np.ndarray
-) -> np.ndarray:
-    success = np.asarray(success, dtype=float)
-    L = np.asarray(episode_length, dtype=float)
-    P = np.asarray(optimal_length, dtype=float)
-    if (P < 1).any():
-        raise ValueError("optimal lengths count the final Done, so they are at least 1")
-    return success * P / np.maximum(L, P)
 
 
 def wilson_interval(successes: int, n: int, z: float = Z95) -> tuple[float, float]:
@@ -78,12 +70,12 @@ def summarize(episodes: Iterable[Mapping[str, Any]]) -> dict[str, Any]:
 def evaluate_metrics(episodes: Iterable[Mapping[str, Any]]) -> dict[str, Any]:
     """All, L >= 5, and per room type (each with All and L >= 5)."""
     eps = list(episodes)
-    hard = [e for e in eps if e["optimal_length"] >= HARD_MIN_LENGTH]
+    hard = [e for e in eps if is_hard(e["optimal_length"])]
     out: dict[str, Any] = {"all": summarize(eps), "hard": summarize(hard), "by_room_type": {}}
     for rt in sorted({e["room_type"] for e in eps}):
         mine = [e for e in eps if e["room_type"] == rt]
         out["by_room_type"][rt] = {
             "all": summarize(mine),
-            "hard": summarize([e for e in mine if e["optimal_length"] >= HARD_MIN_LENGTH]),
+            "hard": summarize([e for e in mine if is_hard(e["optimal_length"])]),
         }
     return out

@@ -6,14 +6,9 @@ import time
 from dataclasses import dataclass
 
 from pipeline.constants import ACTIONS, DONE
+from pipeline.protocol import max_steps
 
-MAX_STEPS_EVAL = 100
-MAX_STEPS_EVAL_LIVING_ROOM = 200
-
-
-def max_steps(room_type: str) -> int:
-    """SAVN's evaluation cap: 100 actions, 200 in living rooms."""
-    return MAX_STEPS_EVAL_LIVING_ROOM if room_type == "living_room" else MAX_STEPS_EVAL
+__all__ = ["EpisodeResult", "episode_record", "max_steps", "run_episode"]
 
 
 @dataclass

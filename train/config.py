@@ -38,10 +38,6 @@ class TrainConfig:
     """Episodes stepped at once per process (one update per batch of episodes)."""
     max_steps: int = 30
     """Step cap of a training episode (SAVN: 30)."""
-    eval_max_steps: int = 100
-    """Step cap of an evaluation episode (SAVN: 100)."""
-    eval_max_steps_living_room: int = 200
-    """Step cap of an evaluation episode in a living room (SAVN: 200)."""
     lr: float = 1e-4
     """Adam learning rate (SAVN: 1e-4)."""
     adam_eps: float = 1e-3
@@ -107,11 +103,11 @@ class TrainConfig:
             raise ConfigError(
                 f"train.learner must be one of {list(LEARNERS)}, got {self.learner!r}"
             )
-        for name in ("episodes", "num_envs", "max_steps", "eval_max_steps", "inner_every"):
+        for name in ("episodes", "num_envs", "max_steps", "inner_every"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"train.{name} must be at least 1, got {getattr(self, name)}")
-        if self.eval_max_steps_living_room < 1 or self.val_per_room_type < 1:
-            raise ConfigError("train eval step caps and val_per_room_type must be at least 1")
+        if self.val_per_room_type < 1:
+            raise ConfigError("train.val_per_room_type must be at least 1")
         if self.eval_every < 1 or self.inner_max < 0 or self.hidden_size < 1:
             raise ConfigError("train.eval_every, inner_max and hidden_size out of range")
         if self.precision not in ("float32", "bfloat16"):

@@ -24,7 +24,9 @@ from tqdm import tqdm
 from pipeline.cli import UserError
 from pipeline.config import dumps
 from pipeline.constants import TARGET_CLASSES
+from pipeline.protocol import max_steps
 from pipeline.provenance import provenance
+from pipeline.seeds import derive_seed
 from pipeline.sim.episodes import sample_episodes
 from pipeline.sim.scene import scene_ids
 from pipeline.sim.store import get_scene
@@ -75,11 +77,9 @@ def build_model(vc: VariantConfig, tc: TrainConfig, shapes: dict) -> tuple[MVVIN
     return model, InteractionLoss(tc.inner_every)
 
 
-def eval_caps(room_types: list[str], tc: TrainConfig) -> list[int]:
-    return [
-        tc.eval_max_steps_living_room if r == "living_room" else tc.eval_max_steps
-        for r in room_types
-    ]
+def eval_caps(room_types: list[str]) -> list[int]:
+    """SAVN's evaluation step caps (pipeline.protocol), the same as evaluation's."""
+    return [max_steps(r) for r in room_types]
 
 
 def reset_to(env: NavEnv, episodes, tc) -> NavEnv:
@@ -90,7 +90,7 @@ def reset_to(env: NavEnv, episodes, tc) -> NavEnv:
         int(env.tables.offset[k]) + e.start_state for k, e in zip(scene, episodes, strict=True)
     ]
     target = [TARGET_INDEX[e.target] for e in episodes]
-    env.reset(scene, target, start, eval_caps([e.room_type for e in episodes], tc))
+    env.reset(scene, target, start, eval_caps([e.room_type for e in episodes]))
     return env
 
 
@@ -196,9 +196,9 @@ def pretrain(model, opt, split: Split, tc, rank: int, start: int, progress: bool
     bar = tqdm(range(start, tc.pretrain_updates), disable=not progress or rank > 0,
                desc="pretrain (behaviour cloning)", unit="upd")  # fmt: skip
     for k in bar:
-        torch.manual_seed(hash((tc.seed, rank, "pretrain", k)) % (1 << 62))
+        torch.manual_seed(derive_seed(tc.seed, rank, "pretrain", k))
         gen = torch.Generator(device=split.env.device).manual_seed(
-            hash((tc.seed, rank, "pretrain", k, 1)) % (1 << 62)
+            derive_seed(tc.seed, rank, "pretrain", k, "episodes")
         )
         losses.append(pretrain_step(model, opt, split, tc, gen))
         if k % 20 == 0:
@@ -334,8 +334,10 @@ def train(
         u = state["update"]
         if stop_after is not None and u - start_update >= stop_after:
             break
-        torch.manual_seed(hash((tc.seed, rank, u)) % (1 << 62))
-        gen = torch.Generator(device=device).manual_seed(hash((tc.seed, rank, u, 1)) % (1 << 62))
+        torch.manual_seed(derive_seed(tc.seed, rank, "update", u))
+        gen = torch.Generator(device=device).manual_seed(
+            derive_seed(tc.seed, rank, "update", u, "episodes")
+        )
         imitate = u * tc.num_envs * world < tc.imitation_episodes
         for group in opt.param_groups:
             group["lr"] = (tc.imitation_lr or tc.lr) if imitate else tc.lr

@@ -15,6 +15,7 @@ import numpy as np
 import torch
 
 from pipeline.constants import DONE, HORIZONS, NUM_ACTIONS, TARGET_CLASSES
+from pipeline.protocol import spl_terms
 
 SUCCESS_REWARD = 5.0
 STEP_PENALTY = -0.01
@@ -187,8 +188,7 @@ class NavEnv:
 
     def spl(self) -> torch.Tensor:
         """Per episode S * P / max(L, P) (Anderson et al. 2018)."""
-        p = self.optimal.clamp(min=1).float()
-        return self.success.float() * p / torch.maximum(self.steps.float(), p)
+        return spl_terms(self.success, self.steps, self.optimal.clamp(min=1))
 
 
 assert NUM_ACTIONS == 6 and DONE == 5

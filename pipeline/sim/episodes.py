@@ -7,8 +7,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from pipeline.constants import HORIZONS, ROOM_TYPES
-
-HARD_MIN_LENGTH = 5
+from pipeline.protocol import is_hard
 
 
 @dataclass(frozen=True)
@@ -58,7 +57,7 @@ def sample_episodes(scenes: list, per_room_type: int, seed: int) -> list[Episode
                     scene.graph.key(s),
                     s,
                     L,
-                    L >= HARD_MIN_LENGTH,
+                    is_hard(L),
                 )
             )
     return episodes
