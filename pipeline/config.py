@@ -9,6 +9,7 @@ The active profile is ``profile:`` in ``params.yaml`` unless a command names ano
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import json
 import typing
 from collections.abc import Mapping
@@ -133,15 +134,40 @@ def _coerce(tp: Any, value: Any, where: str) -> Any:
     return value
 
 
+def did_you_mean(name: str, valid: typing.Iterable[str]) -> str:
+    """`` (did you mean 'render'?)`` when ``name`` is close to one of ``valid``, else ``""``."""
+    close = difflib.get_close_matches(str(name), [str(v) for v in valid], n=1, cutoff=0.6)
+    return f" (did you mean {close[0]!r}?)" if close else ""
+
+
+class Section(dict):
+    """A resolved section's values, remembering where in ``params.yaml`` each key was set."""
+
+    def __init__(self, values: Mapping[str, Any], origin: Mapping[str, str], source: str):
+        super().__init__(values)
+        self.origin = dict(origin)
+        """Key -> the mapping it was set in (``render`` or ``profiles.tiny.render``)."""
+        self.source = source
+        """The params file."""
+
+
 def build(cls: type, values: Mapping[str, Any] | None, section: str) -> Any:
     """Build dataclass ``cls`` from a mapping, refusing unknown keys by name."""
+    origin = getattr(values, "origin", {})
+    source = getattr(values, "source", "")
+    where = f"{source}: " if source else ""
     values = dict(values or {})
     names = {f.name: f for f in dataclasses.fields(cls)}
-    unknown = sorted(set(values) - set(names))
+    unknown = sorted(set(values) - set(names), key=str)
     if unknown:
-        raise ConfigError(f"{section}: unknown setting(s) {unknown}; valid: {sorted(names)}")
+        bad = ", ".join(f"{origin.get(k, section)}.{k}{did_you_mean(k, names)}" for k in unknown)
+        raise ConfigError(
+            f"{where}unknown setting(s) {bad}; valid keys of {section}: {sorted(names)}"
+        )
     hints = typing.get_type_hints(cls)
-    kwargs = {k: _coerce(hints[k], v, f"{section}.{k}") for k, v in values.items()}
+    kwargs = {
+        k: _coerce(hints[k], v, f"{where}{origin.get(k, section)}.{k}") for k, v in values.items()
+    }
     return cls(**kwargs)
 
 
@@ -156,12 +182,22 @@ class PipelineConfig:
     episodes: EpisodesConfig = field(default_factory=EpisodesConfig)
     sections: Mapping[str, Any] = field(default_factory=dict)
     """All resolved sections as plain dicts, for stages that parse their own."""
+    origins: Mapping[str, Mapping[str, str]] = field(default_factory=dict)
+    """Section -> key -> where in ``params.yaml`` it was set (for error messages)."""
+    source: str = str(DEFAULT_PARAMS)
+    """The params file this was read from."""
 
     def to_dict(self) -> dict[str, Any]:
         return {"profile": self.profile, **{k: v for k, v in self.sections.items()}}
 
     def section(self, name: str) -> dict[str, Any]:
-        return dict(self.sections.get(name, {}))
+        """A stage's own section; ``name`` must be registered in :data:`STAGE_SECTIONS`."""
+        if name not in TYPED_SECTIONS and name not in STAGE_SECTIONS:
+            raise KeyError(
+                f"section {name!r} is not registered: add it to pipeline.config.STAGE_SECTIONS "
+                "so that params.yaml may hold it"
+            )
+        return Section(self.sections.get(name, {}), self.origins.get(name, {}), self.source)
 
 
 TYPED_SECTIONS: dict[str, type] = {
@@ -171,46 +207,118 @@ TYPED_SECTIONS: dict[str, type] = {
     "episodes": EpisodesConfig,
 }
 
+STAGE_SECTIONS: dict[str, str] = {
+    "speech": "pipeline.speech.config",
+    "rollouts": "pipeline.rollouts.config",
+    "featurize": "featurize.config",
+    "train": "train.config",
+    "variants": "train.config",
+}
+"""Sections a stage parses itself with ``cfg.section(NAME)``, and the module that does.
+
+Together with :data:`TYPED_SECTIONS` these are the only sections ``params.yaml`` may hold, so a
+typo'd section is refused instead of silently leaving a stage on its defaults. ``section()``
+refuses a name missing here, and a test checks this table against every ``section("...")`` call
+in the code, so the two cannot drift apart."""
+
+TOP_LEVEL_KEYS = ("profile", "profiles")
+"""Keys of ``params.yaml`` that are not sections."""
+
+
+def known_sections() -> list[str]:
+    return [*TYPED_SECTIONS, *STAGE_SECTIONS]
+
 
 def read_params(path: Path | str = DEFAULT_PARAMS) -> dict[str, Any]:
     path = Path(path)
     if not path.exists():
         raise ConfigError(f"{path} not found: run from the repository root or pass --params")
-    with path.open() as f:
-        data = yaml.safe_load(f) or {}
+    if path.is_dir():
+        raise ConfigError(f"{path} is a folder: pass the params.yaml file with --params")
+    try:
+        with path.open() as f:
+            data = yaml.safe_load(f) or {}
+    except yaml.YAMLError as e:
+        raise ConfigError(f"{path} is not valid YAML: {' '.join(str(e).split())}") from None
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: expected a mapping at the top level")
     return data
 
 
-def resolve(params: Mapping[str, Any], profile: str | None = None) -> dict[str, Any]:
-    """Merge ``profiles[profile]`` over the base sections (one level, key by key)."""
+def _check_section_name(name: Any, where: str, source: str) -> None:
+    valid = known_sections()
+    if name not in valid:
+        raise ConfigError(
+            f"{source}: unknown section '{where}{name}'{did_you_mean(name, valid)}; "
+            f"valid sections: {sorted(valid)}"
+        )
+
+
+def resolve(
+    params: Mapping[str, Any], profile: str | None = None, source: str = str(DEFAULT_PARAMS)
+) -> dict[str, Any]:
+    """Merge ``profiles[profile]`` over the base sections (one level, key by key).
+
+    Every section name, at the top level and in every profile, must be a known section."""
+    profile, resolved, _ = _resolve(params, profile, source)
+    return {"profile": profile, **resolved}
+
+
+def _resolve(
+    params: Mapping[str, Any], profile: str | None, source: str
+) -> tuple[str, dict[str, dict[str, Any]], dict[str, dict[str, str]]]:
+    """The active profile, its resolved sections, and where each key of them was set."""
     profiles = params.get("profiles") or {}
+    if not isinstance(profiles, dict):
+        raise ConfigError(f"{source}: profiles: expected a mapping of profile names")
+    for name, value in params.items():
+        if name in TOP_LEVEL_KEYS:
+            continue
+        _check_section_name(name, "", source)
+        if value is not None and not isinstance(value, dict):
+            raise ConfigError(f"{source}: {name}: expected a mapping of settings, got {value!r}")
+    for name, sections in profiles.items():
+        if sections is not None and not isinstance(sections, dict):
+            raise ConfigError(f"{source}: profiles.{name}: expected a mapping of sections")
+        for section, overrides in (sections or {}).items():
+            _check_section_name(section, f"profiles.{name}.", source)
+            if overrides is not None and not isinstance(overrides, dict):
+                raise ConfigError(f"{source}: profiles.{name}.{section}: expected a mapping")
     profile = profile or params.get("profile") or "default"
     if profile not in profiles:
-        raise ConfigError(f"unknown profile {profile!r}; valid: {sorted(profiles)}")
-    base = {k: v for k, v in params.items() if k not in ("profile", "profiles")}
-    resolved: dict[str, Any] = {k: dict(v) if isinstance(v, dict) else v for k, v in base.items()}
+        raise ConfigError(
+            f"{source}: unknown profile {profile!r}{did_you_mean(profile, profiles)}; "
+            f"valid: {sorted(profiles)}"
+        )
+    resolved: dict[str, Any] = {
+        k: dict(v or {}) for k, v in params.items() if k not in TOP_LEVEL_KEYS
+    }
+    origins = {k: dict.fromkeys(v, k) for k, v in resolved.items()}
     for section, overrides in (profiles[profile] or {}).items():
-        if not isinstance(overrides, dict):
-            raise ConfigError(f"profiles.{profile}.{section}: expected a mapping")
-        if section not in resolved:
-            raise ConfigError(
-                f"profiles.{profile}.{section}: no such section; valid: {sorted(base)}"
-            )
-        resolved[section] = {**resolved[section], **overrides}
-    return {"profile": profile, **resolved}
+        resolved[section] = {**resolved.get(section, {}), **(overrides or {})}
+        origins.setdefault(section, {}).update(
+            dict.fromkeys(overrides or {}, f"profiles.{profile}.{section}")
+        )
+    return profile, resolved, origins
 
 
 def load_config(
     profile: str | None = None, params_path: Path | str = DEFAULT_PARAMS
 ) -> PipelineConfig:
-    resolved = resolve(read_params(params_path), profile)
-    typed = {name: build(cls, resolved.get(name), name) for name, cls in TYPED_SECTIONS.items()}
-    sections = {k: v for k, v in resolved.items() if k != "profile"}
-    for name, obj in typed.items():
-        sections[name] = dataclasses.asdict(obj)
-    return PipelineConfig(profile=resolved["profile"], sections=sections, **typed)
+    source = str(params_path)
+    profile, sections, origins = _resolve(read_params(params_path), profile, source)
+    typed = {}
+    for name, cls in TYPED_SECTIONS.items():
+        values = Section(sections.get(name, {}), origins.get(name, {}), source)
+        try:
+            typed[name] = build(cls, values, name)
+        except ConfigError as e:
+            msg = str(e)
+            raise ConfigError(msg if msg.startswith(source) else f"{source}: {msg}") from None
+        sections[name] = dataclasses.asdict(typed[name])
+    return PipelineConfig(
+        profile=profile, sections=sections, origins=origins, source=source, **typed
+    )
 
 
 def dumps(obj: Any) -> str:

@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import argparse
+import dataclasses
 import json
 import os
+import shutil
 import sys
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
@@ -11,18 +14,39 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.cli import UserError, add_profile_args
-from pipeline.config import load_config
+from pipeline.config import ConfigError, RenderConfig, load_config
 from pipeline.constants import CLASSES, SPLITS
+from pipeline.outputs import (
+    clean_stale_temporaries,
+    output_lock,
+    replace,
+    temporary_path,
+    write_text,
+)
 from pipeline.provenance import provenance
-from pipeline.sim.scene import check_room_type, parse_scene_id, scene_ids
+from pipeline.sim.scene import SAVN_FILES, check_room_type, parse_scene_id, scene_ids
 from pipeline.sim.store import DEFAULT_STORE, get_scene, save_scene
+
+MANIFEST = "manifest.json"
+"""The scene store's index: every scene's figures and the provenance of the run."""
+
+
+def positive_int(text: str) -> int:
+    """argparse type: a whole number of at least 1."""
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {n}")
+    return n
 
 
 def register(sub) -> None:
     p = sub.add_parser("generate", help="generate the profile's scenes into a folder")
     add_profile_args(p)
     p.add_argument("--out", type=Path, default=DEFAULT_STORE)
-    p.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
+    p.add_argument("--workers", type=positive_int, default=min(2, os.cpu_count() or 1))
     p.set_defaults(func=cmd_generate)
 
     p = sub.add_parser("scenes", help="list the profile's scene ids with split and room type")
@@ -50,8 +74,8 @@ def register(sub) -> None:
     p.add_argument(
         "--out", type=Path, default=None, help="PNG path (default: out/render_SCENE.png)"
     )
-    p.add_argument("--width", type=int)
-    p.add_argument("--height", type=int)
+    p.add_argument("--width", type=int, help="image width (default: render.width; 8..2048)")
+    p.add_argument("--height", type=int, help="image height (default: render.height; 8..2048)")
     p.set_defaults(func=cmd_render)
 
     p = sub.add_parser("topdown", help="draw a scene from above: grid, furniture, objects, a path")
@@ -70,12 +94,13 @@ def register(sub) -> None:
     add_profile_args(p)
     add_scene_args(p)
     p.add_argument("out_dir", type=Path)
+    p.add_argument("--overwrite", action="store_true", help="replace SAVN files already in OUT_DIR")
     p.set_defaults(func=cmd_export_savn)
 
     p = sub.add_parser("episodes", help="the seeded evaluation episodes (SAVN's protocol) as JSONL")
     add_profile_args(p)
     add_store_arg(p)
-    p.add_argument("--split", default=None)
+    p.add_argument("--split", default=None, choices=SPLITS, help="default: episodes.split")
     p.add_argument("--out", type=Path, default=None, help="JSONL path (default: stdout)")
     p.set_defaults(func=cmd_episodes)
 
@@ -110,25 +135,41 @@ def cmd_generate(args) -> int:
 
     cfg = load_config(args.profile, args.params)
     ids = [s.id for s in scene_ids(cfg.scenes)]
-    args.out.mkdir(parents=True, exist_ok=True)
-    jobs = [(i, cfg.profile, args.params, str(args.out)) for i in ids]
-    figures = []
-    if args.workers > 1:
-        with ProcessPoolExecutor(args.workers) as pool:
-            figures = list(
-                tqdm(pool.map(_generate_one, jobs), total=len(jobs), desc="scenes", file=sys.stderr)
-            )
-    else:
-        figures = [_generate_one(j) for j in tqdm(jobs, desc="scenes", file=sys.stderr)]
-    manifest = {"scenes": figures, "provenance": provenance(cfg, stage="scenes")}
-    tmp = args.out / "manifest.json.tmp"
-    tmp.write_text(json.dumps(manifest, indent=1))
-    tmp.replace(args.out / "manifest.json")
+    out = args.out
+    with output_lock(out, "python -m pipeline generate"):
+        clean_stale_temporaries(out)
+        check_scene_store(out)
+        tmp = temporary_path(out)
+        tmp.mkdir(parents=True)
+        try:
+            jobs = [(i, cfg.profile, args.params, str(tmp)) for i in ids]
+            progress = {"total": len(jobs), "desc": "scenes", "file": sys.stderr}
+            if args.workers > 1:
+                with ProcessPoolExecutor(min(args.workers, len(jobs) or 1)) as pool:
+                    figures = list(tqdm(pool.map(_generate_one, jobs), **progress))
+            else:
+                figures = [_generate_one(j) for j in tqdm(jobs, **progress)]
+            manifest = {"scenes": figures, "provenance": provenance(cfg, stage="scenes")}
+            (tmp / MANIFEST).write_text(json.dumps(manifest, indent=1))
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+        replace(tmp, out)
     retried = [f["id"] for f in figures if f["attempts"] > 1]
-    print(
-        f"{len(figures)} scenes in {args.out} ({len(retried)} needed more than one seed: {retried})"
-    )
+    print(f"{len(figures)} scenes in {out} ({len(retried)} needed more than one seed: {retried})")
     return 0
+
+
+def check_scene_store(out: Path) -> None:
+    """``generate`` replaces ``out`` whole: refuse anything there that is not a scene store."""
+    if out.exists() and not out.is_dir():
+        raise UserError(f"--out {out} is a file; the scene store is a folder: choose another --out")
+    if out.is_dir() and any(out.iterdir()) and not (out / MANIFEST).exists():
+        raise UserError(
+            f"--out {out} holds files but no {MANIFEST}, so it is not a scene store that "
+            "`generate` wrote, and generating would replace it: choose an empty or new folder, "
+            "or remove it first"
+        )
 
 
 def cmd_scenes(args) -> int:
@@ -210,13 +251,42 @@ def pick_state(scene, state: str | None, target: str | None, renderer=None) -> i
     return int(candidates[int(np.argmax(score))])
 
 
+def render_config(render: RenderConfig, width: int | None, height: int | None) -> RenderConfig:
+    """The profile's camera at the size asked for, checked by :class:`RenderConfig` as
+    params.yaml is (one definition of the bounds)."""
+    width = render.width if width is None else width
+    height = render.height if height is None else height
+    try:
+        return dataclasses.replace(render, width=width, height=height)
+    except ConfigError as e:
+        raise UserError(f"--width {width} --height {height}: {e}") from None
+
+
+def png_path(out: Path | None, default: Path) -> Path:
+    """Where a command writes its picture: a ``.png`` file, not a folder."""
+    out = default if out is None else out
+    if out.is_dir():
+        raise UserError(f"--out {out} is a folder: give a file name, e.g. {out / default.name}")
+    if out.suffix.lower() != ".png":
+        raise UserError(f"--out {out}: the picture is written as PNG, name it *.png")
+    return out
+
+
+def check_target(scene, target: str | None) -> None:
+    if target is not None:
+        scene.target_visible(target)  # refuses a class that is not one of the scene's targets
+
+
 def cmd_render(args) -> int:
     import cv2
 
     cfg, scene = _scene(args)
-    renderer = scene.renderer(cfg.render)
+    render = render_config(cfg.render, args.width, args.height)
+    out = png_path(args.out, Path("out") / f"render_{scene.id}.png")
+    check_target(scene, args.target)
+    renderer = scene.renderer(render)
     s = pick_state(scene, args.state, args.target, renderer)
-    frame = renderer.render(*scene.graph.pose(s), width=args.width, height=args.height)
+    frame = renderer.render(*scene.graph.pose(s))
     seg = colorize_labels(frame.semantic)
     for (x0, y0, x1, y1), iid in zip(frame.boxes, frame.box_instances, strict=True):
         inst = scene.instances[iid - 1]
@@ -225,9 +295,9 @@ def cmd_render(args) -> int:
     panel = np.concatenate([frame.rgb, colorize_depth(frame.depth), seg], 1)
     scale = max(1, 384 // frame.rgb.shape[0])
     panel = cv2.resize(panel, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
-    out = args.out or Path("out") / f"render_{scene.id}.png"
     out.parent.mkdir(parents=True, exist_ok=True)
-    cv2.imwrite(str(out), panel[..., ::-1])
+    if not cv2.imwrite(str(out), panel[..., ::-1]):
+        raise UserError(f"--out {out}: could not write the PNG there")
     seen = sorted(
         {
             scene.instances[i - 1].cls
@@ -243,13 +313,14 @@ def cmd_topdown(args) -> int:
     from pipeline.sim.topdown import draw_topdown
 
     _, scene = _scene(args)
+    out = png_path(args.out, Path("out") / f"topdown_{scene.id}.png")
+    check_target(scene, args.target)
     path = None
     if args.path_from:
         if not args.target:
             raise UserError("--path-from needs --target")
         path = shortest_path(scene, scene.graph.index(args.path_from), args.target)
     fig = draw_topdown(scene, path_states=path, target=args.target)
-    out = args.out or Path("out") / f"topdown_{scene.id}.png"
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out)
     print(f"{out}: {scene.id}" + (f", path of {len(path)} states" if path else ""))
@@ -272,7 +343,16 @@ def shortest_path(scene, start: int, target: str) -> list[int]:
 
 def cmd_export_savn(args) -> int:
     _, scene = _scene(args)
-    for p in scene.export_savn(args.out_dir):
+    out_dir = args.out_dir
+    if out_dir.exists() and not out_dir.is_dir():
+        raise UserError(f"{out_dir} is a file: export-savn writes into a folder")
+    there = [n for n in SAVN_FILES if (out_dir / n).exists()]
+    if there and not args.overwrite:
+        raise UserError(
+            f"{out_dir} already holds {', '.join(there)} (an earlier export, perhaps of another "
+            "scene): pass --overwrite to replace them, or choose an empty folder"
+        )
+    for p in scene.export_savn(out_dir):
         print(p)
     return 0
 
@@ -288,10 +368,9 @@ def cmd_episodes(args) -> int:
     episodes = sample_episodes(scenes, cfg.episodes.per_room_type, cfg.episodes.seed)
     lines = "\n".join(json.dumps(e.to_dict()) for e in episodes) + "\n"
     if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = args.out.with_suffix(".tmp")
-        tmp.write_text(lines)
-        tmp.replace(args.out)
+        if args.out.is_dir():
+            raise UserError(f"--out {args.out} is a folder: give a file name, e.g. episodes.jsonl")
+        write_text(args.out, lines)
         hard = sum(e.hard for e in episodes)
         print(f"{args.out}: {len(episodes)} episodes, {hard} with L >= 5")
     else:

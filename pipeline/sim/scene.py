@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import time
 from dataclasses import asdict, dataclass, field
 from functools import cached_property
 from pathlib import Path
@@ -21,12 +20,16 @@ from pipeline.constants import (
     SPLIT_FIRST_INDEX,
     TARGETS,
 )
+from pipeline.outputs import write_text
 from pipeline.sim.geometry import Material, Part
 from pipeline.sim.graph import StateGraph, build_graph, optimal_lengths
 from pipeline.sim.layout import Instance, PlacementError, build_room
 from pipeline.sim.render import Renderer
 
 GENERATOR_VERSION = 2  # bump when the same seed would give a different scene
+
+SAVN_FILES = ("graph.json", "grid.json", "visible_object_map.json")
+"""What :meth:`Scene.export_savn` writes: the files SAVN's offline environment reads."""
 
 
 class UnknownSceneError(ValueError):
@@ -176,21 +179,13 @@ class Scene:
         """``graph.json`` (networkx node-link data), ``grid.json`` and ``visible_object_map.json``."""
         out_dir = Path(out_dir)
         out_dir.mkdir(parents=True, exist_ok=True)
+        graph, grid, visible = SAVN_FILES
         files = {
-            "graph.json": nx.node_link_data(self.networkx_graph(), edges="links"),
-            "grid.json": [
-                {"x": float(x), "y": 0.0, "z": float(z)} for x, z in self.graph.positions
-            ],
-            "visible_object_map.json": self.visible_object_map(),
+            graph: nx.node_link_data(self.networkx_graph(), edges="links"),
+            grid: [{"x": float(x), "y": 0.0, "z": float(z)} for x, z in self.graph.positions],
+            visible: self.visible_object_map(),
         }
-        written = []
-        for name, data in files.items():
-            path = out_dir / name
-            tmp = path.with_suffix(".json.tmp")
-            tmp.write_text(json.dumps(data))
-            tmp.replace(path)
-            written.append(path)
-        return written
+        return [write_text(out_dir / name, json.dumps(data)) for name, data in files.items()]
 
 
 def scene_seed(base_seed: int, scene_id: str, attempt: int) -> int:
@@ -238,7 +233,6 @@ def generate_scene(scene_id: str, cfg: PipelineConfig) -> Scene:
     info = parse_scene_id(scene_id)
     sc = cfg.scenes
     rejected = []
-    t0 = time.perf_counter()
     for attempt in range(sc.max_attempts):
         seed = scene_seed(sc.seed, scene_id, attempt)
         rng = np.random.default_rng(seed)
@@ -276,7 +270,6 @@ def generate_scene(scene_id: str, cfg: PipelineConfig) -> Scene:
         generation = {
             "attempts": attempt + 1,
             "rejected": rejected,
-            "seconds": round(time.perf_counter() - t0, 3),
             "generator_version": GENERATOR_VERSION,
             "config_fingerprint": scene_config_fingerprint(cfg),
         }

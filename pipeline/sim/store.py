@@ -1,20 +1,25 @@
 """Scenes on disk: one folder per scene (geometry, graph, visibility, path tables, SAVN files).
 
-Writes go to a temporary folder renamed into place, so a reader never sees half a scene. A
-stored scene records the fingerprint of the settings that made it; loading it under other
-settings is refused rather than silently mixed.
+Writes go to a temporary folder renamed into place, so a reader never sees half a scene, and
+the same scene gives the same bytes (no times in the files, fixed zip entry dates). A stored
+scene records the fingerprint of the settings that made it; loading it under other settings is
+refused rather than silently mixed, and a damaged file is refused by name.
 """
 
 from __future__ import annotations
 
+import io
 import json
-import shutil
+import zipfile
+import zlib
 from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
 
+from pipeline.cli import UserError
 from pipeline.config import PipelineConfig
+from pipeline.outputs import replace, temporary_path
 from pipeline.provenance import provenance
 from pipeline.sim.geometry import Material, Part
 from pipeline.sim.graph import StateGraph
@@ -24,25 +29,51 @@ from pipeline.sim.scene import Scene, generate_scene, parse_scene_id, scene_conf
 DEFAULT_STORE = Path("datasets/scenes")
 
 
+SCENE_FILES = ("scene.json", "tables.npz")
+"""What :func:`load_scene` reads from a scene folder (``savn/`` is for SAVN's code only)."""
+
+
 class StaleSceneError(RuntimeError):
     pass
 
 
+class DamagedSceneError(UserError):
+    """A stored scene's file cannot be read (truncated, torn or edited)."""
+
+
+def _mend(cfg: PipelineConfig | None) -> str:
+    profile = f" --profile {cfg.profile}" if cfg is not None else ""
+    return f"re-run `dvc repro scenes` (or `python -m pipeline generate{profile}`)"
+
+
+def save_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    """``np.savez_compressed`` with a fixed entry date, so the same arrays give the same bytes
+    (numpy stamps each entry with the current time)."""
+    with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as zf:
+        for name, array in arrays.items():
+            buf = io.BytesIO()
+            np.lib.format.write_array(buf, np.asanyarray(array), allow_pickle=False)
+            info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
+            info.compress_type = zipfile.ZIP_DEFLATED
+            info.external_attr = 0o644 << 16
+            zf.writestr(info, buf.getvalue())
+
+
 def save_scene(scene: Scene, root: Path, cfg: PipelineConfig) -> Path:
     final = Path(root) / scene.id
-    tmp = final.with_name(final.name + ".tmp")
-    if tmp.exists():
-        shutil.rmtree(tmp)
+    tmp = temporary_path(final)
     tmp.mkdir(parents=True)
-    np.savez_compressed(
+    save_npz(
         tmp / "tables.npz",
-        cells=scene.cells,
-        origin=scene.origin,
-        light=scene.light,
-        positions=scene.graph.positions,
-        next_state=scene.graph.next_state,
-        visible=scene.visible,
-        **{f"optimal_{t}": d for t, d in scene.optimal.items()},
+        {
+            "cells": scene.cells,
+            "origin": scene.origin,
+            "light": scene.light,
+            "positions": scene.graph.positions,
+            "next_state": scene.graph.next_state,
+            "visible": scene.visible,
+            **{f"optimal_{t}": d for t, d in scene.optimal.items()},
+        },
     )
     meta = {
         "info": asdict(scene.info),
@@ -57,10 +88,26 @@ def save_scene(scene: Scene, root: Path, cfg: PipelineConfig) -> Path:
     }
     (tmp / "scene.json").write_text(json.dumps(meta))
     scene.export_savn(tmp / "savn")
-    if final.exists():
-        shutil.rmtree(final)
-    tmp.rename(final)
-    return final
+    return replace(tmp, final)
+
+
+def _read_tables(path: Path, scene_id: str, cfg: PipelineConfig | None) -> dict[str, np.ndarray]:
+    try:
+        with np.load(path, allow_pickle=False) as t:
+            tables = {k: t[k] for k in t.files}
+        missing = [k for k in TABLES if k not in tables]
+        if missing:
+            raise KeyError(f"no arrays {missing}")
+    except (zipfile.BadZipFile, zlib.error, EOFError, OSError, ValueError, KeyError) as e:
+        raise DamagedSceneError(
+            f"{path}: scene {scene_id}'s path tables cannot be read ({type(e).__name__}: {e}); "
+            f"the file is truncated or damaged: {_mend(cfg)}"
+        ) from None
+    return tables
+
+
+TABLES = ("cells", "origin", "light", "positions", "next_state", "visible")
+"""Arrays every ``tables.npz`` holds, besides one ``optimal_TARGET`` per target."""
 
 
 def load_scene(path: Path, cfg: PipelineConfig | None = None) -> Scene:
@@ -69,17 +116,34 @@ def load_scene(path: Path, cfg: PipelineConfig | None = None) -> Scene:
     for p in (meta_path, tables_path):
         if not p.exists():
             raise FileNotFoundError(
-                f"{p} is missing: the scene folder is incomplete; re-run `dvc repro scenes`"
+                f"{p} is missing: scene {path.name}'s folder is incomplete; {_mend(cfg)}"
             )
-    meta = json.loads(meta_path.read_text())
+    try:
+        meta = json.loads(meta_path.read_text())
+        fingerprint = meta["generation"]["config_fingerprint"]
+    except (json.JSONDecodeError, UnicodeDecodeError, KeyError, TypeError) as e:
+        raise DamagedSceneError(
+            f"{meta_path}: scene {path.name}'s description cannot be read "
+            f"({type(e).__name__}: {e}); the file is torn or edited: {_mend(cfg)}"
+        ) from None
     if cfg is not None:
-        want, have = scene_config_fingerprint(cfg), meta["generation"]["config_fingerprint"]
+        want, have = scene_config_fingerprint(cfg), fingerprint
         if want != have:
             raise StaleSceneError(
                 f"{path} was generated with other scene settings (fingerprint {have}, profile {cfg.profile!r} "
                 f"wants {want}); re-run `dvc repro scenes` or `python -m pipeline generate --profile {cfg.profile}`"
             )
-    t = np.load(tables_path)
+    t = _read_tables(tables_path, path.name, cfg)
+    try:
+        return _scene_from(meta, t)
+    except (KeyError, TypeError, ValueError, IndexError) as e:
+        raise DamagedSceneError(
+            f"{meta_path}: scene {path.name}'s description does not match its format "
+            f"({type(e).__name__}: {e}): {_mend(cfg)}"
+        ) from None
+
+
+def _scene_from(meta: dict, t: dict[str, np.ndarray]) -> Scene:
     info = parse_scene_id(meta["info"]["id"])
     parts = [
         Part(
@@ -125,15 +189,18 @@ def load_scene(path: Path, cfg: PipelineConfig | None = None) -> Scene:
         meta["generation"],
     )
     scene.__dict__["optimal"] = {
-        k[len("optimal_") :]: t[k] for k in t.files if k.startswith("optimal_")
+        k[len("optimal_") :]: v for k, v in t.items() if k.startswith("optimal_")
     }
     return scene
 
 
 def get_scene(scene_id: str, cfg: PipelineConfig, store: Path | None = DEFAULT_STORE) -> Scene:
-    """The stored scene when it is there and matches ``cfg``, else a freshly generated one."""
+    """The stored scene when it is there and matches ``cfg``, else a freshly generated one.
+
+    A stored scene that is there but damaged or incomplete is refused, not regenerated: the
+    store is a stage's output, and a damaged output is a fault to mend, not to work around."""
     parse_scene_id(scene_id)
-    if store is not None and (Path(store) / scene_id / "scene.json").exists():
+    if store is not None and (Path(store) / scene_id).is_dir():
         try:
             return load_scene(Path(store) / scene_id, cfg)
         except StaleSceneError:
