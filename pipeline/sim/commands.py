@@ -191,8 +191,8 @@ def cmd_scenes(args) -> int:
     return 0
 
 
-def _scene(args):
-    cfg = load_config(args.profile, args.params)
+def _scene(args, cfg=None):
+    cfg = cfg or load_config(args.profile, args.params)
     parse_scene_id(args.scene)
     return cfg, get_scene(args.scene, cfg, args.scenes)
 
@@ -280,9 +280,10 @@ def check_target(scene, target: str | None) -> None:
 def cmd_render(args) -> int:
     import cv2
 
-    cfg, scene = _scene(args)
+    cfg = load_config(args.profile, args.params)
     render = render_config(cfg.render, args.width, args.height)
-    out = png_path(args.out, Path("out") / f"render_{scene.id}.png")
+    out = png_path(args.out, Path("out") / f"render_{args.scene}.png")
+    cfg, scene = _scene(args, cfg)
     check_target(scene, args.target)
     renderer = scene.renderer(render)
     s = pick_state(scene, args.state, args.target, renderer)
@@ -312,8 +313,8 @@ def cmd_render(args) -> int:
 def cmd_topdown(args) -> int:
     from pipeline.sim.topdown import draw_topdown
 
+    out = png_path(args.out, Path("out") / f"topdown_{args.scene}.png")
     _, scene = _scene(args)
-    out = png_path(args.out, Path("out") / f"topdown_{scene.id}.png")
     check_target(scene, args.target)
     path = None
     if args.path_from:

@@ -19,7 +19,7 @@ import numpy as np
 
 from pipeline.cli import UserError
 from pipeline.config import PipelineConfig
-from pipeline.outputs import replace, temporary_path
+from pipeline.outputs import clean_stale_temporaries, replace, temporary_path
 from pipeline.provenance import provenance
 from pipeline.sim.geometry import Material, Part
 from pipeline.sim.graph import StateGraph
@@ -61,6 +61,7 @@ def save_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
 
 def save_scene(scene: Scene, root: Path, cfg: PipelineConfig) -> Path:
     final = Path(root) / scene.id
+    clean_stale_temporaries(final)
     tmp = temporary_path(final)
     tmp.mkdir(parents=True)
     save_npz(
