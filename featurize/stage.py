@@ -1,38 +1,62 @@
 """The featurize stage: frames -> encoder -> one cache per (split, modality), resumable.
 
 Rows are the frame source's distinct (scene, state) items in sorted order, cut into shards of
-``shard_size`` rows. Each finished shard is saved (atomically) under ``OUT.partial/`` with the
-plan it belongs to; a re-run with the same plan skips the shards that are there, so an
-interrupted run resumes where it stopped. Batches never straddle two shards, so a resumed
-cache is identical to an uninterrupted one. At the end the shards are joined into the cache
-(``featurize.cache.write_cache``: atomic, NaN/Inf refused) and ``OUT.partial`` goes.
+``shard_size`` rows. Each finished shard is saved (atomically) under ``OUT.partial/`` with a
+record of what it holds: the plan it belongs to (a fingerprint of encoder, settings, numeric
+path and frames), its row range and a checksum of its arrays. A re-run verifies every shard
+there and keeps only those that match this plan and range; one that does not (another plan's,
+torn, edited) is made again, so an interrupted run resumes where it stopped. Batches never
+straddle two shards, so a resumed cache is identical to an uninterrupted one. At the end the
+shards are joined into the cache (``featurize.cache.write_cache``: atomic, NaN/Inf refused,
+checksummed) and ``OUT.partial`` goes. One process at a time writes an output: a second run on
+the same cache is refused (``pipeline.outputs.output_lock``).
 """
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
 import hashlib
 import json
 import os
 import shutil
 import sys
-from collections.abc import Callable
+import zipfile
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from featurize.cache import CacheError, write_cache
-from featurize.config import FeaturizeConfig
+from featurize.config import FeaturizeConfig, ModalityConfig
 from featurize.encoders import Encoder, storage_dtype
 from featurize.frames import FrameSource
 from pipeline.config import dumps
+from pipeline.outputs import clean_stale_temporaries, output_lock, temporary_path
 
 DEFAULT_ROLLOUTS = Path("datasets/rollouts")
 DEFAULT_OUT = Path("datasets/features")
+COMPUTE_PRECISION = "float32"
+"""What encoders compute in: float32 with autocast and TF32 off (``float32_compute``), on every
+device, so a cache's numbers depend on its weights and inputs, not on global torch flags a
+process happened to set. Recorded in every cache and asked for by ``expected_for``."""
+SHARD_RECORD = "__shard__"
+"""Key of a shard's own record (plan, row range, checksums) inside its ``.npz``."""
 
 
 def cache_path(out: Path, split: str, modality: str) -> Path:
     return Path(out) / split / modality
+
+
+def spec_record(spec: ModalityConfig) -> dict:
+    """A modality's resolved settings as meta.json holds them (every key the encoder takes)."""
+    return json.loads(dumps(dataclasses.asdict(spec)))
+
+
+def numeric_meta(fcfg: FeaturizeConfig) -> dict:
+    """The numeric path of a cache: float storage type and the encoders' compute precision."""
+    return {"storage_dtype": fcfg.dtype, "compute_precision": COMPUTE_PRECISION}
 
 
 def expected_meta(encoder_cls_or_enc, spec, dataset_fingerprint: str) -> dict:
@@ -44,6 +68,24 @@ def expected_meta(encoder_cls_or_enc, spec, dataset_fingerprint: str) -> dict:
         "weights_fingerprint": encoder_cls_or_enc.fingerprint(spec),
         "dataset_fingerprint": dataset_fingerprint,
     }
+
+
+@contextlib.contextmanager
+def float32_compute() -> Iterator[None]:
+    """Run the block in true float32: no autocast, no TF32 (CUDA convolutions and matmuls
+    default to or may be set to TF32, which changes the features at the 1e-3 level)."""
+    matmul, cudnn = torch.get_float32_matmul_precision(), torch.backends.cudnn.allow_tf32
+    torch.set_float32_matmul_precision("highest")
+    torch.backends.cudnn.allow_tf32 = False
+    try:
+        with contextlib.ExitStack() as stack:
+            stack.enter_context(torch.autocast("cpu", enabled=False))
+            if torch.cuda.is_available():
+                stack.enter_context(torch.autocast("cuda", enabled=False))
+            yield
+    finally:
+        torch.set_float32_matmul_precision(matmul)
+        torch.backends.cudnn.allow_tf32 = cudnn
 
 
 def shard_batches(
@@ -61,10 +103,61 @@ def _worker_init(_):
     torch.set_num_threads(1)  # decoding workers must not compete with the encoder's threads
 
 
-def _save_shard(partial: Path, k: int, arrays: dict[str, np.ndarray]) -> None:
-    tmp = partial / f"shard-{k:05d}.tmp.npz"
-    np.savez(tmp, **arrays)
-    os.replace(tmp, partial / f"shard-{k:05d}.npz")
+# --- Shards --------------------------------------------------------------------------------------
+
+
+class BadShard(Exception):
+    """A shard file that does not hold what this run's plan needs at its place."""
+
+
+def shard_file(partial: Path, k: int) -> Path:
+    return Path(partial) / f"shard-{k:05d}.npz"
+
+
+def array_sha256(a: np.ndarray) -> str:
+    """Checksum of an array's type, shape and values."""
+    a = np.ascontiguousarray(a)
+    h = hashlib.sha256(f"{a.dtype.str}{a.shape}".encode())
+    h.update(a.reshape(-1).view(np.uint8).data)
+    return h.hexdigest()
+
+
+def save_shard(path: Path, plan_id: str, rows: tuple[int, int], arrays: dict[str, np.ndarray]):
+    """Write a shard and its record atomically, through a temporary unique to this process."""
+    record = {
+        "plan": plan_id,
+        "rows": list(rows),
+        "arrays": {n: {"shape": list(a.shape), "dtype": str(a.dtype), "sha256": array_sha256(a)}
+                   for n, a in arrays.items()},
+    }  # fmt: skip
+    tmp = temporary_path(path)
+    with tmp.open("wb") as f:  # a file object: np.savez would append .npz to a name
+        np.savez(f, **arrays, **{SHARD_RECORD: np.array(json.dumps(record, sort_keys=True))})
+    os.replace(tmp, path)
+
+
+def read_shard(
+    path: Path, plan_id: str, rows: tuple[int, int], outputs: dict[str, tuple[tuple, np.dtype]]
+) -> dict[str, np.ndarray]:
+    """The arrays of a shard, verified against its record and what ``plan_id`` puts at
+    ``rows``; raises BadShard saying what is wrong (torn, another plan's, other rows, edited)."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            record = json.loads(str(z[SHARD_RECORD][()]))
+            if record.get("plan") != plan_id:
+                raise BadShard(f"it was made under another plan ({record.get('plan')})")
+            if record.get("rows") != list(rows):
+                raise BadShard(f"it holds rows {record.get('rows')}, not {list(rows)}")
+            arrays = {n: z[n] for n in outputs}
+    except (zipfile.BadZipFile, OSError, EOFError, ValueError, KeyError) as e:
+        raise BadShard(f"it is torn or unreadable ({type(e).__name__}: {e})") from None
+    for n, (shape, dtype) in outputs.items():
+        a, want = arrays[n], record["arrays"].get(n, {})
+        if a.shape != (rows[1] - rows[0], *shape) or a.dtype != dtype:
+            raise BadShard(f"its {n!r} is {a.shape} {a.dtype}, not {(rows[1] - rows[0], *shape)}")
+        if array_sha256(a) != want.get("sha256"):
+            raise BadShard(f"its {n!r} does not match its checksum")
+    return arrays
 
 
 def _check_finite(name: str, a: np.ndarray, rows: np.ndarray, frames: FrameSource, modality: str):
@@ -73,6 +166,24 @@ def _check_finite(name: str, a: np.ndarray, rows: np.ndarray, frames: FrameSourc
         if bad.any():
             where = [frames.items[int(r)] for r in rows[bad][:5]]
             raise CacheError(f"{modality}: NaN or Inf in {name!r} at (scene, state) {where}")
+
+
+def _prepare_partial(partial: Path, plan: dict) -> None:
+    """Keep ``partial`` only if it belongs to ``plan``; drop temporaries a killed run left (the
+    caller holds the output's lock, so no live process writes here)."""
+    plan_file = partial / "plan.json"
+    if partial.exists():
+        try:
+            same = json.loads(plan_file.read_text()) == plan
+        except (OSError, ValueError):
+            same = False
+        if not same:
+            shutil.rmtree(partial)  # left by a run under other settings: useless
+    partial.mkdir(parents=True, exist_ok=True)
+    for p in partial.iterdir():
+        if p.name.endswith((".tmp", ".tmp.npz")):
+            p.unlink()
+    plan_file.write_text(json.dumps(plan, sort_keys=True))
 
 
 def featurize_split(
@@ -84,17 +195,27 @@ def featurize_split(
     on_shard: Callable[[int], None] | None = None,
     progress: bool = True,
 ) -> Path:
-    """Encode every row of ``frames`` into the cache at ``out`` (resuming from ``out.partial``)."""
+    """Encode every row of ``frames`` into the cache at ``out`` (resuming from ``out.partial``).
+    Refuses (OutputBusyError) while another process writes ``out``."""
+    out = Path(out)
+    with output_lock(out, what=f"featurize {encoder.modality}"):
+        clean_stale_temporaries(out)
+        return _featurize_locked(frames, encoder, out, fcfg, meta, on_shard, progress)
+
+
+def _featurize_locked(frames, encoder, out, fcfg, meta, on_shard, progress) -> Path:
     from tqdm import tqdm
 
-    out = Path(out)
     rows = len(frames)
     if rows == 0:
         raise ValueError(f"{out}: the frame source has no frames")
     dtypes = {k: storage_dtype(d, fcfg.dtype) for k, (_, d) in encoder.outputs.items()}
+    outputs = {k: (tuple(s), dtypes[k]) for k, (s, _) in encoder.outputs.items()}
     desc = encoder.describe()
     plan = {
         "encoder": desc,
+        "spec": spec_record(encoder.spec),
+        "compute_precision": COMPUTE_PRECISION,
         "dataset_fingerprint": frames.fingerprint(),
         "items": hashlib.sha256(dumps(frames.items).encode()).hexdigest(),
         "inputs": frames.inputs(),
@@ -102,15 +223,23 @@ def featurize_split(
         "batch_size": fcfg.batch_size,
         "dtypes": {k: str(v) for k, v in dtypes.items()},
     }
+    plan_id = hashlib.sha256(dumps(plan).encode()).hexdigest()[:16]
     partial = out.with_name(out.name + ".partial")
-    plan_file = partial / "plan.json"
-    if partial.exists() and (not plan_file.exists() or json.loads(plan_file.read_text()) != plan):
-        shutil.rmtree(partial)  # left by a run under other settings: useless
-    partial.mkdir(parents=True, exist_ok=True)
-    plan_file.write_text(json.dumps(plan))
+    _prepare_partial(partial, plan)
 
     nshards = -(-rows // fcfg.shard_size)
-    done = {k for k in range(nshards) if (partial / f"shard-{k:05d}.npz").exists()}
+    span = [(k * fcfg.shard_size, min((k + 1) * fcfg.shard_size, rows)) for k in range(nshards)]
+    done = set()
+    for k in range(nshards):
+        f = shard_file(partial, k)
+        if not f.exists():
+            continue
+        try:
+            read_shard(f, plan_id, span[k], outputs)
+            done.add(k)
+        except BadShard as e:
+            print(f"featurize: {f}: {e}; making it again", file=sys.stderr)
+            f.unlink()
     todo = [k for k in range(nshards) if k not in done]
     batches = shard_batches(todo, rows, fcfg.shard_size, fcfg.batch_size)
     bar = tqdm(total=rows, initial=rows - sum(map(len, batches)), file=sys.stderr,
@@ -130,7 +259,8 @@ def featurize_split(
             k = int(row[0]) // fcfg.shard_size
             if shard is None:
                 shard = k
-            result = encoder(batch)
+            with float32_compute():
+                result = encoder(batch)
             for name, (shape, _) in encoder.outputs.items():
                 a = result[name].numpy()
                 if a.shape[1:] != tuple(shape):
@@ -141,8 +271,9 @@ def featurize_split(
                 pending[name].append(a.astype(dtypes[name]))
             filled += len(row)
             bar.update(len(row))
-            if filled == min((shard + 1) * fcfg.shard_size, rows) - shard * fcfg.shard_size:
-                _save_shard(partial, shard, {n: np.concatenate(v) for n, v in pending.items()})
+            if filled == span[shard][1] - span[shard][0]:
+                arrays = {n: np.concatenate(v) for n, v in pending.items()}
+                save_shard(shard_file(partial, shard), plan_id, span[shard], arrays)
                 pending = {n: [] for n in dtypes}
                 if on_shard is not None:
                     on_shard(shard)
@@ -150,18 +281,26 @@ def featurize_split(
     bar.close()
 
     arrays = {}
-    for name, (shape, _) in encoder.outputs.items():
-        a = np.lib.format.open_memmap(
-            partial / f"joined-{name}.npy", mode="w+", dtype=dtypes[name], shape=(rows, *shape)
+    for name, (shape, dtype) in outputs.items():
+        arrays[name] = np.lib.format.open_memmap(
+            partial / f"joined-{name}.npy", mode="w+", dtype=dtype, shape=(rows, *shape)
         )
-        for k in range(nshards):
-            with np.load(partial / f"shard-{k:05d}.npz") as z:
-                a[k * fcfg.shard_size : k * fcfg.shard_size + len(z[name])] = z[name]
-        arrays[name] = a
+    for k in range(nshards):
+        f = shard_file(partial, k)
+        try:
+            got = read_shard(f, plan_id, span[k], outputs)
+        except BadShard as e:  # changed since it was verified: nothing to join safely
+            f.unlink(missing_ok=True)
+            raise CacheError(f"{f}: {e}; run `dvc repro featurize@{encoder.modality}` again "
+                             f"(that shard is made again)") from None  # fmt: skip
+        for name, a in got.items():
+            arrays[name][span[k][0] : span[k][1]] = a
     full_meta = {
         **{k: desc[k] for k in ("modality", "source", "encoder", "weights_fingerprint")},
         "input_size": desc["input_size"],
         "dataset_fingerprint": plan["dataset_fingerprint"],
+        **numeric_meta(fcfg),
+        "spec": plan["spec"],
         "split": out.parent.name,
         **plan["inputs"],
         **frames.row_meta(),
@@ -185,8 +324,6 @@ def run_featurize(
     progress: bool = True,
 ) -> list[Path]:
     """The DVC stage ``featurize@MODALITY``: one cache per split of ``featurize.splits``."""
-    import dataclasses
-
     from featurize.config import featurize_config
     from featurize.encoders import build_encoder
     from featurize.frames import RolloutFrames
@@ -216,7 +353,9 @@ def run_featurize(
             frames.use_rgb_cache(rgb_caches[split])
         inputs = {str(root / ROLLOUTS_META): file_fingerprint(root / ROLLOUTS_META)}
         meta = {
-            "featurize": dataclasses.asdict(fcfg),
+            # Loader processes change how fast frames are decoded, not what: leaving their
+            # number out keeps the bytes of a cache the same however many a run used.
+            "featurize": {k: v for k, v in dataclasses.asdict(fcfg).items() if k != "workers"},
             "provenance": provenance(cfg, stage="featurize", inputs=inputs),
         }
         path = cache_path(out, split, modality)
@@ -241,8 +380,10 @@ def open_rgb_cache(cfg, out: Path, split: str, rollouts: Path = DEFAULT_ROLLOUTS
 
 
 def expected_for(cfg, modality: str, split: str, rollouts: Path = DEFAULT_ROLLOUTS) -> dict:
-    """``open_cache(path, expect=expected_for(cfg, modality, split))`` for training: refuses a
-    cache made with another encoder, weights, input size or dataset than ``cfg`` asks for."""
+    """``open_cache(path, expect=expected_for(cfg, modality, split))`` for training and
+    evaluation: refuses a cache made with another encoder, source, weights, input size, encoder
+    setting (``spec``), dataset or subset of it, float storage type or compute precision than
+    ``cfg`` asks for."""
     from featurize.config import featurize_config
     from featurize.encoders import ENCODERS, encoder_name
     from featurize.frames import dataset_fingerprint
@@ -255,4 +396,9 @@ def expected_for(cfg, modality: str, split: str, rollouts: Path = DEFAULT_ROLLOU
     ds = dataset_fingerprint(
         file_fingerprint(Path(rollouts) / split / ROLLOUTS_META), fcfg.max_frames
     )
-    return {**expected_meta(cls, spec, ds), "input_size": cls.input_size_of(spec)}
+    return {
+        **expected_meta(cls, spec, ds),
+        "input_size": cls.input_size_of(spec),
+        "spec": spec_record(spec),
+        **numeric_meta(fcfg),
+    }

@@ -234,6 +234,7 @@ class NaNEncoder:
     modality, source, name, needs = "depth", "sensor", "broken", ("depth",)
     outputs = {"features": ((1, 4, 4), "float")}
     weights_fingerprint, input_size = "none", [4, 4]
+    spec = ModalityConfig(source="sensor")
 
     def describe(self):
         return {"modality": "depth", "source": "sensor", "encoder": "broken",
