@@ -33,8 +33,8 @@ SCENE_FILES = ("scene.json", "tables.npz")
 """What :func:`load_scene` reads from a scene folder (``savn/`` is for SAVN's code only)."""
 
 
-class StaleSceneError(RuntimeError):
-    pass
+class StaleSceneError(UserError):
+    """A stored scene was generated under other scene settings than the ones asked for."""
 
 
 class DamagedSceneError(UserError):
