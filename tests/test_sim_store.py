@@ -14,7 +14,7 @@ from pipeline.sim.store import StaleSceneError, get_scene, load_scene, save_scen
 def test_round_trip(tmp_path, tiny_scene, tiny_cfg):
     scene = tiny_scene("FloorPlan301")
     path = save_scene(scene, tmp_path, tiny_cfg)
-    assert not (tmp_path / "FloorPlan301.tmp").exists()
+    assert [p.name for p in tmp_path.iterdir()] == ["FloorPlan301"]  # no temporary left
     back = load_scene(path, tiny_cfg)
     assert back.parts == scene.parts and back.materials == scene.materials
     assert [i.object_id for i in back.instances] == [i.object_id for i in scene.instances]
