@@ -65,7 +65,6 @@ rollouts:
   max_objects: 64
   rgb_crf: 30
   video_gop: 2
-  depth_preset: medium
   chunk_frames: 128
   splits: [train, val, test]
   scenes: []

@@ -29,9 +29,7 @@ class RolloutsConfig:
     rgb_crf: int = 30
     """AV1 quality of the RGB video (lower: better and bigger)."""
     video_gop: int = 2
-    """Keyframe interval of both videos (LeRobot: 2; longer GOPs broke pyav frame seeking here)."""
-    depth_preset: str = "medium"
-    """x265 preset of the lossless depth video (superfast decoded wrong frames under pyav here)."""
+    """Keyframe interval of the RGB video (LeRobot: 2; longer GOPs broke pyav frame seeking here)."""
     chunk_frames: int = 128
     """Frames rendered per worker job (bounds the memory held between render and write)."""
     splits: tuple[str, ...] = SPLITS
@@ -60,9 +58,6 @@ class RolloutsConfig:
             raise ConfigError(f"rollouts.rgb_crf must be in 0..63, got {self.rgb_crf}")
         if not 1 <= self.video_gop <= 300:
             raise ConfigError(f"rollouts.video_gop must be in 1..300, got {self.video_gop}")
-        presets = ("ultrafast", "superfast", "veryfast", "faster", "fast", "medium", "slow")
-        if self.depth_preset not in presets:
-            raise ConfigError(f"rollouts.depth_preset: {self.depth_preset!r}; valid: {presets}")
         if self.chunk_frames < 1:
             raise ConfigError("rollouts.chunk_frames must be at least 1")
         bad = [s for s in self.splits if s not in SPLITS]
