@@ -8,8 +8,10 @@ encoder runs here.
 
 - :class:`RolloutFrames` reads a recorded split (``pipeline.rollouts.reader.RolloutDataset``,
   LeRobot v3 through ``video_backend="pyav"``): the first frame recorded at each state. It
-  decodes only the video streams its keys need (``rgb``: the RGB video, ``depth``: the depth
-  video, neither for masks and objects, which are parquet columns).
+  decodes only the video stream its keys need (``rgb``: the RGB video; depth, masks and objects
+  are parquet columns, depth in whole millimetres). A damaged dataset or video raises the
+  reader's ``CorruptDatasetError`` naming the file (when the source is made, or when a frame
+  fails to decode).
 - :class:`SimFrames` renders the states with the simulator (tests, benchmarks, no dataset).
 
 Either may be given the rgb modality's feature cache (:meth:`FrameSource.use_rgb_cache`), which
@@ -50,10 +52,10 @@ FRAME_KEYS = (
 )
 # What a source gives by default: everything read from the frames themselves.
 DEFAULT_KEYS = tuple(k for k in FRAME_KEYS if k != "rgb_map")
-VIDEO_KEYS = {"rgb": OBS_RGB, "depth": OBS_DEPTH}
-# Frame key -> the LeRobot feature it is read from (rgb and depth: video streams).
+# Frame key -> the LeRobot feature it is read from (rgb: a video stream).
 FEATURE_KEYS = {
-    **VIDEO_KEYS,
+    "rgb": OBS_RGB,
+    "depth": OBS_DEPTH,
     "semantic": OBS_SEMANTIC,
     **{k: f"{OBS_OBJECTS}.{k.split('.', 1)[1]}" for k in FRAME_KEYS if k.startswith("objects.")},
 }
@@ -186,7 +188,7 @@ class RolloutFrames(FrameSource):
             rgb = x[OBS_RGB].mul(255).round_().clamp_(0, 255).to(torch.uint8)
             out["rgb"] = rgb.permute(1, 2, 0).numpy()
         if "depth" in self.keys:
-            out["depth"] = (x[OBS_DEPTH][0].float() / 1000.0).numpy()  # stored in millimetres
+            out["depth"] = (x[OBS_DEPTH][0].float() / 1000.0).numpy()  # whole millimetres
         if "semantic" in self.keys:
             out["semantic"] = np.asarray(x[OBS_SEMANTIC], np.uint8)
         for k in self.keys:

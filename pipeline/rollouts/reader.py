@@ -1,10 +1,14 @@
 """Open a recorded split: check it is complete, list a scene's frames, map state keys to frames.
 
 ``RolloutDataset(root)`` checks the folder before anything reads it (finalised parquet files,
-scene metadata present, frame counts that agree) and raises :class:`CorruptDatasetError`
-naming the file at fault. Frames are read through ``LeRobotDataset(..., video_backend="pyav")``:
-``dataset[i]`` is LeRobot's whole item (every video stream decoded, every column read);
-``dataset.read(i, keys)`` decodes and reads only the features named, with the same values.
+videos that open and hold every frame, scene metadata present, frame counts that agree) and
+raises :class:`CorruptDatasetError` naming the file at fault; a video that fails to decode later
+(damage inside the file) raises it too, naming the file. Frames are read through
+``LeRobotDataset(..., video_backend="pyav")``: ``dataset[i]`` is LeRobot's whole item (every
+video stream decoded, every column read); ``dataset.read(i, keys)`` decodes and reads only the
+features named, with the same values. Depth (``observation.depth``) is given as LeRobot gives a
+depth video: float32 ``(1, H, W)`` millimetres; it is stored as whole millimetres, so the values
+are exact (datasets of format 1, a depth video, still read).
 """
 
 from __future__ import annotations
@@ -15,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.constants import SCENE_ID, STATE_KEY
+from pipeline.constants import OBS_DEPTH, SCENE_ID, STATE_KEY
 from pipeline.rollouts.writer import ROLLOUTS_META, SCENES_META
 
 
@@ -77,7 +81,35 @@ class RolloutDataset:
                 p = root / SCENES_META / sid / name
                 if not p.exists():
                     raise CorruptDatasetError(f"{p} is missing: scene metadata lost; {REBUILD}")
+        for key, ft in info.get("features", {}).items():
+            if ft.get("dtype") == "video":
+                self._check_video(key, rows)
         return meta
+
+    def _check_video(self, key: str, rows: int) -> None:
+        """Every file of the ``key`` stream opens and together they hold ``rows`` frames (read
+        from the container's index: nothing decoded). A truncated mp4 loses its index (written
+        last) and fails to open."""
+        import av
+
+        folder = self.root / "videos" / key
+        files = sorted(folder.glob("chunk-*/file-*.mp4"))
+        if not files:
+            raise CorruptDatasetError(f"{folder} holds no mp4 files; {REBUILD}")
+        frames = 0
+        for f in files:
+            try:
+                with av.open(str(f)) as c:
+                    frames += c.streams.video[0].frames
+            except Exception as e:  # PyAV raises several types (InvalidDataError, IndexError...)
+                raise CorruptDatasetError(
+                    f"{f} is unreadable ({_reason(e)}): truncated or damaged; {REBUILD}"
+                ) from None
+        if frames != rows:
+            raise CorruptDatasetError(
+                f"{folder}: the videos hold {frames} frames but the data files {rows} "
+                f"(a video truncated, lost or replaced); {REBUILD}"
+            )
 
     # --- Frames ---------------------------------------------------------------------------------
 
@@ -91,7 +123,15 @@ class RolloutDataset:
         return self.meta["total_frames"]
 
     def __getitem__(self, index: int) -> dict:
-        return self.lerobot[int(index)]
+        index = int(index)
+        try:
+            item = self.lerobot[index]
+        except Exception:
+            # Which stream failed? Decode each alone: the one that fails names its file.
+            for key in self.lerobot.meta.video_keys:
+                self.read(index, [key])
+            raise
+        return _as_depth_map(item)
 
     def read(self, index: int, keys) -> dict:
         """Frame ``index`` with only the LeRobot features ``keys``: the video streams among them
@@ -110,8 +150,16 @@ class RolloutDataset:
             # DatasetReader._query_videos is what LeRobotDataset.__getitem__ runs for every video
             # key; given one key it decodes that stream only (lerobot is pinned in pyproject).
             reader = lerobot._ensure_reader()
-            out.update(reader._query_videos({k: [ts] for k in videos}, ep))
-        return out
+            for k in videos:
+                try:
+                    out.update(reader._query_videos({k: [ts]}, ep))
+                except Exception as e:
+                    f = self.root / lerobot.meta.get_video_file_path(ep, k)
+                    raise CorruptDatasetError(
+                        f"{f}: frame {index} cannot be decoded ({_reason(e)}): the video is "
+                        f"damaged; {REBUILD}"
+                    ) from None
+        return _as_depth_map(out)
 
     def _columns(self, columns: tuple[str, ...]):
         """The parquet rows restricted to ``columns`` (LeRobot's torch formatting kept)."""
@@ -198,3 +246,17 @@ class RolloutDataset:
     def _known(self, scene_id: str) -> None:
         if scene_id not in self.meta["scenes"]:
             raise KeyError(f"{scene_id} is not in {self.root}; it holds {self.scene_ids}")
+
+
+def _as_depth_map(item: dict) -> dict:
+    """Depth stored as a ``(H, W)`` millimetre column, given as LeRobot gives a depth video:
+    float32 ``(1, H, W)`` millimetres (a format-1 depth video is that already)."""
+    d = item.get(OBS_DEPTH)
+    if d is not None and d.ndim == 2:
+        item[OBS_DEPTH] = d.float().unsqueeze(0)
+    return item
+
+
+def _reason(e: Exception) -> str:
+    text = str(e).strip().splitlines()
+    return f"{type(e).__name__}: {text[0]}" if text else type(e).__name__

@@ -8,13 +8,17 @@ at the end: an interrupted run leaves nothing a later stage can take for a finis
 Layout of ``OUT/SPLIT/`` (a LeRobot dataset): LeRobot's own ``meta/``, ``data/``, ``videos/``,
 plus ``meta/scenes/ID/`` (copies of the scene folders: graph, grid, visibility map, objects)
 and ``meta/rollouts.json`` (episodes, settings, provenance), written last.
+
+Same inputs, same bytes: depth is a parquet column of whole millimetres (exact, no codec), and
+the only video (RGB, SVT-AV1) is encoded the same way on every run, so DVC sees no change when
+nothing changed. One run per output at a time (a lock beside it); what a killed run left
+(``OUT.PID.tmp``) is removed by the next one.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
-import os
 import shutil
 import sys
 import zlib
@@ -39,6 +43,7 @@ from pipeline.constants import (
     SCENE_ID,
     STATE_KEY,
 )
+from pipeline.outputs import clean_stale_temporaries, output_lock, replace, temporary_path
 from pipeline.provenance import file_fingerprint, provenance
 from pipeline.rollouts.config import RolloutsConfig
 from pipeline.rollouts.policies import POLICIES, start_state, states_of
@@ -48,7 +53,9 @@ from pipeline.sim.store import load_scene
 DEFAULT_OUT = Path("datasets/rollouts")
 ROLLOUTS_META = "meta/rollouts.json"
 SCENES_META = "meta/scenes"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+"""2: depth as a uint16 millimetre column (1: a 12-bit log-quantised HEVC video)."""
+DEPTH_MM_MAX = np.iinfo(np.uint16).max
 
 
 class DatasetExistsError(ValueError):
@@ -69,12 +76,10 @@ def features(render: RenderConfig, max_objects: int) -> dict:
     hwc = ["height", "width", "channels"]
     return {
         OBS_RGB: {"dtype": "video", "shape": (h, w, 3), "names": hwc},
-        OBS_DEPTH: {
-            "dtype": "video",
-            "shape": (h, w, 1),
-            "names": hwc,
-            "info": {"is_depth_map": True},
-        },
+        # Whole millimetres in parquet: exact and the same bytes on every run. LeRobot's depth
+        # video (12-bit log codes in lossless HEVC) decoded a few pixels wrong at small frame
+        # sizes, differently from run to run, and x265's bitstream varied between runs.
+        OBS_DEPTH: {"dtype": "uint16", "shape": (h, w), "names": ["height", "width"]},
         # Masks as numeric arrays: parquet keeps them exact, a video would not (lossy codec).
         OBS_SEMANTIC: {"dtype": "uint8", "shape": (h, w), "names": ["height", "width"]},
         OBS_INSTANCE: {"dtype": "uint16", "shape": (h, w), "names": ["height", "width"]},
@@ -190,7 +195,7 @@ def render_frames(job: tuple) -> list[dict]:
         out.append(
             {
                 OBS_RGB: f.rgb,
-                OBS_DEPTH: f.depth[..., None],
+                OBS_DEPTH: depth_millimetres(f.depth),
                 OBS_SEMANTIC: f.semantic.astype(np.uint8),
                 OBS_INSTANCE: f.instance.astype(np.uint16),
                 OBS_STATE: np.array(pose, np.float32),
@@ -207,6 +212,13 @@ def render_frames(job: tuple) -> list[dict]:
             }
         )
     return out
+
+
+def depth_millimetres(depth_m: np.ndarray) -> np.ndarray:
+    """z-depth in metres -> uint16 whole millimetres (what ``observation.depth`` stores): rounded
+    to the nearest mm, clipped to 0..65.535 m, 0 where nothing was hit."""
+    mm = np.nan_to_num(np.asarray(depth_m, np.float64) * 1000.0, nan=0.0, posinf=DEPTH_MM_MAX)
+    return np.rint(mm).clip(0, DEPTH_MM_MAX).astype(np.uint16)
 
 
 def render_jobs(plans: list[EpisodePlan], render: RenderConfig, rcfg: RolloutsConfig):
@@ -248,7 +260,7 @@ def task_text(room_type: str) -> str:
 
 
 def _create(root: Path, split: str, cfg: PipelineConfig, rcfg: RolloutsConfig, longest: int):
-    from lerobot.configs.video import DepthEncoderConfig, RGBEncoderConfig
+    from lerobot.configs.video import RGBEncoderConfig
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     return LeRobotDataset.create(
@@ -263,14 +275,22 @@ def _create(root: Path, split: str, cfg: PipelineConfig, rcfg: RolloutsConfig, l
         streaming_encoding=True,
         encoder_queue_maxsize=longest + 1,
         rgb_encoder=RGBEncoderConfig(crf=rcfg.rgb_crf, g=rcfg.video_gop),
-        depth_encoder=DepthEncoderConfig(g=rcfg.video_gop, preset=rcfg.depth_preset),
     )
 
 
 def _check_no_dropped_frames(ds, plan: EpisodePlan) -> None:
-    # Belt and braces for the queue size above: LeRobot only logs dropped frames.
-    enc = getattr(ds.writer, "_streaming_encoder", None)
-    dropped = dict(getattr(enc, "_dropped_frames", None) or {})
+    # Belt and braces for the queue size above: LeRobot only logs dropped frames. Its counter is
+    # private, so a LeRobot that renames it must stop the run, not silently disable the check.
+    try:
+        dropped = dict(ds.writer._streaming_encoder._dropped_frames)
+    except (AttributeError, TypeError) as e:
+        from importlib.metadata import version
+
+        raise RuntimeError(
+            f"cannot check LeRobot's video encoder for dropped frames ({e}): lerobot "
+            f"{version('lerobot')} no longer has writer._streaming_encoder._dropped_frames; "
+            f"adapt _check_no_dropped_frames in {__file__} to it"
+        ) from None
     if any(dropped.values()):
         raise RuntimeError(
             f"LeRobot's video encoder dropped frames {dropped} in {plan.scene_id} episode "
@@ -344,18 +364,23 @@ def write_rollouts(
 ) -> dict:
     """The whole stage: plan, record, attach scene metadata and provenance, rename into place."""
     out = Path(out)
-    if out.exists() and not overwrite:
-        raise DatasetExistsError(
-            f"{out} exists: pass --overwrite to replace it (or let `dvc repro` remove it)"
-        )
-    store = Path(store)
+    with output_lock(out, "rollouts"):
+        clean_stale_temporaries(out)
+        if out.exists() and not overwrite:
+            raise DatasetExistsError(
+                f"{out} exists: pass --overwrite to replace it (or let `dvc repro` remove it)"
+            )
+        return _write_rollouts(cfg, rcfg, Path(store), out, workers, progress)
+
+
+def _write_rollouts(cfg, rcfg, store: Path, out: Path, workers, progress: bool) -> dict:
     if not store.is_dir():
         raise FileNotFoundError(f"scene store {store} is missing: run `dvc repro scenes` first")
     plans = plan_episodes(cfg, rcfg, store)
     if not plans:
         raise ConfigError(f"profile {cfg.profile!r} has no scenes in splits {list(rcfg.splits)}")
     workers = rcfg.workers if workers is None else workers
-    tmp = out.with_name(f"{out.name}.{os.getpid()}.tmp")
+    tmp = temporary_path(out)
     if tmp.exists():
         shutil.rmtree(tmp)
     tmp.mkdir(parents=True)
@@ -366,9 +391,7 @@ def write_rollouts(
             summary["splits"][split] = _attach_metadata(tmp / split, split, eps, cfg, rcfg, store)
         summary["provenance"] = provenance(cfg, stage="rollouts", inputs=_inputs(store, plans))
         (tmp / "manifest.json").write_text(json.dumps(summary, indent=1))
-        if out.exists():
-            shutil.rmtree(out)
-        tmp.rename(out)
+        replace(tmp, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
