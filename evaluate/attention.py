@@ -18,15 +18,15 @@ COLOURS = [(60, 220, 60), (255, 190, 40), (80, 160, 255)]  # best first (the pap
 
 
 def attention_weights(processor, features: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    """(N, 7) attention of ``processor`` (a RegionProcessor with attention) over N states."""
+    """(N, 7) attention of ``processor`` (a RegionProcessor with attention) over N states,
+    through the policy's own code path (the feature standardisation folded into its first
+    layer included)."""
     import torch
-    import torch.nn.functional as F
 
     with torch.no_grad():
         f = torch.as_tensor(np.asarray(features, np.float32))
         m = torch.as_tensor(np.asarray(mask, bool))
-        values = F.relu(processor.fc(f))
-        return processor.weights(values, m).numpy()
+        return processor.values_and_weights({"features": f, "mask": m})[1].numpy()
 
 
 def draw_attention(

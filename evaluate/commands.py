@@ -11,6 +11,14 @@ import numpy as np
 
 from pipeline.cli import UserError, add_profile_args
 from pipeline.config import load_config
+from pipeline.jsonl import read_jsonl
+from pipeline.outputs import (
+    clean_stale_temporaries,
+    output_lock,
+    replace,
+    temporary_path,
+    write_text,
+)
 from pipeline.provenance import provenance
 from pipeline.sim.store import DEFAULT_STORE
 
@@ -76,7 +84,7 @@ def make_agent(args, cfg):
         from evaluate.policy import PolicyAgent
 
         agent = PolicyAgent.load(cfg, variant=args.variant, checkpoint=args.checkpoint)
-        return agent, args.variant or args.checkpoint.stem
+        return agent, args.variant or agent.name
     raise UserError(f"unknown agent {args.agent!r}; valid: {sorted(AGENTS) + ['policy']}")
 
 
@@ -92,9 +100,7 @@ def evaluate_agent(agent, scenes, episodes, heard=None, split="test", progress=T
 
     def play(scene, ep, k, target=None):
         if hasattr(agent, "play"):  # a trained policy plays whole episodes
-            rec, seconds = agent.play(scene, ep, split, scenes, seed=k, target=target)
-            n = max(1, rec["episode_length"])
-            return rec, [seconds / n] * rec["episode_length"]
+            return agent.play(scene, ep, split, scenes, seed=k, target=target)
         result = run_episode(agent, scene, ep, episode_seed=k, target=target)
         return result.record, result.seconds
 
@@ -163,12 +169,18 @@ def _latency(timings: list[list[float]]) -> dict:
 
 
 def cmd_evaluate(args) -> int:
+    cfg = load_config(args.profile, args.params)
+    out = args.out or EVAL_ROOT / (args.variant or args.agent)
+    with output_lock(out, "evaluate"):
+        clean_stale_temporaries(out)
+        return _evaluate(args, cfg, out)
+
+
+def _evaluate(args, cfg, out: Path) -> int:
     from evaluate.metrics import evaluate_metrics
     from evaluate.policy import NotTrainedError
 
-    cfg = load_config(args.profile, args.params)
     split = args.split or cfg.episodes.split
-    out = args.out or EVAL_ROOT / (args.variant or args.agent)
     if out.exists() and not args.overwrite:
         raise UserError(f"{out} exists; pass --overwrite to replace it")
     try:
@@ -183,7 +195,7 @@ def cmd_evaluate(args) -> int:
     scenes, episodes = _episodes(cfg, split, args.scenes)
     heard = None
     if args.voice_from:
-        heard = [json.loads(line) for line in Path(args.voice_from).read_text().splitlines()]
+        heard = read_jsonl(args.voice_from, "re-run `dvc repro commands`")
         if len(heard) != len(episodes):
             raise UserError(
                 f"{args.voice_from} has {len(heard)} commands for {len(episodes)} episodes: re-run `dvc repro commands`"
@@ -222,10 +234,8 @@ def cmd_commands(args) -> int:
     cfg = load_config(args.profile, args.params)
     _, episodes = _episodes(cfg, args.split or cfg.episodes.split, args.scenes)
     heard = _hear(cfg, episodes)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = args.out.with_name(args.out.name + ".tmp")
-    tmp.write_text("".join(json.dumps(h) + "\n" for h in heard))
-    tmp.replace(args.out)
+    with output_lock(args.out, "commands"):
+        write_text(args.out, "".join(json.dumps(h) + "\n" for h in heard))
     right = np.mean([h["recognised_target"] == h["target"] for h in heard])
     print(f"{args.out}: {len(heard)} commands, target recognised right in {100 * right:.1f}%")
     return 0
@@ -253,7 +263,7 @@ def write_evaluation(
     out: Path, metrics: dict, records: list, timings: list, cfg, scene_list: list, figures=None
 ) -> None:
     """Write an evaluation folder atomically (temporary folder, then rename)."""
-    tmp = out.with_name(out.name + ".tmp")
+    tmp = temporary_path(out)
     if tmp.exists():
         shutil.rmtree(tmp)
     tmp.mkdir(parents=True)
@@ -266,9 +276,7 @@ def write_evaluation(
         cfg, stage="evaluate", inputs={"agent": metrics.get("agent"), "scenes": scene_list}
     )
     (tmp / "provenance.json").write_text(json.dumps(prov, indent=1))
-    if out.exists():
-        shutil.rmtree(out)
-    tmp.rename(out)
+    replace(tmp, out)
 
 
 def cmd_export_eval_mcap(args) -> int:
@@ -277,9 +285,11 @@ def cmd_export_eval_mcap(args) -> int:
 
     cfg = load_config(args.profile, args.params)
     log = args.eval_dir / "episodes.jsonl"
-    if not log.exists():
-        raise UserError(f"{log} not found: run the evaluation first (`dvc repro evaluate@NAME`)")
-    records = [json.loads(line) for line in log.read_text().splitlines()]
+    records = read_jsonl(log, "run the evaluation again (`dvc repro evaluate@NAME`)")
+    if not records:
+        raise UserError(
+            f"{log} has no episodes; run the evaluation again (`dvc repro evaluate@NAME`)"
+        )
     if args.episode.isdigit() and int(args.episode) < len(records):
         record = records[int(args.episode)]
     else:
@@ -307,6 +317,8 @@ def cmd_report(args) -> int:
     from evaluate.report import write_report
 
     cfg = load_config(args.profile, args.params)
-    path = write_report(cfg, args.evals, args.out, args.scenes, args.metrics)
+    with output_lock(args.out, "report"):
+        clean_stale_temporaries(args.out)
+        path = write_report(cfg, args.evals, args.out, args.scenes, args.metrics)
     print(path)
     return 0

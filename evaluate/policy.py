@@ -1,7 +1,7 @@
 """A trained MVV-IN checkpoint as an evaluated agent.
 
-Each episode runs on its own (batch of one), so the measured time per step is the policy's
-real per-step latency and the cumulative inference time of the paper's Fig. 7 is measured, not
+Each episode runs on its own (batch of one) and every step is timed on its own, so the
+latency per step and the cumulative inference time of the paper's Fig. 7 are measured, not
 estimated. Success is judged on the episode's true target by replaying the actions in the
 scene graph, so a policy told a misrecognised target is scored correctly.
 """
@@ -9,7 +9,6 @@ scene graph, so a policy told a misrecognised target is scored correctly.
 from __future__ import annotations
 
 import dataclasses
-import time
 from pathlib import Path
 
 from evaluate.runner import episode_record
@@ -19,8 +18,18 @@ from pipeline.constants import ACTIONS, DONE
 MODELS_ROOT = Path("datasets/models")
 
 
-def checkpoint_for(variant: str) -> Path:
-    folder = MODELS_ROOT / variant / "checkpoints"
+def checkpoint_for(variant: str, cfg=None, root: Path = MODELS_ROOT) -> Path:
+    """``best.pt`` of a trained variant; a name ``cfg`` does not define is refused with the
+    valid ones, an untrained one names its stage."""
+    if cfg is not None:
+        variants = sorted(cfg.section("variants"))
+        if variant not in variants:
+            import difflib
+
+            near = difflib.get_close_matches(variant, variants, n=1)
+            hint = f" (did you mean {near[0]!r}?)" if near else ""
+            raise UserError(f"unknown variant {variant!r}{hint}; valid: {variants}")
+    folder = Path(root) / variant / "checkpoints"
     best = folder / "best.pt"
     if best.exists():
         return best
@@ -51,16 +60,17 @@ class PolicyAgent:
     def load(cls, cfg, variant: str | None = None, checkpoint: Path | None = None) -> PolicyAgent:
         from train.policy import load_policy
 
-        path = Path(checkpoint) if checkpoint else checkpoint_for(variant)
+        path = Path(checkpoint) if checkpoint else checkpoint_for(variant, cfg)
         return cls(load_policy(path), cfg, path)
 
     def _data(self, scenes, split: str):
         from train.driver import load_split, target_table
-        from train.features import array_shapes
+        from train.features import array_shapes, check_same_encoders
 
         if self._split is None:
             tc = self.policy.train
             data = load_split(self.cfg, tc, self.policy.variant, split, tc.device, scenes)
+            check_same_encoders(self.policy.inputs["train"], data.caches, self.checkpoint)
             shapes = array_shapes(data.caches)
             if shapes != self.policy.shapes:
                 raise UserError(
@@ -73,13 +83,13 @@ class PolicyAgent:
 
     def play(
         self, scene, episode, split: str, scenes, seed: int, target: str | None = None
-    ) -> tuple[dict, float]:
-        """One episode; returns its record (judged on the true target) and the seconds it took."""
+    ) -> tuple[dict, list[float]]:
+        """One episode; returns its record (judged on the true target) and the wall time of
+        each of its steps."""
         from train.driver import run_episodes
 
         data = self._data(scenes, split)
         told = dataclasses.replace(episode, target=target) if target else episode
-        t0 = time.perf_counter()
         _, ro = run_episodes(
             self.policy.model,
             self.policy.interaction_loss,
@@ -89,7 +99,6 @@ class PolicyAgent:
             self.policy.train.learner,
             seed,
         )
-        seconds = time.perf_counter() - t0
         mask = ro.mask.bool()[:, 0].cpu()
         actions = [int(a) for a in ro.actions[:, 0].cpu()[mask]]
         state = episode.start_state
@@ -103,4 +112,4 @@ class PolicyAgent:
         record = episode_record(
             scene, episode, told_name, [ACTIONS[a] for a in actions], state, success
         )
-        return record, seconds
+        return record, list(ro.step_seconds[: len(actions)])

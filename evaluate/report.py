@@ -8,6 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
+from pipeline.cli import UserError
+from pipeline.outputs import replace, temporary_path, write_text
 from pipeline.provenance import provenance
 
 # The MVV-IN paper's Table II and SAVN's paper (AI2-THOR, test, percent): SPL all, success all,
@@ -30,35 +32,86 @@ SAVN_PAPER = {
 REFERENCE_AGENTS = ("random", "oracle")
 
 
+def _rerun(name: str) -> str:
+    stage = f"reference@{name}" if name in REFERENCE_AGENTS else f"evaluate@{name}"
+    return f"re-run `dvc repro {stage}`"
+
+
+def _read_json(path: Path, name: str):
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        raise UserError(
+            f"{path} is missing: the evaluation is incomplete; {_rerun(name)}"
+        ) from None
+    except json.JSONDecodeError as e:
+        raise UserError(f"{path} is corrupt ({e.msg}); {_rerun(name)}") from None
+
+
+def check_evaluation(d: Path, metrics: dict, episodes: list[dict], timing: list) -> None:
+    """Refuse an evaluation folder whose files disagree: the table comes from metrics.json, the
+    plots from episodes.jsonl and timing.json, so they must describe the same episodes."""
+    from evaluate.metrics import evaluate_metrics
+
+    name = d.name
+    said = metrics.get("true_target", {}).get("all", {}).get("episodes")
+    if said != len(episodes) or len(timing) != len(episodes):
+        raise UserError(
+            f"{d}: metrics.json counts {said} episodes, episodes.jsonl has {len(episodes)} and "
+            f"timing.json {len(timing)}: the folder is damaged or mixed; {_rerun(name)}"
+        )
+    again = evaluate_metrics(episodes)["all"]
+    for key in ("success", "spl"):
+        if not np.isclose(again[key], metrics["true_target"]["all"][key], rtol=0, atol=1e-9):
+            raise UserError(
+                f"{d}: metrics.json says {key} {metrics['true_target']['all'][key]:.6f}, its "
+                f"episodes.jsonl gives {again[key]:.6f}; {_rerun(name)}"
+            )
+
+
 def load_evaluations(root: Path, skipped: dict | None = None) -> dict[str, dict]:
-    """Every finished evaluation under ``root``; variants the profile does not train go to
-    ``skipped`` (name -> reason)."""
+    """Every finished evaluation under ``root``, each checked for agreement between its files;
+    variants the profile does not train go to ``skipped`` (name -> reason)."""
+    from pipeline.jsonl import read_jsonl
+
     out = {}
     skipped = {} if skipped is None else skipped
     for d in sorted(Path(root).glob("*")):
-        if not d.is_dir() or d.name.endswith(".tmp"):
+        if not d.is_dir() or ".tmp" in d.name:
             continue
-        m = d / "metrics.json"
-        if not m.exists():
-            raise FileNotFoundError(
-                f"{m} is missing: the evaluation in {d} is incomplete; re-run its `evaluate` stage"
-            )
-        metrics = json.loads(m.read_text())
+        metrics = _read_json(d / "metrics.json", d.name)
         if "not_trained" in metrics:
             skipped[d.name] = metrics["not_trained"]
             continue
-        out[d.name] = {
-            "metrics": metrics,
-            "episodes": [
-                json.loads(line) for line in (d / "episodes.jsonl").read_text().splitlines()
-            ],
-            "timing": json.loads((d / "timing.json").read_text())["episode_step_seconds"],
-        }
+        episodes = read_jsonl(d / "episodes.jsonl", _rerun(d.name))
+        timing = _read_json(d / "timing.json", d.name).get("episode_step_seconds", [])
+        check_evaluation(d, metrics, episodes, timing)
+        out[d.name] = {"metrics": metrics, "episodes": episodes, "timing": timing}
     if not out:
         raise FileNotFoundError(
             f"no evaluations under {root}: run `dvc repro` (or `python -m pipeline evaluate`) first"
         )
     return out
+
+
+def trained_variants(cfg) -> list[str]:
+    """The Table II rows this profile trains (``train.variants``; empty: all)."""
+    variants = list(cfg.section("variants"))
+    chosen = list(cfg.section("train").get("variants") or [])
+    return chosen or variants
+
+
+def check_complete(cfg, root: Path, evals: dict, skipped: dict) -> None:
+    """Every variant the profile trains must have its evaluation: one missing, or a "not
+    trained" note left from another profile, is an error, not a row silently left out."""
+    for v in trained_variants(cfg):
+        if v in evals:
+            continue
+        why = "holds a 'not trained' note" if v in skipped else "is missing"
+        raise UserError(
+            f"{Path(root) / v} {why}, but profile {cfg.profile!r} trains {v}; run "
+            f"`dvc repro evaluate@{v}` (after `dvc repro train@{v}`)"
+        )
 
 
 def _cell(m: dict, key: str) -> str:
@@ -114,7 +167,8 @@ def write_report(
     matplotlib.use("Agg")
     skipped: dict[str, str] = {}
     evals = load_evaluations(evals_root, skipped)
-    tmp = out.with_name(out.name + ".tmp")
+    check_complete(cfg, evals_root, evals, skipped)
+    tmp = temporary_path(out)
     if tmp.exists():
         shutil.rmtree(tmp)
     tmp.mkdir(parents=True)
@@ -135,14 +189,9 @@ def write_report(
     (tmp / "provenance.json").write_text(
         json.dumps(provenance(cfg, stage="report", inputs={"evaluations": sorted(evals)}), indent=1)
     )
-    if out.exists():
-        shutil.rmtree(out)
-    tmp.rename(out)
+    replace(tmp, out)
     if metrics_path is not None:  # DVC's metrics file, outside the report folder (an output)
-        metrics_path.parent.mkdir(parents=True, exist_ok=True)
-        t = metrics_path.with_name(metrics_path.name + ".tmp")
-        t.write_text(flat)
-        t.replace(metrics_path)
+        write_text(metrics_path, flat)
     return out / "report.md"
 
 

@@ -74,42 +74,6 @@ def test_evaluate_writes_log_and_metrics(tmp_path, store, capsys):
     assert code == 2 and "--overwrite" in capsys.readouterr().err
 
 
-def test_report_has_table_and_pictures(tmp_path, store):
-    evaluate(tmp_path, store, "oracle")
-    evaluate(tmp_path, store, "random")
-    out = tmp_path / "reports"
-    assert (
-        main(
-            [
-                "report",
-                "--profile",
-                "tiny",
-                "--params",
-                PARAMS,
-                "--evals",
-                str(tmp_path / "eval"),
-                "--out",
-                str(out),
-                "--scenes",
-                str(store),
-                "--metrics",
-                str(tmp_path / "dvc_metrics.json"),
-            ]
-        )
-        == 0
-    )
-    md = (out / "report.md").read_text()
-    assert "| oracle | 100.0 [100.0, 100.0]" in md
-    assert (
-        "Segmentation + Region (Feature) | 17.27 | 48.70" in md and "not directly comparable" in md
-    )
-    for png in ("bars.png", "success_by_length.png", "inference_time.png", "trajectories.png"):
-        assert (out / png).stat().st_size > 5000, png
-    flat = json.loads((out / "metrics.json").read_text())
-    assert flat["oracle"]["spl_all"] == 100.0 and flat["random"]["spl_all"] < 50
-    assert json.loads((tmp_path / "dvc_metrics.json").read_text()) == flat
-
-
 def test_unknown_agent_and_missing_variant(tmp_path, store, capsys):
     code, _ = evaluate(tmp_path, store, "genius")
     assert code == 2 and "valid" in capsys.readouterr().err

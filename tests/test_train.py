@@ -217,13 +217,13 @@ def test_meta_gradient_matches_finite_differences():
 
 @pytest.fixture(scope="module")
 def tiny_setup(tmp_path_factory, tiny_scene, tiny_cfg):
-    from train.synthetic import write_synthetic_caches
+    from train.synthetic import synthetic_config, write_synthetic_caches
 
     root = tmp_path_factory.mktemp("features")
     train_s, val_s = [tiny_scene("FloorPlan401")], [tiny_scene("FloorPlan421")]
     write_synthetic_caches(root, "train", train_s)
     write_synthetic_caches(root, "val", val_s, seed=1)
-    return tiny_cfg, root, {"train": train_s, "val": val_s}
+    return synthetic_config(tiny_cfg), root, {"train": train_s, "val": val_s}
 
 
 def with_train(cfg, **overrides):
@@ -276,7 +276,10 @@ def test_policy_api_and_bad_input(tiny_setup, tmp_path, monkeypatch):
     # savn adapts at test time over a whole capped episode (Done made unlikely).
     policy.model.actor.bias.data[DONE] = -1e3
     long = run_policy(policy, episodes[:2], cfg, split="val", scenes=scenes["val"])
-    assert [r.length for r in long] == [30, 30] and not any(r.success for r in long)
+    from pipeline.protocol import max_steps
+
+    caps = [max_steps(e.room_type) for e in episodes[:2]]  # SAVN's evaluation caps
+    assert [r.length for r in long] == caps and not any(r.success for r in long)
     # A cache whose shape disagrees with the checkpoint is refused.
     from train.synthetic import write_synthetic_caches
 

@@ -19,8 +19,9 @@ def _setup(cfg, learner: str, num_envs: int, hidden: int, device: str, precision
     from pipeline.sim.store import get_scene
     from train.config import TrainConfig, VariantConfig
     from train.driver import build_model, load_split, target_table
-    from train.synthetic import write_synthetic_caches
+    from train.synthetic import synthetic_config, write_synthetic_caches
 
+    cfg = synthetic_config(cfg)
     scene = get_scene("FloorPlan401", cfg)
     root = tempfile.mkdtemp(prefix="bench-train-")
     write_synthetic_caches(

@@ -74,6 +74,9 @@ class TrainConfig:
     """Validation episodes per room type (SAVN's protocol on the val scenes)."""
     features: str = "datasets/features"
     """Root of the feature caches (``<root>/<split>/<modality>/``)."""
+    rollouts: str = "datasets/rollouts"
+    """Root of the rollout datasets the caches were made from: each cache must carry their
+    fingerprint and the encoder settings ``featurize`` asks for now, or it is refused."""
     missing_features: str = "error"
     """A state without a cached frame: ``error``, or ``zero`` (an all-zero row, small profiles)."""
     pretrain_updates: int = 0

@@ -1,9 +1,12 @@
 """The training driver: episodes -> loss -> step, validation, checkpoints, curves.
 
-Every update ``u`` seeds its own generators from (seed, rank, u), so a run resumed from a
-checkpoint continues exactly as if it had not stopped (CPU). ``last.pt`` is written after every
-validation, ``best.pt`` when the validation success is the best so far (SAVN keeps the best
-checkpoint). A non-finite loss stops training before the step; ``last.pt`` stays the last good.
+Every update ``u`` seeds its own generators from (seed, rank, u) through
+``pipeline.seeds.derive_seed``, so two runs of one config give the same checkpoints bit for bit
+and a run resumed from a checkpoint continues exactly as if it had not stopped (CPU).
+``last.pt`` is written after every validation, ``best.pt`` when the validation success is the
+best so far (SAVN keeps the best checkpoint). A non-finite loss stops training before the step;
+``last.pt`` stays the last good. Wall-clock figures go to ``timing.json`` beside the outputs,
+never into the checkpoints, curves or metrics that DVC hashes (same inputs, same bytes).
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ from tqdm import tqdm
 from pipeline.cli import UserError
 from pipeline.config import dumps
 from pipeline.constants import TARGET_CLASSES
+from pipeline.outputs import clean_stale_temporaries, output_lock, temporary_path, write_text
 from pipeline.protocol import max_steps
 from pipeline.provenance import provenance
 from pipeline.seeds import derive_seed
@@ -37,8 +41,8 @@ from train.learners import LEARNERS, a3c_loss, autocast, expert_nll, imitation_l
 from train.model import MVVIN, InteractionLoss, feature_stats
 
 
-class TrainingDiverged(RuntimeError):
-    """The loss became NaN or infinite; the last good checkpoint is kept."""
+class TrainingDiverged(UserError):
+    """The loss became NaN or infinite; no step was taken with it."""
 
 
 def target_table(device="cpu") -> torch.Tensor:
@@ -65,7 +69,7 @@ def load_split(cfg, tc: TrainConfig, vc: VariantConfig, split: str, device, scen
         scenes = [get_scene(i.id, cfg) for i in scene_ids(cfg.scenes) if i.split == split]
     if not scenes:
         raise UserError(f"no {split} scenes in profile {cfg.profile!r}")
-    caches = open_split_caches(tc.features, split, vc.caches)
+    caches = open_split_caches(cfg, split, vc.caches, scenes, tc.features, tc.rollouts)
     tables = GraphTables.from_scenes(scenes).to(device)
     store = FeatureStore(caches, [s.id for s in scenes], device)
     store.coverage = store.check_states(tables.num_states, tc.missing_features)
@@ -156,7 +160,7 @@ def optimizer_step(opt, loss: torch.Tensor, tc, what: str) -> None:
     """Refuse a non-finite loss (before any weight changes), then backward, the all-reduce of
     the gradients over the processes, the norm clip and the Adam step."""
     if not torch.isfinite(loss):
-        raise TrainingDiverged(f"{what} is {float(loss)}; the last good checkpoint is kept")
+        raise TrainingDiverged(f"{what} is {float(loss)}")
     opt.zero_grad(set_to_none=True)
     loss.backward()
     params = [p for g in opt.param_groups for p in g["params"]]
@@ -207,9 +211,26 @@ def pretrain(model, opt, split: Split, tc, rank: int, start: int, progress: bool
 
 
 def _save(path: Path, obj: dict) -> None:
-    tmp = path.with_name(path.name + ".tmp")
+    tmp = temporary_path(path)
     torch.save(obj, tmp)
     os.replace(tmp, path)
+
+
+def load_checkpoint(path: Path, device, mend: str) -> dict:
+    """``torch.load`` of a checkpoint, with a clear error (naming ``mend``) for a file that is
+    truncated, empty or not a checkpoint."""
+    try:
+        ck = torch.load(path, map_location=device, weights_only=False)
+    except FileNotFoundError:
+        raise UserError(f"{path} not found; {mend}") from None
+    except Exception as e:  # torch raises several types for a damaged zip or pickle
+        raise UserError(
+            f"{path} is not a readable checkpoint ({type(e).__name__}: {e}); {mend}"
+        ) from None
+    missing = [k for k in ("config", "shapes", "inputs", "model", "state") if k not in ck]
+    if not isinstance(ck, dict) or missing:
+        raise UserError(f"{path} is not an MVV-IN checkpoint (lacks {missing}); {mend}")
+    return ck
 
 
 def update_step(
@@ -249,12 +270,22 @@ def train(
     ``stop_after`` ends this run after that many updates (tests of resuming)."""
     tc, vc = train_config(cfg), variant_config(cfg, variant)
     rank, world = _world()
+    out = Path(out)
+    if rank > 0:
+        return _train(cfg, tc, vc, variant, out, fresh, stop_after, scenes, progress)
+    with output_lock(out, f"train {variant}"):
+        clean_stale_temporaries(out / "checkpoints" / "last.pt")
+        clean_stale_temporaries(out / "checkpoints" / "best.pt")
+        return _train(cfg, tc, vc, variant, out, fresh, stop_after, scenes, progress)
+
+
+def _train(cfg, tc, vc, variant, out, fresh, stop_after, scenes, progress) -> dict:
+    rank, world = _world()
     device = torch.device(tc.device)
     if device.type == "cuda" and world > 1:
         device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", 0)))
     if tc.threads:
         torch.set_num_threads(tc.threads)
-    out = Path(out)
     ckdir = out / "checkpoints"
     ckdir.mkdir(parents=True, exist_ok=True)
     train_split = load_split(cfg, tc, vc, "train", device, (scenes or {}).get("train"))
@@ -288,18 +319,23 @@ def train(
     val_episodes = sample_episodes(val_split.scenes, tc.val_per_room_type, tc.seed)
     updates = math.ceil(tc.episodes / (tc.num_envs * world))
     eval_every = max(1, round(tc.eval_every / (tc.num_envs * world)))
-    state = {"update": 0, "env_steps": 0, "seconds": 0.0, "best_success": -1.0, "curves": []}
+    state = {"update": 0, "env_steps": 0, "best_success": -1.0, "curves": []}
+    timing = {"seconds": 0.0, "curve_seconds": []}
     last = ckdir / "last.pt"
     if last.exists() and not fresh:
-        ck = torch.load(last, map_location=device, weights_only=False)
+        ck = load_checkpoint(last, device, "pass --fresh to start over")
         if dumps(ck["config"]) != dumps(resolved) or ck["shapes"] != shapes:
+            raise UserError(f"{last} was made with other settings; pass --fresh to start over")
+        if dumps(ck["inputs"]) != dumps(inputs):
             raise UserError(
-                f"{last} was made with other settings or caches; pass --fresh to start over"
+                f"{last} was trained on other feature caches ({_changed(ck['inputs'], inputs)}); "
+                f"pass --fresh to start over on the current ones"
             )
         model.load_state_dict(ck["model"])
         loss_net.load_state_dict(ck["interaction_loss"])
         opt.load_state_dict(ck["optimizer"])
         state = ck["state"]
+        timing = _read_timing(out, state)
     if "random_val" not in state:  # once per run, not again on resuming
         state["random_val"] = random_reference(val_split, val_episodes, tc, tc.seed)
 
@@ -311,21 +347,39 @@ def train(
             "provenance": provenance(cfg, stage="train", inputs={"caches": dumps(inputs)}),
         })  # fmt: skip
 
+    def diverged(step, *args):
+        """``step(*args)``; a non-finite loss becomes an error that says what is kept."""
+        try:
+            return step(*args)
+        except TrainingDiverged as e:
+            kept = (
+                f"{last} (update {state['update']}) is the last good checkpoint"
+                if last.exists()
+                else "no checkpoint was written yet"
+            )
+            raise TrainingDiverged(
+                f"training of {variant} diverged: {e}, at update {state['update']} (pretraining "
+                f"step {state.get('pretrain', 0)}); {kept}. Check the feature caches "
+                f"(`dvc repro featurize@M`) and lower train.lr, then resume, or pass --fresh"
+            ) from None
+
     bar = tqdm(total=updates, initial=state["update"], disable=not progress or rank > 0,
                desc=f"train {variant}", unit="upd")  # fmt: skip
     if state.setdefault("pretrain", 0) < tc.pretrain_updates:
         t0 = time.perf_counter()
-        losses = pretrain(model, opt, train_split, tc, rank, state["pretrain"], progress)
+        losses = diverged(pretrain, model, opt, train_split, tc, rank, state["pretrain"], progress)
         state["pretrain"] = tc.pretrain_updates
-        state["seconds"] += time.perf_counter() - t0
+        timing["seconds"] += time.perf_counter() - t0
         if rank == 0:
             val = validate(model, loss_net, val_split, val_episodes, tc, tc.learner)
+            # No training episodes ran in this phase: their reward and success are not
+            # measured (null), not zero.
             state["curves"].append({
-                "update": 0, "episodes": 0, "env_steps": 0,
-                "seconds": round(state["seconds"], 2), "train_reward": 0.0,
-                "train_success": 0.0, "loss": float(np.mean(losses[-50:])), "phase": "pretrain",
+                "update": 0, "episodes": 0, "env_steps": 0, "train_reward": None,
+                "train_success": None, "loss": float(np.mean(losses[-50:])), "phase": "pretrain",
                 **{f"val_{k}": v for k, v in val.items()},
             })  # fmt: skip
+            timing["curve_seconds"].append(round(timing["seconds"], 2))
             state["best_success"] = val["success"]
             checkpoint(ckdir / "best.pt")
             checkpoint(last)
@@ -341,13 +395,15 @@ def train(
         imitate = u * tc.num_envs * world < tc.imitation_episodes
         for group in opt.param_groups:
             group["lr"] = (tc.imitation_lr or tc.lr) if imitate else tc.lr
-        info = update_step(model, loss_net, opt, tc.learner, train_split, tc, gen, imitate)
+        info = diverged(
+            update_step, model, loss_net, opt, tc.learner, train_split, tc, gen, imitate
+        )
         window.append(info)
         state["update"] = u + 1
         state["env_steps"] += info["env_steps"] * world
         bar.update(1)
         if state["update"] % eval_every == 0 or state["update"] == updates:
-            state["seconds"] += time.perf_counter() - t0
+            timing["seconds"] += time.perf_counter() - t0
             t0 = time.perf_counter()
             if rank == 0:
                 val = validate(model, loss_net, val_split, val_episodes, tc, tc.learner)
@@ -355,7 +411,6 @@ def train(
                     "update": state["update"],
                     "episodes": state["update"] * tc.num_envs * world,
                     "env_steps": state["env_steps"],
-                    "seconds": round(state["seconds"], 2),
                     "train_reward": float(np.mean([w["reward"] for w in window])),
                     "train_success": float(np.mean([w["success"] for w in window])),
                     "loss": float(np.mean([w["loss"] for w in window])),
@@ -363,17 +418,51 @@ def train(
                     **{f"val_{k}": v for k, v in val.items()},
                 }
                 state["curves"].append(point)
+                timing["curve_seconds"].append(round(timing["seconds"], 2))
                 bar.set_postfix(val_success=f"{val['success']:.2f}", loss=f"{point['loss']:.3f}")
                 if val["success"] > state["best_success"]:
                     state["best_success"] = val["success"]
                     checkpoint(ckdir / "best.pt")
                 checkpoint(last)
+                _write_timing(out, state, timing)
             window = []
     bar.close()
-    state["seconds"] += time.perf_counter() - t0
+    timing["seconds"] += time.perf_counter() - t0
+    if rank == 0:
+        _write_timing(out, state, timing)
     if rank == 0 and state["update"] == updates:
         write_reports(out, variant, state, resolved)
-    return state
+    return {**state, "seconds": timing["seconds"]}
+
+
+def _changed(old: dict, new: dict) -> str:
+    """The first differing fingerprint between two ``inputs`` records, as ``split/m/key``."""
+    for split in sorted(set(old) | set(new)):
+        for m in sorted(set(old.get(split, {})) | set(new.get(split, {}))):
+            a, b = old.get(split, {}).get(m, {}), new.get(split, {}).get(m, {})
+            for k in sorted(set(a) | set(b)):
+                if a.get(k) != b.get(k):
+                    return f"{split}/{m} {k}: {a.get(k)!r} then, {b.get(k)!r} now"
+    return "?"
+
+
+TIMING = "timing.json"
+"""Wall-clock seconds of a training run, beside (not inside) the outputs DVC hashes."""
+
+
+def _write_timing(out: Path, state: dict, timing: dict) -> None:
+    write_text(out / TIMING, json.dumps({**timing, "update": state["update"]}, indent=1))
+
+
+def _read_timing(out: Path, state: dict) -> dict:
+    """The timing of the run being resumed (zeros when it is missing or from another run)."""
+    try:
+        t = json.loads((out / TIMING).read_text())
+        if t.get("update") == state["update"] and len(t["curve_seconds"]) == len(state["curves"]):
+            return {"seconds": float(t["seconds"]), "curve_seconds": list(t["curve_seconds"])}
+    except (OSError, ValueError, KeyError, TypeError):
+        pass
+    return {"seconds": 0.0, "curve_seconds": [None] * len(state["curves"])}
 
 
 def write_reports(out: Path, variant: str, state: dict, resolved: dict) -> None:
@@ -385,8 +474,6 @@ def write_reports(out: Path, variant: str, state: dict, resolved: dict) -> None:
         "learner": resolved["train"]["learner"],
         "updates": state["update"],
         "env_steps": state["env_steps"],
-        "train_seconds": round(state["seconds"], 2),
-        "env_steps_per_second": round(state["env_steps"] / max(state["seconds"], 1e-9), 1),
         "best_val_success": state["best_success"],
         "random_val_success": state.get("random_val", {}).get("success"),
         "random_val_spl": state.get("random_val", {}).get("spl"),
@@ -397,9 +484,7 @@ def write_reports(out: Path, variant: str, state: dict, resolved: dict) -> None:
 
 
 def _atomic_text(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    write_text(path, text)
 
 
 def plot_curves(curves: list[dict], path: Path, title: str, random: dict | None = None) -> None:
@@ -411,7 +496,7 @@ def plot_curves(curves: list[dict], path: Path, title: str, random: dict | None 
     fig, axes = plt.subplots(1, 3, figsize=(11, 3))
     x = [c["episodes"] for c in curves]
     for ax, key in zip(axes, ("val_success", "val_spl", "train_reward"), strict=True):
-        ax.plot(x, [c[key] for c in curves], marker=".")
+        ax.plot(x, [math.nan if c[key] is None else c[key] for c in curves], marker=".")
         ref = (random or {}).get(key.removeprefix("val_")) if key.startswith("val_") else None
         if ref is not None:
             ax.axhline(ref, color="grey", linestyle="--", label="random agent")
@@ -420,7 +505,7 @@ def plot_curves(curves: list[dict], path: Path, title: str, random: dict | None 
         ax.set_xlabel("training episodes")
     fig.suptitle(title)
     fig.tight_layout()
-    tmp = path.with_name(path.stem + ".tmp.png")
-    fig.savefig(tmp, dpi=80)
+    tmp = temporary_path(path, ".png")
+    fig.savefig(tmp, dpi=80, metadata={"Software": None})
     plt.close(fig)
     os.replace(tmp, path)

@@ -11,8 +11,32 @@ from featurize.cache import CacheError, FeatureCache, open_cache
 from pipeline.cli import UserError
 
 
-def open_split_caches(root: Path | str, split: str, modalities: tuple[str, ...]) -> dict:
-    """``{modality: FeatureCache}`` for one split; a missing cache names the stage to run."""
+def expected_cache(cfg, modality: str, split: str, scenes: list, rollouts: Path | str) -> dict:
+    """What the ``modality`` cache of ``split`` must say it was made with (encoder, source,
+    weights, input size, numeric path, dataset fingerprint) under ``cfg``'s featurize section;
+    generated caches (source ``synthetic``, ``train.synthetic``) are fingerprinted by scenes."""
+    from featurize.stage import expected_for
+    from pipeline.rollouts.writer import ROLLOUTS_META
+    from train.synthetic import SYNTHETIC, expected_synthetic
+
+    spec = cfg.section("featurize").get(modality) or {}
+    if isinstance(spec, dict) and spec.get("source") == SYNTHETIC:
+        return expected_synthetic(modality, scenes)
+    meta = Path(rollouts) / split / ROLLOUTS_META
+    if not meta.exists():
+        raise UserError(
+            f"{meta} not found: the {modality} cache of {split} cannot be checked against the "
+            f"rollout dataset it was made from; run `dvc repro rollouts` (or `dvc pull`), or "
+            f"point train.rollouts at the datasets"
+        )
+    return expected_for(cfg, modality, split, rollouts)
+
+
+def open_split_caches(
+    cfg, split: str, modalities: tuple[str, ...], scenes: list, root: Path | str, rollouts
+) -> dict:
+    """``{modality: FeatureCache}`` for one split, each checked against what ``cfg`` expects
+    (``expected_cache``) and for finite values; a missing or mismatched cache names the stage."""
     out = {}
     for m in modalities:
         path = Path(root) / split / m
@@ -21,10 +45,12 @@ def open_split_caches(root: Path | str, split: str, modalities: tuple[str, ...])
                 f"no {m} feature cache at {path}: this variant needs it; run "
                 f"`dvc repro featurize@{m}` (or `python -m pipeline featurize --modality {m}`)"
             )
+        expect = expected_cache(cfg, m, split, scenes, rollouts)
         try:
-            out[m] = open_cache(path, expect={"modality": m})
+            out[m] = open_cache(path, expect=expect)
         except CacheError as e:
             raise UserError(str(e)) from None
+        out[m].expected = expect  # what ``fingerprints`` records in a checkpoint
     return out
 
 
@@ -33,9 +59,37 @@ def array_shapes(caches: dict[str, FeatureCache]) -> dict[str, dict[str, list[in
     return {m: {k: list(a.shape[1:]) for k, a in c.arrays.items()} for m, c in caches.items()}
 
 
+ENCODER_KEYS = ("encoder", "source", "weights_fingerprint", "input_size")
+"""Fingerprint keys that must agree between the caches a policy was trained on and those it
+is evaluated on (the dataset fingerprint differs from split to split by design)."""
+
+
 def fingerprints(caches: dict[str, FeatureCache]) -> dict[str, dict]:
-    keys = ("encoder", "source", "weights_fingerprint", "input_size", "dataset_fingerprint")
-    return {m: {k: c.meta.get(k) for k in keys} for m, c in caches.items()}
+    """What each cache was made from: the keys ``open_cache`` checked, as stored in its meta."""
+    out = {}
+    for m, c in caches.items():
+        checked = [k for k in getattr(c, "expected", {}) if k != "modality"]
+        keys = list(dict.fromkeys([*ENCODER_KEYS, *checked, "dataset_fingerprint"]))
+        out[m] = {k: c.meta.get(k) for k in keys}
+    return out
+
+
+def check_same_encoders(trained_on: dict[str, dict], caches: dict[str, FeatureCache], where):
+    """Refuse caches made by other encoders (or weights, input size, numeric path) than the
+    ones a checkpoint was trained on."""
+    for m, want in trained_on.items():
+        if m not in caches:
+            continue
+        have = caches[m].meta
+        for k, v in want.items():
+            if k == "dataset_fingerprint":
+                continue
+            if have.get(k) != v:
+                raise UserError(
+                    f"{caches[m].path}: made with {k}={have.get(k)!r}, but {where} was trained "
+                    f"on caches with {k}={v!r}; re-run `dvc repro featurize@{m}` with the "
+                    f"checkpoint's encoder settings, or retrain (`dvc repro train@VARIANT`)"
+                )
 
 
 class FeatureStore:

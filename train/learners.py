@@ -16,6 +16,7 @@ its 30-step training episodes, so each update is one episode per worker there to
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -40,6 +41,9 @@ class Rollout:
     imitation: torch.Tensor | None = None
     """(T, N) -log P(any expert action) per step (rollouts with ``expert=True``; 0 where the
     target cannot be reached, so there is no expert action)."""
+    step_seconds: list[float] | None = None
+    """Wall time of each step (gather, forward, action, env step, inner update), measured on
+    its own: with one episode in the batch, the policy's real per-decision latency."""
 
 
 def autocast(cfg, device: torch.device):
@@ -133,8 +137,9 @@ def rollout(
         }
     keys = ("log_prob", "entropy", "value", "reward", "mask", "actions")
     rec = {k: [] for k in keys + (("imitation",) if expert else ())}
-    t, env_steps = 0, 0
+    t, env_steps, step_seconds = 0, 0, []
     while not bool(env.done.all()):
+        t0 = time.perf_counter()
         active = ~env.done
         obs = {
             m: {k: v.to(dtype) if v.is_floating_point() else v for k, v in a.items()}
@@ -183,8 +188,11 @@ def rollout(
                 # Test-time adaptation needs no outer gradient: cut the graph once per window,
                 # so it spans just the steps the learned loss sees.
                 hx, cx, prev = hx.detach(), cx.detach(), prev.detach()
+        if dev.type == "cuda":
+            torch.cuda.synchronize(dev)
+        step_seconds.append(time.perf_counter() - t0)
     out = {k: torch.stack(v) for k, v in rec.items()}
-    return Rollout(**out, env_steps=env_steps)
+    return Rollout(**out, env_steps=env_steps, step_seconds=step_seconds)
 
 
 def a3c_loss(ro: Rollout, cfg) -> tuple[torch.Tensor, dict[str, float]]:

@@ -173,9 +173,14 @@ class RegionProcessor(Standardised):
         m = mask.float()
         return m / m.sum(-1, keepdim=True).clamp(min=1)
 
+    def values_and_weights(self, x: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+        """(..., 7, 64) region values (standardisation included) and (..., 7) their weights:
+        the self-attention the paper's Fig. 6 shows, computed as the policy computes it."""
+        values = F.relu(self.first_layer(x["features"]))
+        return values, self.weights(values, x["mask"])
+
     def forward(self, x: dict[str, torch.Tensor]) -> torch.Tensor:
-        values = F.relu(self.first_layer(x["features"]))  # (..., 7, 64)
-        w = self.weights(values, x["mask"])
+        values, w = self.values_and_weights(x)
         return tile((w.unsqueeze(-1) * values).sum(-2))
 
 

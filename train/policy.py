@@ -15,7 +15,7 @@ from pipeline.cli import UserError
 from pipeline.config import build
 from train.config import TrainConfig, VariantConfig
 from train.driver import Split, build_model, load_split, run_episodes, target_table
-from train.features import array_shapes
+from train.features import array_shapes, check_same_encoders
 
 
 @dataclass
@@ -44,7 +44,11 @@ class EpisodeResult:
 
 def load_policy(checkpoint: Path | str, device: str = "cpu") -> Policy:
     """Rebuild the model from a checkpoint alone (it carries its resolved config)."""
-    ck = torch.load(checkpoint, map_location=device, weights_only=False)
+    from train.driver import load_checkpoint
+
+    ck = load_checkpoint(
+        Path(checkpoint), device, "retrain it (`dvc repro train@VARIANT`) or name another file"
+    )
     cfg = ck["config"]
     tc = build(TrainConfig, {**cfg["train"], "device": device}, "train")
     name = cfg["variant"]
@@ -76,6 +80,9 @@ def run_policy(
     if scenes is not None:
         scenes = [s for s in scenes if s.id in ids]
     data: Split = load_split(cfg, tc, policy.variant, split, tc.device, scenes)
+    check_same_encoders(
+        policy.inputs["train"], data.caches, f"the {policy.variant_name} checkpoint"
+    )
     shapes = array_shapes(data.caches)
     if shapes != policy.shapes:
         raise UserError(

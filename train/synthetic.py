@@ -54,13 +54,44 @@ def write_synthetic_caches(
             else:
                 w = rng.normal(size=(signal.shape[1], int(np.prod(shape)))).astype(np.float32)
                 arrays[name] = np.tanh(signal @ w).reshape(len(signal), *shape).astype(np.float16)
-        meta = {
-            "modality": m,
-            "encoder": "synthetic",
-            "source": "synthetic",
-            "weights_fingerprint": "none",
-            "input_size": [0, 0],
-            "dataset_fingerprint": f"synthetic-{split}-{seed}",
-        }
+        meta = {**expected_synthetic(m, scenes), "split": split, "seed": seed}
         out[m] = write_cache(Path(root) / split / m, arrays, index, meta)
     return out
+
+
+SYNTHETIC = "synthetic"
+"""``featurize.<modality>.source`` of caches written by ``write_synthetic_caches``: training
+then expects the fingerprints below instead of a featurize encoder's."""
+
+
+def synthetic_fingerprint(scenes: list) -> str:
+    """The dataset fingerprint of generated caches: the scenes and their state counts."""
+    import hashlib
+    import json
+
+    key = json.dumps([[s.id, int(s.graph.num_states)] for s in sorted(scenes, key=lambda s: s.id)])
+    return "synthetic-" + hashlib.sha256(key.encode()).hexdigest()[:16]
+
+
+def expected_synthetic(modality: str, scenes: list) -> dict:
+    """What ``open_cache(expect=...)`` asks of a generated cache of ``scenes``."""
+    return {
+        "modality": modality,
+        "source": SYNTHETIC,
+        "encoder": SYNTHETIC,
+        "weights_fingerprint": "none",
+        "input_size": [0, 0],
+        "dataset_fingerprint": synthetic_fingerprint(scenes),
+    }
+
+
+def synthetic_config(cfg):
+    """``cfg`` with every modality's featurize source set to ``synthetic`` (tests, benchmarks)."""
+    import dataclasses
+
+    sections = dict(cfg.sections)
+    featurize = dict(sections.get("featurize", {}))
+    for m in SMALL_SHAPES:
+        featurize[m] = {"source": SYNTHETIC}
+    sections["featurize"] = featurize
+    return dataclasses.replace(cfg, sections=sections)
