@@ -17,6 +17,7 @@ COMMAND_MODULES = [
     "featurize.commands",
     "evaluate.commands",
     "train.commands",
+    "pipeline.savn_import.commands",
     "pipeline.bench",
 ]
 
