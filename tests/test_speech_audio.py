@@ -159,9 +159,13 @@ def test_speech_stage_tiny(tmp_path):
     assert main(argv) == 0
     m = json.loads(metrics.read_text())
     assert set(m["backends"]) == {"whisper", "pocketsphinx"}
-    for key in ("target_accuracy", "target_accuracy_clean", "target_accuracy_snr10", "wer"):
+    for key in ("target_accuracy", "target_accuracy_clean", "target_accuracy_white_snr10", "wer"):
         assert 0.0 <= m[key] <= 1.0 + 1e-9
-    assert set(m["backends"]["whisper"]["by"]) >= {"room_type", "voice", "noise"}
+    assert m["target_accuracy"] + m["refusal_rate"] + m["wrong_rate"] == pytest.approx(1.0)
+    by = m["backends"]["whisper"]["by"]
+    assert set(by) >= {"room_type", "voice", "noise"}
+    assert set(by["noise"]) == {"clean", "white_snr10"}
+    assert set(by["noise"]["clean"]) == {"clips", "accuracy", "refusal_rate", "wrong_rate"}
     assert plot.stat().st_size > 1000
     rows = [
         json.loads(x) for x in (tmp_path / "corpus" / "manifest.jsonl").read_text().splitlines()

@@ -11,7 +11,7 @@ from pipeline.speech.config import SpeechConfig
 from pipeline.speech.embedding import class_words, target_embedding, target_embedding_table
 from pipeline.speech.errors import NoTargetError
 from pipeline.speech.extract import extract_target, normalise, similarity
-from pipeline.speech.rescore import candidate_sentences, choose, rescore_target, split_command
+from pipeline.speech.rescore import candidate_sentences, rescore_target, split_command
 from pipeline.speech.vocabulary import TARGET_NAMES
 
 # (text, room type, target, method): phrasings, names people use, and recognition errors seen
@@ -124,6 +124,12 @@ def test_rescore_splits_the_command_around_the_misheard_span():
     assert split_command("Please find the bok for me.") == ("Please find the", "bok", " for me.")
     assert split_command("Show me Tabook.") == ("Show me", "Tabook", ".")
     assert split_command("Go to the.") == ("Go to the", "", ".")
+    # A phrase the extractor found is the span, wherever it is.
+    assert split_command("Take meat on the fridge.", "fridge") == (
+        "Take meat on the",
+        "fridge",
+        ".",
+    )
     sentences = {s for _, _, s in candidate_sentences("Show me Tabook.", "bedroom")}
     assert {"Show me book.", "Show me the book.", "Show me the alarm clock."} <= sentences
     # Only the room type's targets are candidates.
@@ -133,25 +139,41 @@ def test_rescore_splits_the_command_around_the_misheard_span():
 
 
 class _FakeWhisper:
-    """Scores a sentence by whether it holds ``heard`` (no model: the rescoring logic only)."""
+    """Scores a sentence by whether it holds ``heard`` (no model: the decision logic only)."""
 
     name = "fake"
 
-    def __init__(self, heard: str, gap: float) -> None:
-        self.heard, self.gap = heard, gap
+    def __init__(self, heard: str, gap: float, transcript_gap: float = 0.0) -> None:
+        self.heard, self.gap, self.transcript_gap = heard, gap, transcript_gap
 
-    def sentence_scores(self, audio, sentences):
-        return [-1.0 if f" {self.heard}" in f" {s}" else -1.0 - self.gap for s, _ in sentences]
+    def encode(self, audio):
+        return audio
+
+    def token_count(self, text):
+        return 1
+
+    def sentence_logprobs(self, encoded, sentences):
+        out = [-1.0 if f" {self.heard}" in f" {s}" else -1.0 - self.gap for s in sentences]
+        out[0] = -1.0 + self.transcript_gap  # the transcript as heard comes first
+        return out
 
 
 def test_rescore_takes_a_clear_winner_and_refuses_a_close_call():
     audio = np.zeros(16000, np.float32)
     found = rescore_target(_FakeWhisper("book", 5.0), audio, "walk over to the work", "bedroom")
-    assert (found.target, found.method) == ("Book", "rescore")
+    assert (found.target, found.method) == ("Book", "scored")
     assert 0.0 < found.confidence < 1.0
-    with pytest.raises(NoTargetError, match="rescoring"):
+    with pytest.raises(NoTargetError, match="ahead of"):
         rescore_target(_FakeWhisper("book", 0.5), audio, "walk over to the work", "bedroom")
     with pytest.raises(NoTargetError, match="cannot rescore"):
         rescore_target(object.__new__(type("Ps", (), {"name": "ps"})), audio, "x", "bedroom")
-    with pytest.raises(NoTargetError, match="ahead of"):
-        choose({"Book": -1.0, "Lamp": -2.0}, "walk over to the work", margin=2.5)
+
+
+def test_rescore_refuses_when_the_transcript_beats_every_target():
+    # "go to the toilet" in a bathroom: the audio fits the transcript far better than any name.
+    audio = np.zeros(16000, np.float32)
+    with pytest.raises(NoTargetError, match="none of its targets") as e:
+        rescore_target(
+            _FakeWhisper("toilet paper", 5.0, 20.0), audio, "go to the toilet", "bathroom"
+        )
+    assert "ToiletPaper" in str(e.value) and "SoapBottle" in str(e.value)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable
+from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
 from typing import Protocol
@@ -83,51 +84,81 @@ class WhisperRecognizer:
         self._tokenizer = None
 
     def transcribe(self, audio: np.ndarray) -> str:
-        # Settings for short commands: no timestamps, no fallback temperatures, no context.
-        # Whisper's own no-speech gate is off: with one temperature it drops whole short
-        # commands from synthetic voices, and `audio.check_speech` already refuses silence.
-        segments, _ = self.model.transcribe(
-            audio.astype(np.float32),
-            language="en",
-            beam_size=self.beam_size,
-            temperature=0.0,
-            without_timestamps=True,
-            condition_on_previous_text=False,
-            vad_filter=False,
-            initial_prompt=self.prompt,
-            no_speech_threshold=None,
-            log_prob_threshold=None,
-            # A command is a dozen tokens; the cap stops a hallucinated loop ("hand soap, hand
-            # soap, ...") from costing seconds.
-            max_new_tokens=MAX_COMMAND_TOKENS,
-        )
-        return "".join(s.text for s in segments).strip()
+        return self.decode(self.encode(audio))
 
-    def sentence_scores(self, audio: np.ndarray, sentences: list[tuple[str, str]]) -> list[float]:
-        """Log probability of each sentence on ``audio`` per token of its name.
-
-        ``sentences`` are (sentence, name) pairs; Whisper's forced alignment gives the token
-        probabilities (no vocabulary prompt: it would bias the comparison it is asked for).
-        """
+    def encode(self, audio: np.ndarray) -> EncodedAudio:
+        """Whisper's encoder output for ``audio`` (most of the cost: decode and score reuse it)."""
         from faster_whisper.audio import pad_or_trim
-        from faster_whisper.tokenizer import Tokenizer
 
-        if self._tokenizer is None:
-            m = self.model
-            self._tokenizer = Tokenizer(m.hf_tokenizer, m.model.is_multilingual, "transcribe", "en")
-        tok = self._tokenizer
         features = self.model.feature_extractor(audio.astype(np.float32))
         frames = min(features.shape[-1] - 1, 3000)
-        encoded = self.model.encode(pad_or_trim(features))
+        return EncodedAudio(self.model.encode(pad_or_trim(features)), frames)
+
+    def decode(self, encoded: EncodedAudio) -> str:
+        """Greedy (or beam) transcript of encoded audio, for a short command.
+
+        No timestamps, no fallback temperatures, no context; Whisper's own no-speech gate is
+        off (with one temperature it drops whole short commands from synthetic voices, and
+        ``audio.check_speech`` refuses silence). A command is a dozen tokens; the token cap
+        stops a hallucinated loop ("hand soap, hand soap, ...") from costing seconds.
+        """
+        tok = self.tokenizer
+        prompt = []
+        if self.prompt:
+            prompt = [tok.sot_prev, *tok.encode(" " + self.prompt)]
+        prompt += [*tok.sot_sequence, tok.no_timestamps]
+        result = self.model.model.generate(
+            encoded.features,
+            [prompt],
+            beam_size=self.beam_size,
+            max_length=len(prompt) + MAX_COMMAND_TOKENS,
+            suppress_blank=True,
+            suppress_tokens=[-1],
+        )[0]
+        ids = [t for t in result.sequences_ids[0] if t < tok.eot]
+        return tok.decode(ids).strip()
+
+    @property
+    def tokenizer(self):
+        if self._tokenizer is None:
+            from faster_whisper.tokenizer import Tokenizer
+
+            m = self.model
+            self._tokenizer = Tokenizer(m.hf_tokenizer, m.model.is_multilingual, "transcribe", "en")
+        return self._tokenizer
+
+    def token_count(self, text: str) -> int:
+        return len(self.tokenizer.encode(" " + text))
+
+    def sentence_logprobs(self, encoded: EncodedAudio, sentences: list[str]) -> list[float]:
+        """Total log probability of each sentence on the encoded audio (forced alignment; no
+        vocabulary prompt: it would bias the comparison it is asked for)."""
+        tok = self.tokenizer
         start = [*tok.sot_sequence, tok.no_timestamps]
         out = []
-        for sentence, name in sentences:
+        for sentence in sentences:
             tokens = tok.encode(" " + sentence)
             # One sentence per call: batching is slower on CPU for this model.
-            probs = self.model.model.align(encoded, start, [tokens], [frames])[0].text_token_probs
-            total = float(np.sum(np.log(np.maximum(probs, 1e-12))))
-            out.append(total / max(1, len(tok.encode(" " + name))))
+            probs = self.model.model.align(encoded.features, start, [tokens], [encoded.frames])[
+                0
+            ].text_token_probs
+            out.append(float(np.sum(np.log(np.maximum(probs, 1e-12)))))
         return out
+
+    def sentence_scores(self, audio: np.ndarray, sentences: list[tuple[str, str]]) -> list[float]:
+        """Log probability of each (sentence, name) pair on ``audio`` per token of its name."""
+        totals = self.sentence_logprobs(self.encode(audio), [s for s, _ in sentences])
+        return [
+            t / max(1, self.token_count(n)) for t, (_, n) in zip(totals, sentences, strict=True)
+        ]
+
+
+@dataclass(frozen=True)
+class EncodedAudio:
+    features: object
+    """CTranslate2 encoder output (a StorageView)."""
+    frames: int
+    """Mel frames of the real audio (the rest of the 30 s window is padding)."""
 
 
 def vocabulary_prompt() -> str:

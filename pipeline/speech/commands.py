@@ -83,12 +83,17 @@ def cmd_speech(args) -> int:
     n = len(evaluation_rows(cfg, rows))
     plot_confusion(per_clip[primary], args.plot, f"{primary}: {n} held-out clips")
     for b, m in metrics.items():
-        noisy = {k: round(v, 3) for k, v in m.items() if k.startswith("target_accuracy_snr")}
         print(
-            f"{b}: accuracy {m['target_accuracy']:.3f} (clean {m['target_accuracy_clean']:.3f}, "
-            f"{noisy}), WER {m['wer']:.3f}, {m['latency_s']['mean']:.3f} s/command",
+            f"{b}: accuracy {m['target_accuracy']:.3f}, refused {m['refusal_rate']:.3f}, wrong "
+            f"{m['wrong_rate']:.3f}, WER {m['wer']:.3f}, {m['latency_s']['mean']:.3f} s/command",
             file=sys.stderr,
         )
+        for k, v in m["by"]["noise"].items():
+            print(
+                f"  {k}: accuracy {v['accuracy']:.3f}, refused {v['refusal_rate']:.3f}, "
+                f"wrong {v['wrong_rate']:.3f} ({v['clips']} clips)",
+                file=sys.stderr,
+            )
     return 0
 
 
@@ -120,18 +125,21 @@ def _report(args, transcript: str, found, seconds: float, backend: str, load: fl
 
 def _listen(args, path: Path) -> int:
     from pipeline.speech.asr import get_recognizer
-    from pipeline.speech.evaluate import understand
+    from pipeline.speech.audio import load_for_asr
     from pipeline.speech.extract import extract_target
+    from pipeline.speech.understand import understand_audio
 
     cfg = _config(args)
     backend = args.backend or cfg.backend
+    # The file is checked before any model is loaded: a bad file is refused at once.
+    audio = load_for_asr(path, cfg.max_audio_seconds)
     # Loading the model, WordNet and the CMU dictionary happens once per process; `seconds`
     # is what each further command costs, `load_seconds` the one-off start.
     t0 = time.perf_counter()
     get_recognizer(cfg, backend)
     extract_target("go to the daily vision")
     t1 = time.perf_counter()
-    transcript, found = understand(path, cfg, args.room_type, backend)
+    transcript, found = understand_audio(audio, cfg, args.room_type, backend)
     _report(args, transcript, found, time.perf_counter() - t1, backend, t1 - t0)
     return 0
 

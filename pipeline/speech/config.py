@@ -26,6 +26,12 @@ class SpeechConfig:
     """espeak-ng pitches (0-99)."""
     snrs_db: tuple[float, ...] = (20.0, 10.0)
     """Noise levels added to every clean clip (signal-to-noise ratio in dB)."""
+    noises: tuple[str, ...] = ("white", "pink", "babble")
+    """Noise kinds mixed into every clean clip at every level of ``snrs_db``."""
+    reverb: bool = True
+    """Also store every clean clip with mild reverberation (RT60 0.2-0.5 s)."""
+    max_audio_seconds: float = 30.0
+    """Longer audio is refused before decoding: a command lasts seconds."""
     dev_per_target: int = 30
     """Clean development commands per (room type, target)."""
     test_per_target: int = 30
@@ -69,6 +75,14 @@ class SpeechConfig:
             raise ConfigError(f"speech.pitches must be 0..99, got {self.pitches}")
         if any(not -10 <= s <= 60 for s in self.snrs_db):
             raise ConfigError(f"speech.snrs_db must be in [-10, 60] dB, got {self.snrs_db}")
+        from pipeline.speech.audio import NOISE_KINDS
+
+        if bad := [k for k in self.noises if k not in NOISE_KINDS]:
+            raise ConfigError(f"speech.noises: unknown {bad}; valid: {list(NOISE_KINDS)}")
+        if not 1.0 <= self.max_audio_seconds <= 300.0:
+            raise ConfigError(
+                f"speech.max_audio_seconds must be in [1, 300], got {self.max_audio_seconds}"
+            )
         if self.dev_per_target < 0 or self.test_per_target < 1:
             raise ConfigError("speech: dev_per_target >= 0 and test_per_target >= 1 needed")
         from pipeline.speech.asr import RECOGNIZERS

@@ -3,7 +3,9 @@
 For every (room type, target) of the profile, ``dev_per_target`` and ``test_per_target`` clean
 commands are drawn: a template of the split, one of the target's names (cycled, so every name
 people use is spoken), a voice of the split, a speed and a pitch. Each clean clip is also stored
-with pink noise at every ``snrs_db``. Layout under the corpus folder::
+with every noise of ``noises`` (white, pink, babble: several espeak-ng talkers reading the
+split's own babble sentences) at every ``snrs_db``, and with mild reverberation when
+``reverb`` is set. Layout under the corpus folder::
 
     manifest.jsonl        one row per clip (see ``ClipRow``)
     provenance.json
@@ -22,13 +24,37 @@ import numpy as np
 from tqdm import tqdm
 
 from pipeline.constants import TARGETS
-from pipeline.speech.audio import add_noise, write_wav
+from pipeline.speech.audio import add_noise, reverberate, write_wav
 from pipeline.speech.config import SpeechConfig
 from pipeline.speech.synth import synthesize
 from pipeline.speech.vocabulary import TARGET_NAMES, TEMPLATES, WRITTEN_FORM
 
 MANIFEST = "manifest.jsonl"
 CLEAN = "clean"
+REVERB = "reverb"
+# What the babble talkers say, per split (no sentence and no talker voice shared between them).
+BABBLE_TEXT = {
+    "dev": (
+        "the meeting moved to thursday afternoon because the room was booked",
+        "she said the train was late again and nobody knew why",
+        "we should paint the fence before the weather turns cold",
+        "my brother keeps three goats and a very old donkey",
+        "turn left at the bakery and walk past the library",
+        "the match ended in a draw after extra time",
+    ),
+    "test": (
+        "he forgot his umbrella at the station last monday",
+        "the soup needs more salt and a little pepper",
+        "our neighbours are moving to the coast next spring",
+        "the museum opens at nine and closes at five",
+        "they watched the parade from the balcony upstairs",
+        "please remember to water the garden on sunday",
+    ),
+}
+BABBLE_VOICES = {
+    "dev": ("en-us+m7", "en-gb+f4", "en-029+m1"),
+    "test": ("en-gb-x-rp+f2", "en-us-nyc+m4", "en+m5"),
+}
 
 
 @dataclass(frozen=True)
@@ -49,11 +75,45 @@ class ClipRow:
     speed: int
     pitch: int
     noise: str
-    """``clean`` or ``snrN`` (N dB)."""
+    """``clean``, ``KIND_snrN`` (noise kind at N dB) or ``reverb``."""
 
 
-def condition_name(snr_db: float | None) -> str:
-    return CLEAN if snr_db is None else f"snr{snr_db:g}"
+def condition_name(kind: str | None = None, snr_db: float | None = None) -> str:
+    if kind is None:
+        return CLEAN
+    return kind if snr_db is None else f"{kind}_snr{snr_db:g}"
+
+
+def conditions(cfg: SpeechConfig) -> list[tuple[str | None, float | None]]:
+    """(noise kind, SNR) of every stored version of a clean clip, clean first."""
+    out: list[tuple[str | None, float | None]] = [(None, None)]
+    out += [(kind, snr) for kind in cfg.noises for snr in cfg.snrs_db]
+    return out + ([(REVERB, None)] if cfg.reverb else [])
+
+
+def babble_talkers(split: str) -> list[np.ndarray]:
+    """The split's babble talkers at espeak-ng's rate (one clip per sentence)."""
+    voices = BABBLE_VOICES[split]
+    return [
+        synthesize(text, voices[i % len(voices)], 150 + 10 * (i % 3), 40 + 5 * i)[0]
+        for i, text in enumerate(BABBLE_TEXT[split])
+    ]
+
+
+def degrade(
+    clean: np.ndarray,
+    rate: int,
+    kind: str | None,
+    snr_db: float | None,
+    rng: np.random.Generator,
+    talkers: list[np.ndarray],
+) -> np.ndarray:
+    """``clean`` under one condition of :func:`conditions`."""
+    if kind is None:
+        return clean
+    if kind == REVERB:
+        return reverberate(clean, rng, rate)
+    return add_noise(clean, snr_db, rng, rate, kind, talkers)
 
 
 def plan(cfg: SpeechConfig) -> list[dict]:
@@ -98,12 +158,13 @@ def build_corpus(cfg: SpeechConfig, out_dir: Path) -> list[ClipRow]:
     for split in ("dev", "test"):
         (tmp / split).mkdir(parents=True)
     rows: list[ClipRow] = []
+    talkers = {split: babble_talkers(split) for split in ("dev", "test")}
     for item in tqdm(plan(cfg), desc="speech corpus", file=sys.stderr, unit="cmd"):
         clean, rate = synthesize(item["spoken"], item["voice"], item["speed"], item["pitch"])
         rng = np.random.default_rng(item["noise_seed"])
-        for snr in (None, *cfg.snrs_db):
-            x = clean if snr is None else add_noise(clean, snr, rng, rate)
-            cid = f"{item['id']}_{condition_name(snr)}"
+        for kind, snr in conditions(cfg):
+            x = degrade(clean, rate, kind, snr, rng, talkers[item["split"]])
+            cid = f"{item['id']}_{condition_name(kind, snr)}"
             rel = f"{item['split']}/{cid}.wav"
             write_wav(tmp / rel, x, rate)
             rows.append(
@@ -119,7 +180,7 @@ def build_corpus(cfg: SpeechConfig, out_dir: Path) -> list[ClipRow]:
                     voice=item["voice"],
                     speed=item["speed"],
                     pitch=item["pitch"],
-                    noise=condition_name(snr),
+                    noise=condition_name(kind, snr),
                 )
             )
     with (tmp / MANIFEST).open("w") as f:

@@ -20,3 +20,7 @@ class NoSpeechError(SpeechError):
 
 class NoTargetError(SpeechError):
     """The text names no target class (of the room type, when one is given)."""
+
+
+class AmbiguousCommandError(NoTargetError):
+    """The command names more than one target it may mean ("the toaster or the fridge")."""

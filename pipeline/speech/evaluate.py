@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import sys
 import time
@@ -17,10 +18,10 @@ from pipeline.speech.asr import get_recognizer
 from pipeline.speech.audio import load_for_asr
 from pipeline.speech.config import SpeechConfig
 from pipeline.speech.corpus import ClipRow
-from pipeline.speech.errors import NoSpeechError, NoTargetError
-from pipeline.speech.extract import edit_distance, extract_target, normalise
-from pipeline.speech.rescore import rescore_target
+from pipeline.speech.errors import NoSpeechError, SpeechError
+from pipeline.speech.extract import edit_distance, normalise
 from pipeline.speech.synth import synthesize
+from pipeline.speech.understand import understand_audio
 
 NO_TARGET = "none"
 
@@ -44,11 +45,7 @@ class Result:
 
 def recognise(path: Path | str, cfg: SpeechConfig, backend: str | None = None) -> str:
     """WAV file -> transcript; raises SpeechError subclasses on bad or silent audio."""
-    return _recognise(load_for_asr(path), cfg, backend)
-
-
-def _recognise(audio: np.ndarray, cfg: SpeechConfig, backend: str | None) -> str:
-    text = get_recognizer(cfg, backend).transcribe(audio)
+    text = get_recognizer(cfg, backend).transcribe(load_for_asr(path, cfg.max_audio_seconds))
     if not text.strip():
         raise NoSpeechError("the recogniser heard no words")
     return text
@@ -57,25 +54,9 @@ def _recognise(audio: np.ndarray, cfg: SpeechConfig, backend: str | None) -> str
 def understand(
     path: Path | str, cfg: SpeechConfig, room_type: str | None, backend: str | None = None
 ):
-    """WAV file -> (transcript, Extraction); raises SpeechError subclasses on bad input.
-
-    With ``speech.rescore`` a transcript that names no target gets a second look: the room
-    type's names rescored on the same audio (:mod:`pipeline.speech.rescore`).
-    """
-    audio = load_for_asr(path)
-    text = _recognise(audio, cfg, backend)
-    try:
-        return text, extract_target(text, room_type, cfg.min_confidence)
-    except NoTargetError as refusal:
-        refusal.transcript = text  # for the word error rate of refused clips
-        if not cfg.rescore:
-            raise
-        try:
-            return text, rescore_target(get_recognizer(cfg, backend), audio, text, room_type)
-        except NoTargetError as second:
-            e = NoTargetError(f"{refusal}; {second}")
-            e.transcript = text
-            raise e from None
+    """WAV file -> (transcript, Extraction); raises SpeechError subclasses on bad input
+    (see :mod:`pipeline.speech.understand`)."""
+    return understand_audio(load_for_asr(path, cfg.max_audio_seconds), cfg, room_type, backend)
 
 
 def warm_up(cfg: SpeechConfig, backend: str, scratch: Path) -> None:
@@ -85,7 +66,8 @@ def warm_up(cfg: SpeechConfig, backend: str, scratch: Path) -> None:
     x, rate = synthesize("go to the daily vision")
     path = scratch / "warmup.wav"
     write_wav(path, x, rate)
-    understand(path, cfg, None, backend)
+    with contextlib.suppress(SpeechError):  # loading is the point, not the answer
+        understand(path, cfg, None, backend)
     path.unlink()
 
 
@@ -117,14 +99,27 @@ def word_errors(reference: str, hypothesis: str) -> tuple[float, int]:
     return edit_distance(ref, hyp), len(ref)
 
 
+def rates(results: list[Result]) -> dict:
+    """Accuracy, refusal rate and wrong-target rate (they sum to one) of some results."""
+    n = len(results)
+    right = sum(r.predicted == r.target for r in results)
+    refused = sum(r.predicted == NO_TARGET for r in results)
+    return {
+        "clips": n,
+        "accuracy": right / n if n else 0.0,
+        "refusal_rate": refused / n if n else 0.0,
+        "wrong_rate": (n - right - refused) / n if n else 0.0,
+    }
+
+
 def summarise(rows: list[ClipRow], results: list[Result]) -> dict:
-    """WER, target accuracy overall and by room type, voice, noise and split, latency."""
+    """WER; accuracy, refusal and wrong-target rates overall and by room type, voice, noise
+    condition (``clean``, ``white_snr10``, ..., ``reverb``), split and target; latency."""
     by_id = {r.id: r for r in rows}
-    groups: dict[str, dict[str, list[bool]]] = defaultdict(lambda: defaultdict(list))
+    groups: dict[str, dict[str, list[Result]]] = defaultdict(lambda: defaultdict(list))
     errors = words = 0.0
     for res in results:
         row = by_id[res.clip]
-        ok = res.predicted == res.target
         for key, value in (
             ("room_type", row.room_type),
             ("voice", row.voice),
@@ -132,19 +127,21 @@ def summarise(rows: list[ClipRow], results: list[Result]) -> dict:
             ("split", row.split),
             ("target", row.target),
         ):
-            groups[key][value].append(ok)
+            groups[key][value].append(res)
         e, n = word_errors(row.transcript, res.hypothesis)
         errors, words = errors + e, words + n
-    seconds = np.array([r.seconds for r in results])
-    correct = [r.predicted == r.target for r in results]
+    seconds = np.array([r.seconds for r in results]) if results else np.zeros(1)
+    overall = rates(results)
     clean = groups["noise"].get("clean", [])
     return {
         "clips": len(results),
-        "target_accuracy": float(np.mean(correct)) if correct else 0.0,
-        "target_accuracy_clean": float(np.mean(clean)) if clean else None,
+        "target_accuracy": overall["accuracy"],
+        "refusal_rate": overall["refusal_rate"],
+        "wrong_rate": overall["wrong_rate"],
+        "target_accuracy_clean": rates(clean)["accuracy"] if clean else None,
         **{
-            f"target_accuracy_{k}": float(np.mean(v))
-            for k, v in groups["noise"].items()
+            f"target_accuracy_{k}": rates(v)["accuracy"]
+            for k, v in sorted(groups["noise"].items())
             if k != "clean"
         },
         "wer": errors / words if words else 0.0,
@@ -155,10 +152,7 @@ def summarise(rows: list[ClipRow], results: list[Result]) -> dict:
             "p95": float(np.percentile(seconds, 95)),
             "max": float(seconds.max()),
         },
-        "by": {
-            key: {k: {"accuracy": float(np.mean(v)), "clips": len(v)} for k, v in sorted(g.items())}
-            for key, g in groups.items()
-        },
+        "by": {key: {k: rates(v) for k, v in sorted(g.items())} for key, g in groups.items()},
     }
 
 

@@ -23,7 +23,7 @@ from dataclasses import asdict, dataclass
 from functools import cache
 
 from pipeline.constants import ROOM_TYPES, TARGET_CLASSES, TARGETS
-from pipeline.speech.errors import NoTargetError
+from pipeline.speech.errors import AmbiguousCommandError, NoTargetError
 from pipeline.speech.vocabulary import COMMAND_WORDS, TARGET_NAMES, all_names
 
 # Confidence of each kind of match; the sound-alike confidence is the similarity itself, capped
@@ -121,6 +121,81 @@ def extract_target(
         hint = f"; closest: {found.target} ({found.confidence:.2f})" if found else ""
         raise NoTargetError(f"no known target{where} in '{text}'{hint}")
     return found
+
+
+@dataclass(frozen=True)
+class Mention:
+    """A target name in the text and whether the command says to go there."""
+
+    extraction: Extraction
+    negated: bool
+    """A negation ("not", "don't", "instead of", "rather than") between the previous mention
+    and this one: "go to the toaster, not the fridge" negates the fridge only."""
+    choice: bool
+    """An "or" between the previous mention and this one."""
+
+
+# "don't" is "do" + "n't" to the Treebank tokenizer; Whisper may also write "dont".
+NEGATION_WORDS = frozenset(["not", "n't", "dont", "never", "avoid", "except", "without", "than"])
+CHOICE_WORDS = frozenset(["or", "either", "whichever"])
+
+
+def mentions(text: str) -> list[Mention]:
+    """Every target name of ``text`` in order, with its negation and choice cues."""
+    _, mwe, lemmatizer = _tokenizers()
+    names = all_names()
+    phrases = mwe.tokenize([lemmatizer.lemmatize(w, "n") for w in tokens(text)])
+    out, since = [], 0
+    for i, phrase in enumerate(phrases):
+        if phrase not in names:
+            continue
+        window = phrases[since:i]
+        negated = bool(NEGATION_WORDS & set(window)) or any(
+            a == "instead" and b == "of" for a, b in zip(window, window[1:], strict=False)
+        )
+        choice = bool(CHOICE_WORDS & set(window))
+        out.append(
+            Mention(Extraction(names[phrase], EXACT_CONFIDENCE, phrase, "name"), negated, choice)
+        )
+        since = i + 1
+    return out
+
+
+def has_negation(text: str) -> bool:
+    words = set(tokens(text))
+    return bool(NEGATION_WORDS & words) or "instead" in words
+
+
+def read_command(text: str, room_type: str | None = None) -> Extraction | None:
+    """The one target the text's names say to go to; None when it names no target at all.
+
+    Negated names are dropped ("don't go to the fridge, go to the toaster" -> Toaster); two
+    different targets left (an "or", or a list) is :class:`AmbiguousCommandError`; only negated
+    names, or a name the room type lacks, is :class:`NoTargetError` naming the valid targets.
+    """
+    allowed = candidate_targets(room_type)
+    found = mentions(text)
+    if not found:
+        return None
+    targets = ", ".join(allowed)
+    positive = [m for m in found if not m.negated]
+    kinds = list(dict.fromkeys(m.extraction.target for m in positive))
+    if len(kinds) > 1:
+        how = "or" if any(m.choice for m in positive[1:]) else "and"
+        raise AmbiguousCommandError(
+            f"ambiguous command '{text}': it names {f' {how} '.join(kinds)}; name one target"
+        )
+    if not positive:
+        raise NoTargetError(
+            f"no target to go to in '{text}': it only says where not to go; name one of {targets}"
+        )
+    e = positive[0].extraction
+    if e.target not in allowed:
+        raise NoTargetError(
+            f"no known target of room type {room_type} in '{text}' ('{e.phrase}' is {e.target}, "
+            f"which a {room_type} does not have; its targets: {targets})"
+        )
+    return e
 
 
 def _by_name(words: list[str]) -> list[Extraction]:

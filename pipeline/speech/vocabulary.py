@@ -53,6 +53,10 @@ DEV_TEMPLATES: tuple[str, ...] = (
     "where is the {}",
     "walk over to the {}",
     "I want to go to the {}",
+    "would you kindly go to the {}",
+    "hurry over to the {}",
+    "I need the {}",
+    "the {}, please",
 )
 TEST_TEMPLATES: tuple[str, ...] = (
     "can you take me to the {}",
@@ -65,6 +69,16 @@ TEST_TEMPLATES: tuple[str, ...] = (
     "get me over to the {}",
 )
 TEMPLATES: dict[str, tuple[str, ...]] = {"dev": DEV_TEMPLATES, "test": TEST_TEMPLATES}
+
+# Things a room has that are not among its targets: a command naming one must be refused with
+# the room type's targets, never matched to the nearest sound-alike ("toilet" is no toilet roll).
+# Used by the development benchmark only; the extractor has no list of them.
+DEV_NON_TARGETS: dict[str, tuple[str, ...]] = {
+    "kitchen": ("oven", "stove", "kettle", "chair"),
+    "living_room": ("sofa", "armchair", "fireplace", "window"),
+    "bedroom": ("bed", "wardrobe", "mirror", "dresser"),
+    "bathroom": ("toilet", "bathtub", "shower", "towel"),
+}
 
 # Words of commands that are never object names: skipped by the WordNet and fuzzy matchers, so
 # "go" (a board game in WordNet) or "me" cannot become a target.
@@ -141,6 +155,10 @@ COMMAND_WORDS: frozenset[str] = frozenset(
         "does",
         "did",
         "just",
+        "kindly",
+        "hurry",
+        "need",
+        "off",
         "some",
         "thing",
         "'s",

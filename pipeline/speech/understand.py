@@ -1,0 +1,74 @@
+"""Audio -> (transcript, target): recognition, then the command's words, then the audio again.
+
+1. The recogniser transcribes the command (Whisper: the encoder runs once, its output is kept).
+2. :func:`extract.read_command` reads the names in the transcript with their negation and
+   choice cues: "don't go to the fridge, go to the toaster" is the Toaster; "the toaster or the
+   fridge" is refused as ambiguous; a name the room type lacks is refused, naming its targets.
+3. With Whisper and ``speech.rescore``, the room type's names are scored on the same encoded
+   audio (:mod:`rescore`): a name read in the transcript is kept only when the audio agrees
+   (it is the best class); a transcript naming nothing gets the best class when it wins
+   clearly, and a refusal otherwise. Commands with negations are not rescored: one name in
+   one place cannot stand for them.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from pipeline.speech.asr import get_recognizer
+from pipeline.speech.config import SpeechConfig
+from pipeline.speech.errors import NoSpeechError, NoTargetError
+from pipeline.speech.extract import (
+    Extraction,
+    extract_target,
+    has_negation,
+    mentions,
+    read_command,
+)
+from pipeline.speech.rescore import choose, score_classes
+
+
+def understand_audio(
+    audio: np.ndarray, cfg: SpeechConfig, room_type: str | None, backend: str | None = None
+) -> tuple[str, Extraction]:
+    """16 kHz mono audio -> (transcript, Extraction); raises SpeechError subclasses."""
+    rec = get_recognizer(cfg, backend)
+    scorable = cfg.rescore and hasattr(rec, "sentence_logprobs")
+    encoded = rec.encode(audio) if scorable else None
+    text = rec.decode(encoded) if scorable else rec.transcribe(audio)
+    if not text.strip():
+        raise NoSpeechError("the recogniser heard no words")
+    try:
+        return text, _decide(rec, encoded, text, cfg, room_type)
+    except NoTargetError as e:
+        e.transcript = text  # for the word error rate of refused clips
+        raise
+
+
+def _decide(rec, encoded, text: str, cfg: SpeechConfig, room_type: str | None) -> Extraction:
+    named = read_command(text, room_type)
+    if named is not None and (encoded is None or len(mentions(text)) > 1):
+        return named
+    if named is None and has_negation(text):
+        raise NoTargetError(f"no known target in '{text}' (a negation, and no target named)")
+    if encoded is None:
+        return extract_target(text, room_type, cfg.min_confidence)
+    phrase = named.phrase if named else _fuzzy_phrase(text, room_type, cfg.min_confidence)
+    scores = score_classes(rec, encoded, text, room_type, phrase)
+    if named is not None:
+        best = scores.ranked()[0][0]
+        if best != named.target:
+            raise NoTargetError(
+                f"unsure about '{text}': the transcript names {named.target}, the audio fits "
+                f"{best} better; say it again"
+            )
+        return named
+    return choose(scores, room_type)
+
+
+def _fuzzy_phrase(text: str, room_type: str | None, min_confidence: float) -> str | None:
+    """The words a WordNet or sound-alike match found (the span to rescore), if any."""
+    try:
+        return extract_target(text, room_type, min_confidence).phrase
+    except NoTargetError:
+        return None

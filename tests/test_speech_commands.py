@@ -1,0 +1,70 @@
+"""Negation, choice and things that are not targets: text cases (fast) and spoken ones."""
+
+from __future__ import annotations
+
+import pytest
+
+from pipeline.cli import main
+from pipeline.speech.errors import AmbiguousCommandError, NoTargetError
+from pipeline.speech.extract import mentions, read_command
+
+
+@pytest.mark.parametrize(
+    "text",
+    [
+        "go to the toaster, not the fridge",
+        "Don't go to the fridge, go to the toaster.",
+        "dont go to the fridge go to the toaster",
+        "go to the toaster instead of the fridge",
+        "the toaster rather than the fridge",
+        "not the fridge but the toaster",
+        "go to the toaster, the toaster",
+    ],
+)
+def test_negated_names_are_dropped(text):
+    assert read_command(text, "kitchen").target == "Toaster"
+
+
+@pytest.mark.parametrize(
+    ("text", "how"),
+    [("go to the toaster or the fridge", "Toaster or Fridge"), ("the fridge and the bowl", "and")],
+)
+def test_two_targets_are_ambiguous(text, how):
+    with pytest.raises(AmbiguousCommandError, match="ambiguous") as e:
+        read_command(text, "kitchen")
+    assert how in str(e.value)
+
+
+def test_only_negated_names_is_a_refusal():
+    with pytest.raises(NoTargetError, match="only says where not to go"):
+        read_command("don't go to the fridge", "kitchen")
+
+
+def test_a_name_the_room_type_lacks_lists_its_targets():
+    with pytest.raises(NoTargetError, match="Sink, ToiletPaper, SoapBottle, LightSwitch"):
+        read_command("go to the fridge", "bathroom")
+
+
+def test_no_name_is_none_and_mentions_keep_order():
+    assert read_command("go to the toilet", "bathroom") is None
+    found = mentions("go to the toaster, not the fridge")
+    assert [(m.extraction.target, m.negated) for m in found] == [
+        ("Toaster", False),
+        ("Fridge", True),
+    ]
+
+
+@pytest.mark.parametrize(
+    ("text", "room_type", "code", "expect"),
+    [
+        ("go to the toaster, not the fridge", "kitchen", 0, "Toaster"),
+        ("don't go to the fridge, go to the toaster", "kitchen", 0, "Toaster"),
+        ("go to the toaster or the fridge", "kitchen", 2, "ambiguous"),
+        ("go to the toilet", "bathroom", 2, "Sink, ToiletPaper, SoapBottle, LightSwitch"),
+    ],
+)
+def test_spoken_negation_choice_and_non_target(text, room_type, code, expect, capsys):
+    argv = ["say", text, "--room-type", room_type, "--voice", "en-us", "--profile", "tiny"]
+    assert main(argv) == code
+    out = capsys.readouterr()
+    assert expect in (out.out if code == 0 else out.err), out
