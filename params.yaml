@@ -39,6 +39,9 @@ speech:
   speeds: [130, 160, 190]
   pitches: [35, 50, 65]
   snrs_db: [20.0, 10.0]
+  noises: [white, pink, babble]
+  reverb: true
+  max_audio_seconds: 30.0
   dev_per_target: 30
   test_per_target: 30
   backends: [whisper, pocketsphinx]
