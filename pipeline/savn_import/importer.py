@@ -409,36 +409,22 @@ def read_episode_list(path: Path, scenes: list) -> list[Episode]:
     return out
 
 
-def run_import(
-    src: Path,
-    cfg: PipelineConfig,
-    out: Path = Path("datasets"),
-    episodes_dir: Path | None = None,
-    overwrite: bool = False,
-) -> dict:
-    """The whole import (see the module docstring). Returns the report, also written to
-    ``OUT/scenes/savn_import.json``."""
-    release = read_release(src, cfg, episodes_dir)
-    out = Path(out)
-    store = out / "scenes"
-    print(f"read {len(release.scenes)} scenes from {release.offline_dir}", file=sys.stderr)
+def write_scene_store(release: Release, cfg: PipelineConfig, store: Path) -> dict:
+    """Scenes, SAVN's episodes and the GloVe table into the scene store (the ``scenes``
+    stage's output), with the import report."""
+    from featurize.config import featurize_config
+
+    store = Path(store)
     write_scenes(release, cfg, store)
-    rollouts = write_rollouts(release, cfg, store, out / "rollouts", overwrite)
-    caches = write_rgb_caches(release, cfg, out / "rollouts", out / "features")
     episodes = write_episodes(release, store)
     glove = None
     if release.glove:
-        _write_json(
-            store / GLOVE_TABLE, {c: [float(x) for x in v] for c, v in release.glove.items()}
-        )
+        table = {c: [float(x) for x in v] for c, v in release.glove.items()}
+        _write_json(store / GLOVE_TABLE, table)
         glove = {"path": str(store / GLOVE_TABLE), "classes": sorted(release.glove)}
-    from featurize.config import featurize_config
-
     report = {
         "source": str(release.offline_dir),
         "scenes": {sid: imp.report for sid, imp in release.scenes.items()},
-        "rollouts": rollouts,
-        "rgb_caches": caches,
         "episodes": episodes,
         "glove": glove,
         "featurize_rgb_matches": featurize_config(cfg).rgb.encoder == SAVN_ENCODER,
@@ -446,6 +432,60 @@ def run_import(
     }
     _write_json(store / IMPORT_REPORT, report)
     return report
+
+
+def run_import(
+    src: Path,
+    cfg: PipelineConfig,
+    out: Path = Path("datasets"),
+    episodes_dir: Path | None = None,
+    overwrite: bool = False,
+) -> dict:
+    """The whole import (see the module docstring): ``OUT/scenes``, ``OUT/rollouts``,
+    ``OUT/features/SPLIT/rgb``. Returns the report (also in ``OUT/scenes/savn_import.json``)."""
+    release = read_release(src, cfg, episodes_dir)
+    out = Path(out)
+    store = out / "scenes"
+    print(f"read {len(release.scenes)} scenes from {release.offline_dir}", file=sys.stderr)
+    report = write_scene_store(release, cfg, store)
+    report["rollouts"] = write_rollouts(release, cfg, store, out / "rollouts", overwrite)
+    report["rgb_caches"] = write_rgb_caches(release, cfg, out / "rollouts", out / "features")
+    _write_json(store / IMPORT_REPORT, report)
+    return report
+
+
+# --- The DVC stages, when ``scenes.source`` is ``savn`` -------------------------------------------
+
+
+def release_dir(cfg: PipelineConfig) -> Path:
+    src = getattr(cfg.scenes, "savn_dir", "")
+    if not src:
+        raise SavnFormatError(
+            "scenes.source is savn but scenes.savn_dir is empty: set it to SAVN's checkout or its "
+            "data/ folder (thor_offline_data, thor_glove, test_val_split)"
+        )
+    return Path(src)
+
+
+def scenes_stage(cfg: PipelineConfig, store: Path) -> dict:
+    """``dvc repro scenes``: the release's scenes (and episodes, GloVe) into the store."""
+    return write_scene_store(read_release(release_dir(cfg), cfg), cfg, store)
+
+
+def rollouts_stage(cfg: PipelineConfig, store: Path, out: Path, overwrite: bool = False) -> dict:
+    """``dvc repro rollouts``: the release's images as one LeRobot dataset per split."""
+    return write_rollouts(read_release(release_dir(cfg), cfg), cfg, store, out, overwrite)
+
+
+def rgb_stage(cfg: PipelineConfig, rollouts: Path, features: Path) -> list[Path]:
+    """``dvc repro featurize@rgb``: the release's feature maps as the rgb caches."""
+    caches = write_rgb_caches(read_release(release_dir(cfg), cfg), cfg, rollouts, features)
+    return [Path(c["path"]) for c in caches.values()]
+
+
+def uses_release(cfg: PipelineConfig) -> bool:
+    """Whether the profile takes its scenes from SAVN's release (``scenes.source: savn``)."""
+    return getattr(cfg.scenes, "source", "procedural") == "savn"
 
 
 def _write_json(path: Path, data) -> None:
