@@ -12,6 +12,7 @@ never into the checkpoints, curves or metrics that DVC hashes (same inputs, same
 from __future__ import annotations
 
 import dataclasses
+import io
 import json
 import math
 import os
@@ -160,7 +161,7 @@ def optimizer_step(opt, loss: torch.Tensor, tc, what: str) -> None:
     """Refuse a non-finite loss (before any weight changes), then backward, the all-reduce of
     the gradients over the processes, the norm clip and the Adam step."""
     if not torch.isfinite(loss):
-        raise TrainingDiverged(f"{what} is {float(loss)}")
+        raise TrainingDiverged(f"{what} is {float(loss.detach())}")
     opt.zero_grad(set_to_none=True)
     loss.backward()
     params = [p for g in opt.param_groups for p in g["params"]]
@@ -211,8 +212,12 @@ def pretrain(model, opt, split: Split, tc, rank: int, start: int, progress: bool
 
 
 def _save(path: Path, obj: dict) -> None:
+    # Saved through a buffer: torch names the archive's records after the file, and the
+    # temporary's name holds the process id, which would change the bytes from run to run.
+    buf = io.BytesIO()
+    torch.save(obj, buf)
     tmp = temporary_path(path)
-    torch.save(obj, tmp)
+    tmp.write_bytes(buf.getvalue())
     os.replace(tmp, path)
 
 
