@@ -241,6 +241,8 @@ def test_glove_and_report(imported):
     assert report["scenes"][METADATA_JSON]["visibility_file"] == "metadata.json"
     assert report["scenes"][NO_IMAGES]["images"] is False
     assert report["featurize_rgb_matches"] is True
+    for split in ("val", "test"):
+        assert report["episodes"][split]["task_data_not_all_instances"] == 0
 
 
 # --- Bad input: one error naming scene and file ---------------------------------------------------

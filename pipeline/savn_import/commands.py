@@ -29,6 +29,11 @@ def register(sub) -> None:
         help="folder of SAVN's {room_type}_{val,test}.pkl (default: SRC/test_val_split if there)",
     )
     p.add_argument("--overwrite", action="store_true", help="replace existing rollout datasets")
+    p.add_argument(
+        "--any-object-type",
+        action="store_true",
+        help="skip objects of a type outside AI2-THOR's list instead of refusing the scene",
+    )
     p.add_argument("--json", action="store_true", help="print the import report as JSON")
     p.set_defaults(func=cmd_import_savn)
 
@@ -38,7 +43,9 @@ def cmd_import_savn(args) -> int:
     from pipeline.savn_import.importer import run_import
 
     cfg = load_config(args.profile, args.params)
-    report = run_import(args.src, cfg, args.out, args.episodes, args.overwrite)
+    report = run_import(
+        args.src, cfg, args.out, args.episodes, args.overwrite, args.any_object_type
+    )
     if args.json:
         print(json.dumps(report))
         return 0

@@ -80,6 +80,9 @@ class Release:
     episodes: dict[str, list[Episode]] = field(default_factory=dict)
     episode_files: dict[str, str] = field(default_factory=dict)
     dropped_episodes: dict[str, int] = field(default_factory=dict)
+    task_data_differs: dict[str, int] = field(default_factory=dict)
+    """Episodes whose ``task_data`` is not every imported instance of the target class (SAVN
+    judges success on those ids, this pipeline on the class)."""
     glove: dict[str, np.ndarray] = field(default_factory=dict)
     glove_path: Path | None = None
 
@@ -87,14 +90,16 @@ class Release:
         return [s for s in self.scenes.values() if s.scene.info.split == split]
 
 
-def read_release(src: Path, cfg: PipelineConfig, episodes_dir: Path | None = None) -> Release:
+def read_release(
+    src: Path, cfg: PipelineConfig, episodes_dir: Path | None = None, any_type: bool = False
+) -> Release:
     """Read and check the profile's scenes, SAVN's episodes and the GloVe map (no writing)."""
     src = Path(src)
     offline = find_offline_dir(src)
     scenes = {}
     for info in scene_ids(cfg.scenes):
         folder = scene_folder(offline, info.id)
-        scenes[info.id] = import_scene(info.id, folder, cfg)
+        scenes[info.id] = import_scene(info.id, folder, cfg, any_type)
     release = Release(src, offline, scenes)
     split_dir = Path(episodes_dir) if episodes_dir else find_optional(src, "test_val_split")
     if split_dir is not None:
@@ -138,6 +143,9 @@ def read_episodes(release: Release, split_dir: Path, cfg: PipelineConfig) -> Non
                 st = ep["state"]
                 key = f"{st.x:.2f}|{st.z:.2f}|{round(st.rotation):d}|{round(st.horizon):d}"
                 s = imported.state_of(path, key)
+                instances = {i.object_id for i in scene.instances_of(target)}
+                if set(ep["task_data"]) != instances:
+                    release.task_data_differs[split] = release.task_data_differs.get(split, 0) + 1
                 length = int(scene.optimal[target][s])
                 if length < 1:
                     raise SavnFormatError(
@@ -387,7 +395,8 @@ def write_episodes(release: Release, store: Path) -> dict:
         tmp.replace(path)
         out[split] = {"path": str(path), "episodes": len(episodes),
                       "hard": sum(e.hard for e in episodes),
-                      "dropped_outside_profile": release.dropped_episodes.get(split, 0)}  # fmt: skip
+                      "dropped_outside_profile": release.dropped_episodes.get(split, 0),
+                      "task_data_not_all_instances": release.task_data_differs.get(split, 0)}  # fmt: skip
     return out
 
 
@@ -440,10 +449,11 @@ def run_import(
     out: Path = Path("datasets"),
     episodes_dir: Path | None = None,
     overwrite: bool = False,
+    any_type: bool = False,
 ) -> dict:
     """The whole import (see the module docstring): ``OUT/scenes``, ``OUT/rollouts``,
     ``OUT/features/SPLIT/rgb``. Returns the report (also in ``OUT/scenes/savn_import.json``)."""
-    release = read_release(src, cfg, episodes_dir)
+    release = read_release(src, cfg, episodes_dir, any_type)
     out = Path(out)
     store = out / "scenes"
     print(f"read {len(release.scenes)} scenes from {release.offline_dir}", file=sys.stderr)

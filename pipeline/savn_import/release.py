@@ -147,17 +147,18 @@ def parse_state_key(scene: str, path: Path | str, key: str) -> tuple[int, int, i
 
 
 def parse_object_id(
-    scene: str, path: Path | str, object_id: str
+    scene: str, path: Path | str, object_id: str, any_type: bool = False
 ) -> tuple[str, tuple[float, float, float]]:
-    """AI2-THOR's ``Type|x|y|z`` -> (type, centre)."""
+    """AI2-THOR's ``Type|x|y|z`` -> (type, centre). A type outside ``AI2THOR_TYPES`` is an
+    error unless ``any_type``."""
     m = _OBJECT_ID.match(str(object_id))
     if not m:
         raise problem(scene, path, f"object id {object_id!r} is not Type|x|y|z")
-    if m.group(1) not in AI2THOR_TYPES:
+    if m.group(1) not in AI2THOR_TYPES and not any_type:
         raise problem(
             scene,
             path,
-            f"object id {object_id!r} has an unknown type {m.group(1)!r} (not an AI2-THOR object type)",
+            f"object id {object_id!r} has an unknown type {m.group(1)!r} (not an AI2-THOR object type; `import-savn --any-object-type` skips such objects)",
         )
     return m.group(1), (float(m.group(2)), float(m.group(3)), float(m.group(4)))
 

@@ -149,9 +149,13 @@ def category_of(cls: str) -> str:
     return "distractor"
 
 
-def import_scene(scene_id: str, folder: Path, cfg: PipelineConfig) -> ImportedScene:
+def import_scene(
+    scene_id: str, folder: Path, cfg: PipelineConfig, any_type: bool = False
+) -> ImportedScene:
     """Read and check one scene folder (graph, grid, visibility, the HDF5 files' keys and
-    shapes) and build its ``Scene``. Nothing is written."""
+    shapes) and build its ``Scene``. Nothing is written. Objects of a type this project does not
+    model are left out (counted in the report); an unknown type is an error unless
+    ``any_type``."""
     info = parse_scene_id(scene_id)
     graph, lookup = build_graph(scene_id, folder)
     grid = read_grid(scene_id, folder)
@@ -169,7 +173,7 @@ def import_scene(scene_id: str, folder: Path, cfg: PipelineConfig) -> ImportedSc
     vis_map, vis_path = read_visibility(scene_id, folder)
     objects, skipped, unseen = [], {}, []
     for oid in sorted(vis_map):
-        cls, centre = parse_object_id(scene_id, vis_path, oid)
+        cls, centre = parse_object_id(scene_id, vis_path, oid, any_type)
         states = sorted({lookup_state(scene_id, lookup, vis_path, k) for k in vis_map[oid]})
         if cls not in CLASSES:
             skipped[cls] = skipped.get(cls, 0) + 1  # an AI2-THOR type this project does not model
