@@ -36,13 +36,12 @@ STEPS = 24
 VENV_BIN = Path(os.environ.get("VIRTUAL_ENV", REPO / ".venv")) / "bin"
 
 
-@pytest.fixture(scope="module")
-def rollout_env(tmp_path_factory, tiny_scene):
-    """A params.yaml whose tiny profile renders 32x32 and records two scenes, and their store."""
+def tiny_rollouts(root: Path, tiny_scene, record: bool = True) -> dict:
+    """A params.yaml under ``root`` whose tiny profile renders 32x32 and records two scenes, their
+    store, and (``record``) the recording in ``root/out`` made through the command line."""
     from pipeline.config import load_config
     from pipeline.sim.store import save_scene
 
-    root = tmp_path_factory.mktemp("rollouts")
     params = yaml.safe_load((REPO / "params.yaml").read_text())
     tiny = params["profiles"]["tiny"]
     tiny["render"] = {**tiny.get("render", {}), "width": 32, "height": 32}
@@ -60,10 +59,16 @@ def rollout_env(tmp_path_factory, tiny_scene):
     for sid in SCENES:
         save_scene(tiny_scene(sid), root / "scenes", cfg)
     out = root / "out"
-    code = main(["rollouts", "--profile", "tiny", "--params", str(params_path),
-                 "--scenes", str(root / "scenes"), "--out", str(out)])  # fmt: skip
-    assert code == 0
+    if record:
+        code = main(["rollouts", "--profile", "tiny", "--params", str(params_path),
+                     "--scenes", str(root / "scenes"), "--out", str(out)])  # fmt: skip
+        assert code == 0
     return {"root": root, "params": params_path, "cfg": cfg, "out": out}
+
+
+@pytest.fixture(scope="module")
+def rollout_env(tmp_path_factory, tiny_scene):
+    return tiny_rollouts(tmp_path_factory.mktemp("rollouts"), tiny_scene)
 
 
 def _cli(env, *argv):
@@ -113,15 +118,16 @@ def test_unknown_policy_refused(tiny_cfg):
 
 @pytest.mark.parametrize("split,scene_id", [("train", "FloorPlan1"), ("val", "FloorPlan21")])
 def test_round_trip_against_fresh_render(rollout_env, split, scene_id):
-    """Every frame against a fresh render: a depth frame decoded from the wrong time shows here
-    (seen with x265's superfast preset, whose B-frames pyav's seeking mislabelled)."""
+    """Every frame against a fresh render; depth and masks exactly, every pixel: depth is stored
+    as whole millimetres, so it reads back as the render rounded to the millimetre."""
     from pipeline.rollouts.reader import RolloutDataset
+    from pipeline.rollouts.writer import depth_millimetres
 
     ds = RolloutDataset(rollout_env["out"] / split)
     assert len(ds) == STEPS and ds.scene_ids == [scene_id]
     scene = ds.scene(scene_id)  # from the dataset's own metadata, no store needed
     renderer = scene.renderer(rollout_env["cfg"].render)
-    worst_frame, rgb_err, outliers = 0.0, [], 0
+    rgb_err = []
     for i in range(len(ds)):
         x = ds[i]
         s = scene.graph.index(x[STATE_KEY])
@@ -129,13 +135,10 @@ def test_round_trip_against_fresh_render(rollout_env, split, scene_id):
         np.testing.assert_array_equal(x[OBS_SEMANTIC].numpy(), f.semantic)
         np.testing.assert_array_equal(x[OBS_INSTANCE].numpy(), f.instance)
         np.testing.assert_allclose(x[OBS_STATE].numpy(), scene.graph.pose(s))
-        depth_m = x[OBS_DEPTH].numpy()[0] / 1000.0
-        assert depth_m.shape == f.depth.shape
-        rel = np.abs(depth_m - f.depth) / f.depth
-        # Share of a frame's pixels more than 5 % off: near 1 for a frame decoded from the wrong
-        # time, a stray pixel or two otherwise.
-        worst_frame = max(worst_frame, float((rel > 5e-2).mean()))
-        outliers += int((rel > 5e-3).sum())
+        depth_mm = x[OBS_DEPTH].numpy()
+        assert depth_mm.dtype == np.float32 and depth_mm.shape == (1, *f.depth.shape)
+        np.testing.assert_array_equal(depth_mm[0], depth_millimetres(f.depth))
+        assert np.abs(depth_mm[0] / 1000.0 - f.depth).max() <= 0.0005 + 1e-6  # half a mm
         rgb = x[OBS_RGB].numpy().transpose(1, 2, 0) * 255
         rgb_err.append(np.abs(rgb - f.rgb).mean())
         n = int(x[f"{OBS_OBJECTS}.count"])
@@ -148,15 +151,6 @@ def test_round_trip_against_fresh_render(rollout_env, split, scene_id):
             x[f"{OBS_OBJECTS}.visible"].numpy()[:n], scene.visible[s, f.box_instances]
         )
         assert x["task"] == "explore the kitchen"
-    # LeRobot stores depth as 12-bit log quanta over 0.01..10 m: one quantum is a ratio of
-    # about (10 / 0.01) ** (1 / 4095) = 1.0017. We accept 0.5 % (5 mm at 1 m; SAVN's visibility
-    # threshold is 1 m) for all but 1 pixel in 100, and more than 5 % for at most 1 % of any
-    # frame's pixels. The round trip is not bit-stable (the renderer is deterministic, yet a few
-    # pixels per run land off: one CI run had 47 of 24,576 pixels, 0.19 %, past 0.5 %, another
-    # a single pixel 5.8 % off), while a frame decoded from the wrong time is off by tens of
-    # percent over much of the image and fails both bounds.
-    assert outliers <= len(ds) * renderer.config.width * renderer.config.height // 100, outliers
-    assert worst_frame < 1e-2, worst_frame
     assert np.mean(rgb_err) < 12.0  # AV1 at crf 30 is lossy; this catches a channel swap
 
 
@@ -213,13 +207,9 @@ def test_workers_give_identical_datasets(rollout_env):
         for fa, fb in zip(a, b, strict=True):
             assert fa.keys() == fb.keys()
             for k in fa:
-                if k == OBS_DEPTH:  # see the round-trip test: not bit-stable in some pixels
-                    # Measured in CI: up to 2.8 % of a 32x32 frame's pixels past 0.5 %.
-                    rel = np.abs(fa[k] - fb[k]) / np.maximum(fb[k], 1.0)
-                    assert (rel > 5e-3).mean() <= 5e-2 and (rel > 5e-2).mean() <= 1e-2, k
-                elif k == OBS_RGB:
+                if k == OBS_RGB:
                     assert np.abs(fa[k] - fb[k]).mean() < 1 / 255, k
-                else:  # everything else, masks included, exactly
+                else:  # everything else, depth and masks included, exactly
                     np.testing.assert_array_equal(fa[k], fb[k], err_msg=k)
         ea = json.loads((rollout_env["out"] / split / "meta/rollouts.json").read_text())
         eb = json.loads((out2 / split / "meta/rollouts.json").read_text())
@@ -353,21 +343,3 @@ def test_dvc_push_pull_between_clones(rollout_env, tmp_path):
     x = ds[3]
     y = RolloutDataset(rollout_env["out"] / "train")[3]
     np.testing.assert_array_equal(x[OBS_INSTANCE].numpy(), y[OBS_INSTANCE].numpy())
-
-
-def test_dropped_encoder_frames_abort_the_recording():
-    """LeRobot's streaming encoder only logs dropped frames; the writer must refuse them."""
-    from types import SimpleNamespace
-
-    from pipeline.rollouts.writer import EpisodePlan, _check_no_dropped_frames
-
-    plan = EpisodePlan("train", "FloorPlan1", "kitchen", "x", 0, (5,), (0,), "k")
-    ok = SimpleNamespace(
-        writer=SimpleNamespace(_streaming_encoder=SimpleNamespace(_dropped_frames={}))
-    )
-    _check_no_dropped_frames(ok, plan)
-    bad = SimpleNamespace(
-        writer=SimpleNamespace(_streaming_encoder=SimpleNamespace(_dropped_frames={OBS_RGB: 2}))
-    )
-    with pytest.raises(RuntimeError, match="dropped frames"):
-        _check_no_dropped_frames(bad, plan)

@@ -98,6 +98,9 @@ class RolloutDataset:
             raise CorruptDatasetError(f"{folder} holds no mp4 files; {REBUILD}")
         frames = 0
         for f in files:
+            cut = _mp4_truncation(f)
+            if cut:
+                raise CorruptDatasetError(f"{f} is truncated or damaged ({cut}); {REBUILD}")
             try:
                 with av.open(str(f)) as c:
                     frames += c.streams.video[0].frames
@@ -255,6 +258,33 @@ def _as_depth_map(item: dict) -> dict:
     if d is not None and d.ndim == 2:
         item[OBS_DEPTH] = d.float().unsqueeze(0)
     return item
+
+
+def _mp4_truncation(path: Path) -> str | None:
+    """What is wrong with the top-level boxes of an mp4 (each declares its size, so a file cut
+    short or with bytes appended shows here without decoding anything), or None."""
+    import struct
+
+    size, pos = path.stat().st_size, 0
+    with path.open("rb") as f:
+        while pos < size:
+            f.seek(pos)
+            head = f.read(16)
+            if len(head) < 8:
+                return f"{size - pos} stray bytes after the last box"
+            n, kind = struct.unpack(">I4s", head[:8])
+            if n == 1 and len(head) == 16:
+                n = struct.unpack(">Q", head[8:])[0]
+            elif n == 0:  # the last box runs to the end of the file
+                n = size - pos
+            if n < 8:
+                return f"a box of {n} bytes at byte {pos}"
+            if pos + n > size:
+                name = kind.decode("latin-1")
+                name = repr(name) if name.isascii() and name.isprintable() else "(not a box)"
+                return f"box {name} at byte {pos} declares {n} bytes, {size - pos} are left"
+            pos += n
+    return None if size else "empty file"
 
 
 def _reason(e: Exception) -> str:

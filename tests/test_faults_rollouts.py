@@ -1,0 +1,258 @@
+"""Faults of the rollout datasets, each injected and refused (or handled) as a user expects:
+damaged videos, two runs that must give the same bytes, killed and concurrent runs, LeRobot's
+encoder dropping frames.
+
+Data are generated: the tiny two-scene recording of ``test_rollouts`` (32x32, 24 frames each).
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import struct
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+from test_rollouts import tiny_rollouts
+
+from pipeline.cli import main
+from pipeline.constants import OBS_DEPTH, OBS_RGB
+
+MEND = "dvc repro rollouts"
+
+
+@pytest.fixture(scope="module")
+def env(tmp_path_factory, tiny_scene):
+    return tiny_rollouts(tmp_path_factory.mktemp("faults_rollouts"), tiny_scene)
+
+
+def _rollouts(env, out: Path, *extra: str) -> int:
+    return main(["rollouts", "--profile", "tiny", "--params", str(env["params"]),
+                 "--scenes", str(env["root"] / "scenes"), "--out", str(out), *extra])  # fmt: skip
+
+
+@pytest.fixture
+def split_copy(env, tmp_path):
+    dst = tmp_path / "train"
+    shutil.copytree(env["out"] / "train", dst)
+    return dst
+
+
+def _rgb_video(root: Path) -> Path:
+    (f,) = (root / "videos" / OBS_RGB).rglob("*.mp4")
+    return f
+
+
+# --- Damaged videos ------------------------------------------------------------------------------
+
+
+def _cut_half(b: bytes) -> bytes:
+    return b[: len(b) // 2]
+
+
+def _cut_tail(b: bytes) -> bytes:
+    return b[:-10]  # a copy that stopped just short of the end
+
+
+def _garbage(b: bytes) -> bytes:
+    return np.random.default_rng(0).bytes(len(b))
+
+
+def _appended(b: bytes) -> bytes:
+    return b + b"\0" * 5
+
+
+@pytest.mark.parametrize("damage", [_cut_half, _cut_tail, _garbage, _appended, lambda b: b""],
+                         ids=["half", "tail", "garbage", "appended", "empty"])  # fmt: skip
+def test_truncated_or_overwritten_video_is_refused(split_copy, damage):
+    from featurize.frames import RolloutFrames
+    from pipeline.rollouts.reader import CorruptDatasetError, RolloutDataset
+
+    f = _rgb_video(split_copy)
+    f.write_bytes(damage(f.read_bytes()))
+    for open_ in (RolloutDataset, RolloutFrames):  # the reader, and featurize's frame source
+        with pytest.raises(CorruptDatasetError) as e:
+            open_(split_copy)
+        msg = str(e.value)
+        assert str(f) in msg and MEND in msg and "\n" not in msg, msg
+        assert "truncated or damaged" in msg, msg
+
+
+def _mdat_payload(f: Path) -> tuple[int, int]:
+    """(start, end) of the bytes inside the mp4's mdat box."""
+    data, pos = f.read_bytes(), 0
+    while pos < len(data):
+        n, kind = struct.unpack(">I4s", data[pos : pos + 8])
+        if kind == b"mdat":
+            return pos + 8, pos + n
+        pos += n
+    raise AssertionError(f"no mdat in {f}")
+
+
+def test_video_damaged_inside_fails_on_decode_naming_the_file(split_copy):
+    """Same size, boxes intact, the coded frames zeroed (bit rot, a bad copy): the folder opens,
+    and decoding a frame raises one clear error, whichever way it is read."""
+    from featurize.frames import RolloutFrames
+    from pipeline.rollouts.reader import CorruptDatasetError, RolloutDataset
+
+    f = _rgb_video(split_copy)
+    data = bytearray(f.read_bytes())
+    a, b = _mdat_payload(f)
+    data[a:b] = bytes(b - a)
+    f.write_bytes(bytes(data))
+    ds = RolloutDataset(split_copy)
+    source = RolloutFrames(split_copy, keys=("rgb",))
+    for read in (lambda: ds[0], lambda: ds.read(0, [OBS_RGB]), lambda: source[0]):
+        with pytest.raises(CorruptDatasetError) as e:
+            read()
+        msg = str(e.value)
+        assert str(f) in msg and "cannot be decoded" in msg and MEND in msg, msg
+    # Streams that do not need the video still read.
+    assert ds.read(0, [OBS_DEPTH])[OBS_DEPTH].shape == (1, 32, 32)
+
+
+def test_lost_video_file_is_refused(split_copy):
+    from pipeline.rollouts.reader import CorruptDatasetError, RolloutDataset
+
+    _rgb_video(split_copy).unlink()
+    with pytest.raises(CorruptDatasetError, match=f"holds no mp4 files.*{MEND}"):
+        RolloutDataset(split_copy)
+
+
+# --- Same inputs, same bytes ---------------------------------------------------------------------
+
+
+def _files(root: Path) -> dict[str, bytes]:
+    return {
+        str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()
+    }
+
+
+def test_two_runs_write_identical_bytes(env, tmp_path, monkeypatch):
+    """Every file of two identical runs, byte for byte (DVC hashes bytes: one differing byte
+    reruns every later stage). The code revision is pinned: others commit while tests run."""
+    import pipeline.provenance
+
+    monkeypatch.setattr(pipeline.provenance, "git_revision", lambda: "0" * 40)
+    a, b = tmp_path / "a", tmp_path / "b"
+    assert _rollouts(env, a) == 0 and _rollouts(env, b) == 0
+    fa, fb = _files(a), _files(b)
+    assert fa.keys() == fb.keys()
+    assert any(k.endswith(".mp4") for k in fa) and any(k.endswith(".parquet") for k in fa)
+    differ = [k for k in fa if fa[k] != fb[k]]
+    assert not differ, differ
+
+
+# --- Killed and concurrent runs ------------------------------------------------------------------
+
+
+def _dead_pid() -> int:
+    p = subprocess.Popen([sys.executable, "-c", "pass"])
+    p.wait()
+    return p.pid
+
+
+def test_killed_run_temporary_is_removed_by_the_next_run(env, tmp_path):
+    out = tmp_path / "rollouts"
+    stale = tmp_path / f"rollouts.{_dead_pid()}.tmp"
+    (stale / "train" / "data").mkdir(parents=True)
+    (stale / "train" / "data" / "file-000.parquet").write_bytes(b"half written")
+    live = tmp_path / f"rollouts.{os.getppid()}.tmp"  # a process that still runs: left alone
+    live.mkdir()
+    assert _rollouts(env, out) == 0
+    assert not stale.exists() and live.exists()
+    assert sorted(p.name for p in out.iterdir()) == ["manifest.json", "train", "val"]
+
+
+def test_second_run_on_the_same_output_is_refused(env, tmp_path, capsys):
+    from pipeline.outputs import OutputBusyError
+    from pipeline.rollouts.config import rollouts_config
+    from pipeline.rollouts.writer import write_rollouts
+
+    out = tmp_path / "rollouts"
+    holder = textwrap.dedent(f"""
+        import sys, time
+        from pipeline.outputs import output_lock
+        with output_lock({str(out)!r}):
+            print("held", flush=True)
+            time.sleep(60)
+    """)
+    p = subprocess.Popen([sys.executable, "-c", holder], stdout=subprocess.PIPE, text=True)
+    try:
+        assert p.stdout.readline().strip() == "held"
+        with pytest.raises(OutputBusyError, match=f"{out} is being written by another process"):
+            write_rollouts(env["cfg"], rollouts_config(env["cfg"]), env["root"] / "scenes", out)
+        assert _rollouts(env, out) == 2
+        err = capsys.readouterr().err
+        assert str(out) in err and "another process" in err and "Traceback" not in err
+        assert not out.exists()
+    finally:
+        p.kill()
+        p.wait()
+    assert _rollouts(env, out) == 0  # the lock went with the process
+
+
+# --- LeRobot's encoder dropping frames -----------------------------------------------------------
+
+
+def _real_dataset(env, tmp_path, queue_frames: int):
+    """A LeRobotDataset being written by the rollout writer's own settings, with an encoder queue
+    of ``queue_frames``; and one rendered frame."""
+    from pipeline.rollouts.config import rollouts_config
+    from pipeline.rollouts.writer import _create, render_frames
+
+    cfg, rcfg = env["cfg"], rollouts_config(env["cfg"])
+    ds = _create(tmp_path / "ds", "train", cfg, rcfg, queue_frames - 1)
+    scene_dir = str(env["root"] / "scenes" / "FloorPlan1")
+    (frame,) = render_frames((scene_dir, cfg.render, rcfg.max_objects, (0,), (0,)))
+    return ds, {**frame, "task": "explore the kitchen"}
+
+
+def _plan():
+    from pipeline.rollouts.writer import EpisodePlan
+
+    return EpisodePlan("train", "FloorPlan1", "kitchen", "x", 0, (5,), (0,), "k")
+
+
+def test_frame_dropped_by_lerobot_encoder_aborts_the_recording(env, tmp_path, monkeypatch):
+    """The real writer, its encoder thread stalled (as a slow encoder would be) behind a queue of
+    one frame: LeRobot drops the next frames with only a log line; the guard refuses them."""
+    import lerobot.datasets.video_utils as video_utils
+
+    from pipeline.rollouts.writer import _check_no_dropped_frames
+
+    ds, frame = _real_dataset(env, tmp_path, queue_frames=1)
+    monkeypatch.setattr(
+        video_utils._CameraEncoderThread, "run", lambda self: self.stop_event.wait()
+    )
+    try:
+        ds.add_frame(dict(frame))  # add_frame takes the task out
+        _check_no_dropped_frames(ds, _plan())  # nothing dropped yet
+        for _ in range(3):
+            ds.add_frame(dict(frame))  # add_frame takes the task out
+        with pytest.raises(RuntimeError, match=f"dropped frames {{'{OBS_RGB}': 3}}"):
+            _check_no_dropped_frames(ds, _plan())
+    finally:
+        ds.writer._streaming_encoder.cancel_episode()
+
+
+def test_dropped_frame_guard_fails_when_lerobot_renames_its_counter(env, tmp_path, monkeypatch):
+    from pipeline.rollouts.writer import _check_no_dropped_frames
+
+    ds, frame = _real_dataset(env, tmp_path, queue_frames=4)
+    try:
+        ds.add_frame(dict(frame))  # add_frame takes the task out
+        _check_no_dropped_frames(ds, _plan())  # the real writer has what the guard reads
+        monkeypatch.delattr(ds.writer._streaming_encoder, "_dropped_frames")
+        with pytest.raises(RuntimeError, match="cannot check LeRobot's video encoder"):
+            _check_no_dropped_frames(ds, _plan())
+        monkeypatch.setattr(ds.writer, "_streaming_encoder", None)  # streaming turned off
+        with pytest.raises(RuntimeError, match="cannot check LeRobot's video encoder"):
+            _check_no_dropped_frames(ds, _plan())
+    finally:
+        monkeypatch.undo()
+        ds.writer._streaming_encoder.cancel_episode()
