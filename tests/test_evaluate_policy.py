@@ -320,3 +320,22 @@ def _evaluate_in_child(root, store, out, q):
     with contextlib.redirect_stderr(buf):
         code = run_evaluate(Path(root), store, ["--agent", "oracle"], out)
     q.put((code, buf.getvalue()))
+
+
+def test_nan_test_features_are_refused_before_any_episode(trained, tmp_path, capsys):
+    root, cfg, store, models, _ = trained
+    features = tmp_path / "features"
+    shutil.copytree(root / "features", features)
+    f = features / "test/rgb/features.npy"
+    a = np.load(f)
+    a[3] = np.nan
+    np.save(f, a)
+    ck = torch.load(models / "baseline/checkpoints/best.pt", weights_only=False)
+    ck["config"]["train"]["features"] = str(features)
+    moved = tmp_path / "moved.pt"
+    torch.save(ck, moved)
+    out = tmp_path / "e"
+    code = run_evaluate(root, store, ["--agent", "policy", "--checkpoint", str(moved)], out)
+    err = capsys.readouterr().err
+    assert code == 2 and str(features / "test/rgb") in err and "dvc repro featurize@rgb" in err
+    assert "Traceback" not in err and not out.exists()
