@@ -8,7 +8,8 @@ pickles pickled as SAVN's are (its ``ThorAgentState`` class name, torch tensors)
 the real release are in it: one scene has ``metadata.json`` instead of
 ``visible_object_map.json``, one has no images, one keeps its graph's edges under ``edges``
 rather than ``links``, one is named ``FloorPlanN_physics``, and one stores its maps as
-(1, 512, 7, 7).
+(1, 512, 7, 7). As in SAVN's files, the test episodes include some in a scene that this
+project's numbering calls val (SAVN's val scenes are the odd-numbered 21..29, test the even).
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ PARAMS = Path(__file__).resolve().parents[1] / "params.yaml"
 
 SCENES = {"train": "FloorPlan401", "val": "FloorPlan421", "test": "FloorPlan426"}
 FEATURE_STATES = 24  # feature maps (and images) per scene, spread over its states
-NO_IMAGES = "FloorPlan426"
+NO_IMAGES = "FloorPlan421"
 METADATA_JSON = "FloorPlan421"
 EDGES_KEY = "FloorPlan426"
 PHYSICS_SUFFIX = "FloorPlan401"
@@ -97,8 +98,6 @@ def ours(cfg):
 
 
 def write_release(root: Path, ours: dict, cfg) -> Path:
-    from pipeline.sim.episodes import sample_episodes
-
     offline = root / "data" / "thor_offline_data"
     for sid, o in ours.items():
         scene, keys = o["scene"], o["scene"].graph.keys()
@@ -134,10 +133,9 @@ def write_release(root: Path, ours: dict, cfg) -> Path:
     split_dir = root / "test_val_split"
     split_dir.mkdir()
     for split in ("val", "test"):
-        scenes = [o["scene"] for o in ours.values() if o["split"] == split]
         episodes = []
-        for e in sample_episodes(scenes, cfg.episodes.per_room_type, cfg.episodes.seed):
-            scene = next(s for s in scenes if s.id == e.scene_id)
+        for e in savn_episodes(ours, split, cfg):
+            scene = ours[e.scene_id]["scene"]
             x, z, rot, hor = scene.graph.pose(e.start_state)
             ids = [i.object_id for i in scene.instances_of(e.target)]
             episodes.append({
@@ -149,6 +147,19 @@ def write_release(root: Path, ours: dict, cfg) -> Path:
             })  # fmt: skip
         (split_dir / f"bathroom_{split}.pkl").write_bytes(savn_pickle(episodes))
     return root
+
+
+def savn_episodes(ours: dict, split: str, cfg) -> list:
+    """The fixture's SAVN episodes of ``split``: sampled in its scenes, and for test also a few
+    in the val scene (SAVN's test split is not this project's)."""
+    from pipeline.sim.episodes import sample_episodes
+
+    scenes = [o["scene"] for o in ours.values() if o["split"] == split]
+    episodes = sample_episodes(scenes, cfg.episodes.per_room_type, cfg.episodes.seed)
+    if split == "test":
+        val = [o["scene"] for o in ours.values() if o["split"] == "val"]
+        episodes += sample_episodes(val, 3, seed=1)
+    return episodes
 
 
 @pytest.fixture(scope="module")
@@ -185,15 +196,21 @@ def test_rgb_cache_is_accepted_and_holds_the_release_maps(imported, ours, cfg):
     from featurize.stage import expected_for
 
     _, out = imported
-    for sid, o in ours.items():
-        split = o["split"]
+    cached = {"train": [], "val": [], "test": []}
+    for split in cached:
         expect = expected_for(cfg, "rgb", split, out / "rollouts")
         cache = open_cache(out / "features" / split / "rgb", expect=expect)
         assert cache.meta["encoder"] == "savn_resnet18"
-        rows = cache.rows_for(sid)
-        assert np.array_equal(np.nonzero(rows >= 0)[0], o["states"])
-        got = cache.gather(sid, o["states"])["features"]
-        assert got.dtype == np.float16 and np.array_equal(got, o["maps"])
+        for sid in cache.meta["index"]:
+            o = ours[sid]
+            rows = cache.rows_for(sid)
+            assert np.array_equal(np.nonzero(rows >= 0)[0], o["states"])
+            got = cache.gather(sid, o["states"])["features"]
+            assert got.dtype == np.float16 and np.array_equal(got, o["maps"])
+            cached[split].append(sid)
+    # Each split holds its own scenes and those of SAVN's episodes of that split.
+    assert cached == {"train": ["FloorPlan401"], "val": ["FloorPlan421"],
+                      "test": ["FloorPlan421", "FloorPlan426"]}  # fmt: skip
 
 
 def test_rollout_datasets_hold_the_frames_with_images(imported, ours):
@@ -201,18 +218,23 @@ def test_rollout_datasets_hold_the_frames_with_images(imported, ours):
     from pipeline.rollouts.reader import RolloutDataset
 
     _, out = imported
+    val = out / "rollouts" / "val"  # its one scene has no images: the metadata only
+    meta = json.loads((val / "meta" / "rollouts.json").read_text())
+    assert list(meta["scenes"]) == [NO_IMAGES] and meta["total_frames"] == 0
+    assert not (val / "meta" / "info.json").exists()
+    assert RolloutDataset(out / "rollouts" / "test").state_frames(NO_IMAGES) == {}
     for sid, o in ours.items():
-        root = out / "rollouts" / o["split"]
-        meta = json.loads((root / "meta" / "rollouts.json").read_text())
-        assert sid in meta["scenes"]
         if sid == NO_IMAGES:
-            assert meta["total_frames"] == 0 and not (root / "meta" / "info.json").exists()
             continue
+        root = out / "rollouts" / o["split"]
         ds = RolloutDataset(root)
         keys = o["scene"].graph.keys()
         assert ds.state_frames(sid).keys() == {keys[s] for s in o["states"]}
         frames = RolloutFrames(root, keys=("rgb",))
         assert [s for _, s in frames.items] == list(o["states"])
+        assert set(frames.index()) == set(
+            json.loads((root / "meta" / "rollouts.json").read_text())["scenes"]
+        )
         k = len(o["states"]) // 2
         rgb = frames[k]["rgb"].astype(float)
         # AV1 at crf 30 is lossy; a wrong or shifted frame differs by far more.
@@ -221,15 +243,19 @@ def test_rollout_datasets_hold_the_frames_with_images(imported, ours):
 
 
 def test_savn_episodes_become_the_episode_list(imported, ours, cfg):
-    from pipeline.savn_import.importer import episodes_file, read_episode_list
-    from pipeline.sim.episodes import sample_episodes
+    from pipeline.savn_import.importer import release_episodes
 
     _, out = imported
+
+    def fields(e):
+        return (e.scene_id, e.target, e.start_key, e.start_state, e.optimal_length, e.hard)
+
     for split in ("val", "test"):
-        scenes = [o["scene"] for o in ours.values() if o["split"] == split]
-        want = sample_episodes(scenes, cfg.episodes.per_room_type, cfg.episodes.seed)
-        got = read_episode_list(episodes_file(out / "scenes", split), scenes)
-        assert [e.to_dict() for e in got] == [e.to_dict() for e in want]
+        want = savn_episodes(ours, split, cfg)
+        scenes, got = release_episodes(cfg, split, out / "scenes")
+        assert [fields(e) for e in got] == [fields(e) for e in want]
+        assert [s.id for s in scenes] == sorted({e.scene_id for e in want})
+        assert len({e.episode_id for e in got}) == len(got)
 
 
 def test_glove_and_report(imported):
@@ -243,6 +269,7 @@ def test_glove_and_report(imported):
     assert report["featurize_rgb_matches"] is True
     for split in ("val", "test"):
         assert report["episodes"][split]["task_data_not_all_instances"] == 0
+    assert report["episodes"]["test"]["scenes_numbered_in_another_split"] == {"FloorPlan421": "val"}
 
 
 # --- Bad input: one error naming scene and file ---------------------------------------------------

@@ -83,11 +83,19 @@ class Release:
     task_data_differs: dict[str, int] = field(default_factory=dict)
     """Episodes whose ``task_data`` is not every imported instance of the target class (SAVN
     judges success on those ids, this pipeline on the class)."""
+    other_split_scenes: dict[str, dict[str, str]] = field(default_factory=dict)
+    """Per episode split, the scenes of its episodes that this project's numbering puts in
+    another split (scene -> that split)."""
     glove: dict[str, np.ndarray] = field(default_factory=dict)
     glove_path: Path | None = None
 
     def split_scenes(self, split: str) -> list[ImportedScene]:
-        return [s for s in self.scenes.values() if s.scene.info.split == split]
+        """The scenes of ``split`` (this project's numbering), and those of SAVN's episodes of
+        ``split``: SAVN's pickles put val in FloorPlan21, 23, ... 29 and test in 22, 24, ... 30
+        (of each room type), so a split's datasets and caches hold both."""
+        ids = {sid for sid, s in self.scenes.items() if s.scene.info.split == split}
+        ids |= {e.scene_id for e in self.episodes.get(split, [])}
+        return [self.scenes[sid] for sid in sorted(ids)]
 
 
 def read_release(
@@ -131,10 +139,11 @@ def read_episodes(release: Release, split_dir: Path, cfg: PipelineConfig) -> Non
                     continue
                 imported = release.scenes[sid]
                 scene = imported.scene
-                if scene.room_type != room_type or scene.info.split != split:
-                    raise SavnFormatError(
-                        f"{where}: a {scene.room_type} {scene.info.split} scene in the {room_type} {split} file"
-                    )
+                if scene.room_type != room_type:
+                    raise SavnFormatError(f"{where}: a {scene.room_type} in the {room_type} file")
+                if scene.info.split != split:
+                    other = release.other_split_scenes.setdefault(split, {})
+                    other[sid] = scene.info.split
                 target = ep["goal_object_type"]
                 if target not in TARGETS[room_type]:
                     raise SavnFormatError(
@@ -396,7 +405,8 @@ def write_episodes(release: Release, store: Path) -> dict:
         out[split] = {"path": str(path), "episodes": len(episodes),
                       "hard": sum(e.hard for e in episodes),
                       "dropped_outside_profile": release.dropped_episodes.get(split, 0),
-                      "task_data_not_all_instances": release.task_data_differs.get(split, 0)}  # fmt: skip
+                      "task_data_not_all_instances": release.task_data_differs.get(split, 0),
+                      "scenes_numbered_in_another_split": release.other_split_scenes.get(split, {})}  # fmt: skip
     return out
 
 
@@ -441,6 +451,27 @@ def write_scene_store(release: Release, cfg: PipelineConfig, store: Path) -> dic
     }
     _write_json(store / IMPORT_REPORT, report)
     return report
+
+
+def release_episodes(cfg: PipelineConfig, split: str, store: Path) -> tuple[list, list[Episode]]:
+    """The scenes and SAVN's episodes of ``split`` from an imported store: the evaluation list
+    when ``scenes.source`` is ``savn`` (the scenes are those of the episodes, whatever split
+    this project's numbering gives them)."""
+    from pipeline.sim.store import load_scene
+
+    path = episodes_file(store, split)
+    if split not in EPISODE_SPLITS or not path.exists():
+        raise SavnFormatError(
+            f"{path} not found: SAVN's release has val and test episodes; run "
+            f"`dvc repro scenes` (scenes.source: savn) or `python -m pipeline import-savn SRC`"
+        )
+    rows = [json.loads(line) for line in path.read_text().splitlines()]
+    ids = sorted({r["scene_id"] for r in rows})
+    missing = [sid for sid in ids if not (Path(store) / sid).is_dir()]
+    if missing:
+        raise SavnFormatError(f"{path}: scenes {missing} are not in {store}; re-run the import")
+    scenes = [load_scene(Path(store) / sid, cfg) for sid in ids]
+    return scenes, read_episode_list(path, scenes)
 
 
 def run_import(
