@@ -428,7 +428,7 @@ def _count_decodes(monkeypatch) -> list[str]:
 
 
 def test_rollout_frames_decode_only_the_streams_asked_for(rollout_env, monkeypatch):
-    """rgb decodes the rgb video only, depth the depth video only, masks and objects none; the
+    """rgb decodes the rgb video only; depth (a millimetre column), masks and objects none; the
     values equal those of the full LeRobot item (every stream decoded) for the same frames."""
     from featurize.frames import DEFAULT_KEYS, RolloutFrames
     from pipeline.constants import OBS_DEPTH, OBS_OBJECTS, OBS_RGB, OBS_SEMANTIC
@@ -446,7 +446,7 @@ def test_rollout_frames_decode_only_the_streams_asked_for(rollout_env, monkeypat
             for keys in (("rgb",), ("depth",), ("semantic",), objects)
         }
         videos = [c.split("/videos/")[1].split("/")[0] for c in calls]
-        assert videos == [OBS_RGB, OBS_DEPTH], videos  # one decode each, for rgb and for depth
+        assert videos == [OBS_RGB], videos  # one decode, for rgb; depth is a parquet column
         rgb = x[OBS_RGB].mul(255).round().clamp(0, 255).to(torch.uint8).permute(1, 2, 0).numpy()
         np.testing.assert_array_equal(got[("rgb",)]["rgb"], rgb)
         depth = (x[OBS_DEPTH][0].float() / 1000.0).numpy()  # stored in millimetres
