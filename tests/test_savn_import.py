@@ -405,3 +405,17 @@ def test_episode_pickle_with_missing_keys(tmp_path):
         SavnFormatError, match=r"bedroom_test\.pkl: episode 0: expected a dict with"
     ):
         load_episode_pickle(path)
+
+
+def test_training_runs_on_the_imported_release(imported, params, monkeypatch, capsys):
+    """The baseline trains from the imported store and rgb caches alone (``datasets/`` under
+    the import's root; nothing generated, no encoder run)."""
+    from pipeline.cli import main
+
+    _, out = imported
+    monkeypatch.chdir(out.parent)
+    args = ["train", "--variant", "baseline", "--profile", "tiny", "--params", str(params)]
+    assert main([*args, "--out", str(out.parent / "models" / "baseline")]) == 0
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert summary["variant"] == "baseline" and summary["episodes"] > 0
+    assert (out.parent / "models" / "baseline" / "checkpoints" / "last.pt").exists()
