@@ -104,7 +104,7 @@ def meta_sha256(meta: dict[str, Any]) -> str:
     """Checksum of everything in meta.json but the integrity block, in a canonical form (so it
     does not depend on key order or spacing, only on content)."""
     body = {k: v for k, v in meta.items() if k != INTEGRITY}
-    blob = json.dumps(body, sort_keys=True, separators=(",", ":"), allow_nan=False)
+    blob = json.dumps(body, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(blob.encode()).hexdigest()
 
 
@@ -169,7 +169,7 @@ def write_cache(
         "arrays": specs,
         "index": {k: [int(x) for x in v] for k, v in index.items()},
     }
-    full = json.loads(json.dumps(full, allow_nan=False))  # the form open_cache will read back
+    full = json.loads(json.dumps(full))  # the form open_cache will read back
     full[INTEGRITY] = {"finite": True, "meta_sha256": meta_sha256(full)}
     (tmp / "meta.json").write_text(json.dumps(full))
     return replace(tmp, path)

@@ -198,6 +198,25 @@ def test_expected_for_refuses_a_cache_made_differently(rollout_env, stage_caches
             open_cache(stage_caches / m, expect=expected_for(cfg, m, "train", rollouts))
 
 
+def test_encoders_run_in_true_float32():
+    """The numeric path a cache records is the one the stage runs: no TF32, no autocast, and
+    the process's own settings are back afterwards."""
+    from featurize.stage import float32_compute
+
+    torch.backends.cudnn.allow_tf32 = True
+    torch.set_float32_matmul_precision("high")  # what a training process may have set
+    try:
+        with torch.autocast("cpu", dtype=torch.bfloat16), float32_compute():
+            assert not torch.backends.cudnn.allow_tf32 and not torch.backends.cuda.matmul.allow_tf32
+            assert torch.get_float32_matmul_precision() == "highest"
+            x = torch.ones(2, 2)
+            assert (x @ x).dtype == torch.float32  # autocast would give bfloat16
+        assert torch.backends.cudnn.allow_tf32
+        assert torch.get_float32_matmul_precision() == "high"
+    finally:
+        torch.set_float32_matmul_precision("highest")
+
+
 # --- Shards of an interrupted run -----------------------------------------------------------------
 
 
@@ -317,9 +336,11 @@ def test_stale_temporaries_of_dead_processes_are_cleaned(sim_frames, tmp_path):
 # --- Same inputs, same bytes ------------------------------------------------------------------
 
 
-def test_same_inputs_give_the_same_bytes(rollout_env, tmp_path):
+def test_same_inputs_give_the_same_bytes(rollout_env, tmp_path, monkeypatch):
     """Two runs of the stage on the same inputs (one with a loader worker, one without) write
     byte-identical caches; nothing in them names the output folder."""
+    # The code revision is an input too: hold it still, as others may commit in between.
+    monkeypatch.setattr("pipeline.provenance.git_revision", lambda: "0" * 40)
     env = rollout_env
     caches = {}
     for run, workers in (("a", "0"), ("b", "1")):
