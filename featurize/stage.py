@@ -144,6 +144,8 @@ def read_shard(
     try:
         with np.load(path, allow_pickle=False) as z:
             record = json.loads(str(z[SHARD_RECORD][()]))
+            if not isinstance(record, dict) or not isinstance(record.get("arrays"), dict):
+                raise BadShard("its record is not one this stage writes")
             if record.get("plan") != plan_id:
                 raise BadShard(f"it was made under another plan ({record.get('plan')})")
             if record.get("rows") != list(rows):
