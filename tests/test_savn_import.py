@@ -60,7 +60,7 @@ def params(tmp_path_factory):
     tiny["scenes"] = {**tiny["scenes"], "room_types": ["bathroom"]}
     tiny["featurize"] = {
         **tiny["featurize"],
-        "rgb": {"source": "model", "encoder": "savn_resnet18"},
+        "rgb": {"source": "model", "encoder": "savn_resnet18", "weights": "savn_release"},
     }
     path = tmp_path_factory.mktemp("params") / "params.yaml"
     path.write_text(yaml.safe_dump(p))

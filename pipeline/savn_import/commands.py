@@ -63,6 +63,7 @@ def cmd_import_savn(args) -> int:
     )
     if not report["featurize_rgb_matches"]:
         print(
-            "  note: featurize.rgb is not {source: model, encoder: savn_resnet18}; training will refuse these rgb caches until it is"
+            "  note: featurize.rgb is not {source: model, encoder: savn_resnet18, weights: "
+            "savn_release}; training refuses these rgb caches until it is"
         )
     return 0

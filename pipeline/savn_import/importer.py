@@ -61,6 +61,8 @@ from pipeline.sim.episodes import Episode
 from pipeline.sim.scene import scene_ids
 
 SAVN_ENCODER = "savn_resnet18"
+SAVN_WEIGHTS = "savn_release"
+"""``featurize.rgb.weights`` of the release's own feature maps (see ``featurize.encoders``)."""
 EPISODE_SPLITS = ("val", "test")
 NO_ACTION = -1
 IMPORT_REPORT = "savn_import.json"
@@ -343,12 +345,23 @@ def release_inputs_of(scenes: list[ImportedScene]) -> dict[str, str]:
     return out
 
 
+RELEASE_RGB = {"source": "model", "encoder": SAVN_ENCODER, "weights": SAVN_WEIGHTS}
+"""The ``featurize.rgb`` keys under which training reads the imported rgb caches."""
+
+
+def rgb_uses_release(cfg: PipelineConfig) -> bool:
+    """Whether ``featurize.rgb`` asks for the release's own feature maps."""
+    rgb = cfg.section("featurize").get("rgb") or {}
+    return all(rgb.get(k) == v for k, v in RELEASE_RGB.items())
+
+
 def savn_rgb_config(cfg: PipelineConfig) -> PipelineConfig:
-    """``cfg`` with ``featurize.rgb`` naming the encoder ``savn_resnet18`` (its other keys kept):
-    what the imported rgb caches are made under, whatever the profile's rgb encoder is."""
+    """``cfg`` with ``featurize.rgb`` naming the release's maps (encoder ``savn_resnet18``,
+    weights ``savn_release``; its other keys kept): what the imported rgb caches are made
+    under, whatever the profile's rgb encoder is."""
     sections = dict(cfg.sections)
     fsec = dict(sections.get("featurize", {}))
-    fsec["rgb"] = {**dict(fsec.get("rgb", {})), "source": "model", "encoder": SAVN_ENCODER}
+    fsec["rgb"] = {**dict(fsec.get("rgb", {})), **RELEASE_RGB}
     sections["featurize"] = fsec
     return dataclasses.replace(cfg, sections=sections)
 
@@ -431,8 +444,6 @@ def read_episode_list(path: Path, scenes: list) -> list[Episode]:
 def write_scene_store(release: Release, cfg: PipelineConfig, store: Path) -> dict:
     """Scenes, SAVN's episodes and the GloVe table into the scene store (the ``scenes``
     stage's output), with the import report."""
-    from featurize.config import featurize_config
-
     store = Path(store)
     write_scenes(release, cfg, store)
     episodes = write_episodes(release, store)
@@ -446,7 +457,7 @@ def write_scene_store(release: Release, cfg: PipelineConfig, store: Path) -> dic
         "scenes": {sid: imp.report for sid, imp in release.scenes.items()},
         "episodes": episodes,
         "glove": glove,
-        "featurize_rgb_matches": featurize_config(cfg).rgb.encoder == SAVN_ENCODER,
+        "featurize_rgb_matches": rgb_uses_release(cfg),
         "not_in_release": ["depth", "segmentation", "instance masks", "object boxes"],
     }
     _write_json(store / IMPORT_REPORT, report)
