@@ -102,6 +102,8 @@ def replace(tmp: Path | str, out: Path | str) -> Path:
     tmp, out = Path(tmp), Path(out)
     if out.is_dir() and not out.is_symlink():
         old = out.with_name(f"{out.name}.{os.getpid()}.tmp.old")
+        if old.exists():  # left by an earlier process that had the same pid
+            shutil.rmtree(old)
         os.replace(out, old)
         os.replace(tmp, out)
         shutil.rmtree(old)
