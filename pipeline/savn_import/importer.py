@@ -381,30 +381,48 @@ def write_rgb_caches(release: Release, cfg: PipelineConfig, rollouts: Path, feat
         scenes = sorted(release.split_scenes(split), key=lambda i: i.scene.id)
         if not scenes:
             continue
-        rows, items, keys, index = [], [], [], {}
+        plan, index = [], {}  # (scene, state, key) of every row, in (scene, state) order
         for imp in scenes:
             sid, path = imp.scene.id, imp.features_path
             index[sid] = [-1] * imp.scene.graph.num_states
             with open_hdf5(sid, path) as f:
                 for s, key in sorted((imp.state_of(path, k), k) for k in f):
-                    a = feature_map(sid, path, key, f[key][()])
-                    if not np.isfinite(a).all():
-                        raise problem(sid, path, f"state {key}: NaN or Inf in the feature map")
-                    index[sid][s] = len(rows)
-                    rows.append(a.astype(dtype))
-                    items.append([sid, s])
-                    keys.append(imp.scene.graph.key(s))
-        meta = {
-            **expected_for(savn_cfg, "rgb", split, rollouts),
-            "split": split,
-            "items": items,
-            "state_keys": keys,
-            "computed_by": "SAVN's release (resnet18_featuremap.hdf5), not this pipeline",
-            "provenance": provenance(cfg, stage="featurize", inputs=release_inputs_of(scenes)),
-        }
-        arrays = {"features": np.stack(rows) if rows else np.zeros((0, *FEATURE_SHAPE), dtype)}
-        path = write_cache(cache_path(features, split, "rgb"), arrays, index, meta)
-        summary[split] = {"path": str(path), "rows": len(rows)}
+                    index[sid][s] = len(plan)
+                    plan.append((imp, s, key))
+        # Filled row by row on disk: a split of the full release is gigabytes of maps.
+        cache = cache_path(features, split, "rgb")
+        cache.parent.mkdir(parents=True, exist_ok=True)
+        staging = cache.with_name(f"{cache.name}.import-{os.getpid()}.npy")
+        shape = (len(plan), *FEATURE_SHAPE)
+        maps = (
+            np.lib.format.open_memmap(staging, "w+", dtype, shape)
+            if plan
+            else np.zeros(shape, dtype)
+        )
+        try:
+            for imp in scenes:
+                sid, path = imp.scene.id, imp.features_path
+                with open_hdf5(sid, path) as f:
+                    for s in np.nonzero(np.asarray(index[sid]) >= 0)[0]:
+                        row = index[sid][s]
+                        key = plan[row][2]
+                        a = feature_map(sid, path, key, f[key][()])
+                        if not np.isfinite(a).all():
+                            raise problem(sid, path, f"state {key}: NaN or Inf in the feature map")
+                        maps[row] = a
+            meta = {
+                **expected_for(savn_cfg, "rgb", split, rollouts),
+                "split": split,
+                "items": [[imp.scene.id, int(s)] for imp, s, _ in plan],
+                "state_keys": [imp.scene.graph.key(s) for imp, s, _ in plan],
+                "computed_by": "SAVN's release (resnet18_featuremap.hdf5), not this pipeline",
+                "provenance": provenance(cfg, stage="featurize", inputs=release_inputs_of(scenes)),
+            }
+            path = write_cache(cache, {"features": maps}, index, meta)
+        finally:
+            del maps
+            staging.unlink(missing_ok=True)
+        summary[split] = {"path": str(path), "rows": len(plan)}
     return summary
 
 
