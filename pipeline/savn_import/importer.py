@@ -56,13 +56,11 @@ from pipeline.savn_import.release import (
     scene_id_of,
 )
 from pipeline.savn_import.scenes import ImportedScene, import_scene
+from pipeline.savn_import.switch import RGB_FROM_RELEASE, rgb_uses_release
 from pipeline.savn_import.unpickle import load_episode_pickle
 from pipeline.sim.episodes import Episode
 from pipeline.sim.scene import scene_ids
 
-SAVN_ENCODER = "savn_resnet18"
-SAVN_WEIGHTS = "savn_release"
-"""``featurize.rgb.weights`` of the release's own feature maps (see ``featurize.encoders``)."""
 EPISODE_SPLITS = ("val", "test")
 NO_ACTION = -1
 IMPORT_REPORT = "savn_import.json"
@@ -345,23 +343,13 @@ def release_inputs_of(scenes: list[ImportedScene]) -> dict[str, str]:
     return out
 
 
-RELEASE_RGB = {"source": "model", "encoder": SAVN_ENCODER, "weights": SAVN_WEIGHTS}
-"""The ``featurize.rgb`` keys under which training reads the imported rgb caches."""
-
-
-def rgb_uses_release(cfg: PipelineConfig) -> bool:
-    """Whether ``featurize.rgb`` asks for the release's own feature maps."""
-    rgb = cfg.section("featurize").get("rgb") or {}
-    return all(rgb.get(k) == v for k, v in RELEASE_RGB.items())
-
-
 def savn_rgb_config(cfg: PipelineConfig) -> PipelineConfig:
     """``cfg`` with ``featurize.rgb`` naming the release's maps (encoder ``savn_resnet18``,
     weights ``savn_release``; its other keys kept): what the imported rgb caches are made
     under, whatever the profile's rgb encoder is."""
     sections = dict(cfg.sections)
     fsec = dict(sections.get("featurize", {}))
-    fsec["rgb"] = {**dict(fsec.get("rgb", {})), **RELEASE_RGB}
+    fsec["rgb"] = {**dict(fsec.get("rgb", {})), **RGB_FROM_RELEASE}
     sections["featurize"] = fsec
     return dataclasses.replace(cfg, sections=sections)
 
@@ -531,8 +519,9 @@ def release_dir(cfg: PipelineConfig) -> Path:
     src = getattr(cfg.scenes, "savn_dir", "")
     if not src:
         raise SavnFormatError(
-            "scenes.source is savn but scenes.savn_dir is empty: set it to SAVN's checkout or its "
-            "data/ folder (thor_offline_data, thor_glove, test_val_split)"
+            "SAVN's release is asked for (scenes.source: savn, or featurize.rgb weights: "
+            "savn_release) but scenes.savn_dir is empty: set it to SAVN's checkout or its data/ "
+            "folder (thor_offline_data, thor_glove, test_val_split)"
         )
     return Path(src)
 
@@ -551,11 +540,6 @@ def rgb_stage(cfg: PipelineConfig, rollouts: Path, features: Path) -> list[Path]
     """``dvc repro featurize@rgb``: the release's feature maps as the rgb caches."""
     caches = write_rgb_caches(read_release(release_dir(cfg), cfg), cfg, rollouts, features)
     return [Path(c["path"]) for c in caches.values()]
-
-
-def uses_release(cfg: PipelineConfig) -> bool:
-    """Whether the profile takes its scenes from SAVN's release (``scenes.source: savn``)."""
-    return getattr(cfg.scenes, "source", "procedural") == "savn"
 
 
 def _write_json(path: Path, data) -> None:

@@ -191,6 +191,7 @@ def import_scene(
         )  # fmt: skip
         visible[states, k] = True
     check_hdf5_keys(scene_id, lookup, folder)
+    # One floor cell centred on each reachable point (the release has no floor plan).
     cells_at = np.round((graph.positions - graph.positions.min(0)) / GRID_SIZE).astype(int)
     cells = np.zeros(cells_at.max(0) + 1, bool)
     cells[cells_at[:, 0], cells_at[:, 1]] = True
@@ -211,7 +212,7 @@ def import_scene(
         "savn": report,
     }
     scene = Scene(
-        info, 0, cells, graph.positions.min(0), [], [], instances, [], np.zeros(3),
+        info, 0, cells, graph.positions.min(0) - GRID_SIZE / 2, [], [], instances, [], np.zeros(3),
         graph, visible, generation,
     )  # fmt: skip
     return ImportedScene(scene, folder, lookup, report)
