@@ -52,6 +52,7 @@ speech:
   pocketsphinx_grammar: true
   threads: 1
   rescore: true
+  second_opinion: pocketsphinx
   min_confidence: 0.72
   eval_splits: [test]
   max_eval_per_split: 0

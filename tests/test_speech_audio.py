@@ -7,6 +7,7 @@ data.
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 import wave
@@ -148,7 +149,7 @@ def test_say_subprocess_json():
 
 def test_say_text_without_target_exits_non_zero(capsys):
     assert main(["say", "the weather is nice today", "--profile", "tiny"]) == 2
-    assert "no known target" in capsys.readouterr().err
+    assert re.search("no (known|sure) target", capsys.readouterr().err)
 
 
 def test_speech_stage_tiny(tmp_path):

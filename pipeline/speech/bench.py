@@ -90,7 +90,9 @@ def bench_speech(args) -> dict:
         with contextlib.suppress(ValueError):  # load the model, WordNet and the CMU dictionary
             understand_audio(warm, cfg, None, backend)
         by: dict[str, list] = defaultdict(list)
-        seconds = []
+        # Wall time depends on what else runs on the machine; CPU time of this one-thread
+        # process is what a command costs on one free core.
+        seconds, cpu_seconds = [], []
         jobs = [
             (c, k) for c in commands for k in (conds if c["target"] != NON_TARGET else conds[:2])
         ]
@@ -101,12 +103,13 @@ def bench_speech(args) -> dict:
                 clean_cache[key] = synthesize(c["text"], c["voice"], c["speed"], c["pitch"])
             clean, rate = clean_cache[key]
             x = to_mono_16k(degrade(clean, rate, kind, snr, rng, talkers)[:, None], rate)
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             try:
                 predicted = understand_audio(x, cfg, c["room_type"], backend)[1].target
             except ValueError:
                 predicted = NON_TARGET
             seconds.append(time.perf_counter() - t0)
+            cpu_seconds.append(time.process_time() - c0)
             group = "non_target" if c["target"] == NON_TARGET else condition_name(kind, snr)
             by[group].append((c["target"], predicted))
         figures[backend] = {
@@ -115,6 +118,8 @@ def bench_speech(args) -> dict:
             "non_target_refused": score(by["non_target"])["refusal_rate"],
             "seconds_per_command_mean": round(float(np.mean(seconds)), 4),
             "seconds_per_command_p95": round(float(np.percentile(seconds, 95)), 4),
+            "cpu_seconds_per_command_mean": round(float(np.mean(cpu_seconds)), 4),
+            "cpu_seconds_per_command_p95": round(float(np.percentile(cpu_seconds, 95)), 4),
         }
         for k, v in figures[backend]["by_condition"].items():
             print(
@@ -124,7 +129,7 @@ def bench_speech(args) -> dict:
             )
         print(
             f"{backend}: non-targets refused {figures[backend]['non_target_refused']:.3f}; "
-            f"{np.mean(seconds):.3f} s per command",
+            f"{np.mean(seconds):.3f} s per command ({np.mean(cpu_seconds):.3f} s of CPU)",
             flush=True,
         )
     return figures

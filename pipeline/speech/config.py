@@ -53,6 +53,9 @@ class SpeechConfig:
     rescore: bool = True
     """When a transcript names no target, rescore the room type's names on the audio with the
     recogniser (Whisper only; :mod:`pipeline.speech.rescore`), refusing unless one class wins."""
+    second_opinion: str = "pocketsphinx"
+    """A second recogniser heard on every Whisper command ("" for none): a target is refused
+    when it names another class, and taken when it agrees with the audio's best class."""
     min_confidence: float = 0.72
     """Below this the extractor reports no target rather than a guess."""
     eval_splits: tuple[str, ...] = ("test",)
@@ -87,7 +90,11 @@ class SpeechConfig:
             raise ConfigError("speech: dev_per_target >= 0 and test_per_target >= 1 needed")
         from pipeline.speech.asr import RECOGNIZERS
 
-        for b in (*self.backends, self.backend):
+        for b in (
+            *self.backends,
+            self.backend,
+            *([self.second_opinion] if self.second_opinion else []),
+        ):
             if b not in RECOGNIZERS:
                 raise ConfigError(f"speech: unknown backend {b!r}; valid: {sorted(RECOGNIZERS)}")
         if not 0.0 < self.min_confidence <= 1.0:

@@ -5,10 +5,14 @@
    choice cues: "don't go to the fridge, go to the toaster" is the Toaster; "the toaster or the
    fridge" is refused as ambiguous; a name the room type lacks is refused, naming its targets.
 3. With Whisper and ``speech.rescore``, the room type's names are scored on the same encoded
-   audio (:mod:`rescore`): a name read in the transcript is kept only when the audio agrees
-   (it is the best class); a transcript naming nothing gets the best class when it wins
-   clearly, and a refusal otherwise. Commands with negations are not rescored: one name in
-   one place cannot stand for them.
+   audio (:mod:`rescore`), and a second recogniser (``speech.second_opinion``, pocketsphinx
+   with its command grammar: independent errors) hears the command too. A name read in the
+   transcript is kept only when the audio agrees (it is the best class) and the second
+   opinion names no other class; a transcript naming nothing gets the best class when both
+   recognisers agree on it, or when it wins clearly and the second opinion does not object;
+   else a refusal. On development data the veto cut wrong targets about threefold and the
+   agreement added refused commands back. Commands with negations are not rescored: one name
+   in one place cannot stand for them.
 """
 
 from __future__ import annotations
@@ -20,6 +24,7 @@ from pipeline.speech.config import SpeechConfig
 from pipeline.speech.errors import NoSpeechError, NoTargetError
 from pipeline.speech.extract import (
     Extraction,
+    candidate_targets,
     extract_target,
     has_negation,
     mentions,
@@ -39,13 +44,15 @@ def understand_audio(
     if not text.strip():
         raise NoSpeechError("the recogniser heard no words")
     try:
-        return text, _decide(rec, encoded, text, cfg, room_type)
+        return text, _decide(rec, encoded, text, cfg, room_type, audio)
     except NoTargetError as e:
         e.transcript = text  # for the word error rate of refused clips
         raise
 
 
-def _decide(rec, encoded, text: str, cfg: SpeechConfig, room_type: str | None) -> Extraction:
+def _decide(
+    rec, encoded, text: str, cfg: SpeechConfig, room_type: str | None, audio: np.ndarray
+) -> Extraction:
     named = read_command(text, room_type)
     if named is not None and (encoded is None or len(mentions(text)) > 1):
         return named
@@ -55,15 +62,36 @@ def _decide(rec, encoded, text: str, cfg: SpeechConfig, room_type: str | None) -
         return extract_target(text, room_type, cfg.min_confidence)
     phrase = named.phrase if named else _fuzzy_phrase(text, room_type, cfg.min_confidence)
     scores = score_classes(rec, encoded, text, room_type, phrase)
-    if named is not None:
-        best = scores.ranked()[0][0]
-        if best != named.target:
-            raise NoTargetError(
-                f"unsure about '{text}': the transcript names {named.target}, the audio fits "
-                f"{best} better; say it again"
-            )
-        return named
-    return choose(scores, room_type)
+    best = scores.ranked()[0][0]
+    second = _second_opinion(audio, cfg, room_type)
+    where = f" of room type {room_type}" if room_type else ""
+    targets = ", ".join(candidate_targets(room_type))
+    if named is not None and best != named.target:
+        raise NoTargetError(
+            f"no sure target{where} in '{text}': the transcript names {named.target}, the audio "
+            f"fits {best} better; say one of {targets} again"
+        )
+    if named is None and second == best:  # two recognisers agree: the margins are not needed
+        return Extraction(best, 0.8, scores.names[best], "scored")
+    found = named if named is not None else choose(scores, room_type)
+    if second is not None and second != found.target:
+        raise NoTargetError(
+            f"no sure target{where} in '{text}': the audio fits {found.target} best, "
+            f"{cfg.second_opinion} heard {second}; say one of {targets} again"
+        )
+    return found
+
+
+def _second_opinion(audio: np.ndarray, cfg: SpeechConfig, room_type: str | None) -> str | None:
+    """The target the second recogniser's transcript names, if any."""
+    if not cfg.second_opinion:
+        return None
+    text = get_recognizer(cfg, cfg.second_opinion).transcribe(audio)
+    try:
+        found = read_command(text, room_type)
+    except NoTargetError:  # a name of another room type, or several: no opinion
+        return None
+    return found.target if found else None
 
 
 def _fuzzy_phrase(text: str, room_type: str | None, min_confidence: float) -> str | None:
