@@ -68,3 +68,49 @@ def test_spoken_negation_choice_and_non_target(text, room_type, code, expect, ca
     assert main(argv) == code
     out = capsys.readouterr()
     assert expect in (out.out if code == 0 else out.err), out
+
+
+class _Scorer:
+    """A recogniser whose audio fits sentences holding ``heard`` best (no model)."""
+
+    name = "fake"
+
+    def __init__(self, heard: str, gap: float) -> None:
+        self.heard, self.gap = heard, gap
+
+    def token_count(self, text):
+        return 1
+
+    def sentence_logprobs(self, encoded, sentences):
+        out = [-1.0 if f" {self.heard}" in f" {s}" else -1.0 - self.gap for s in sentences]
+        out[0] = -1.0  # the transcript as heard
+        return out
+
+
+@pytest.mark.parametrize(
+    ("transcript", "heard", "gap", "second", "expect"),
+    [
+        ("go to the fridge", "fridge", 5.0, None, "Fridge"),  # named, the audio agrees
+        ("go to the fridge", "fridge", 5.0, "Fridge", "Fridge"),
+        ("go to the fridge", "fridge", 5.0, "Bowl", "pocketsphinx heard Bowl"),  # veto
+        ("go to the fridge", "bowl", 5.0, None, "the audio fits Bowl better"),
+        ("go to the fritch", "fridge", 0.5, "Fridge", "Fridge"),  # close call, both agree
+        ("go to the fritch", "fridge", 0.5, None, "only 0.5 nats ahead"),
+        ("go to the fritch", "fridge", 5.0, "Toaster", "pocketsphinx heard Toaster"),
+    ],
+)
+def test_second_opinion_vetoes_and_confirms(monkeypatch, transcript, heard, gap, second, expect):
+    import numpy as np
+
+    from pipeline.speech import understand
+    from pipeline.speech.config import SpeechConfig
+
+    monkeypatch.setattr(understand, "_second_opinion", lambda audio, cfg, room_type: second)
+    cfg = SpeechConfig()
+    audio = np.zeros(16000, np.float32)
+    if expect[0].isupper() and " " not in expect:
+        found = understand._decide(_Scorer(heard, gap), audio, transcript, cfg, "kitchen", audio)
+        assert found.target == expect
+    else:
+        with pytest.raises(NoTargetError, match=expect):
+            understand._decide(_Scorer(heard, gap), audio, transcript, cfg, "kitchen", audio)

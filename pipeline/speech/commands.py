@@ -81,7 +81,12 @@ def cmd_speech(args) -> int:
     tmp.replace(args.results)
     args.plot.parent.mkdir(parents=True, exist_ok=True)
     n = len(evaluation_rows(cfg, rows))
-    plot_confusion(per_clip[primary], args.plot, f"{primary}: {n} held-out clips")
+    plot_confusion(
+        per_clip[primary],
+        args.plot,
+        f"{primary}: {n} held-out clips",
+        metrics[primary]["by"]["noise"],
+    )
     for b, m in metrics.items():
         print(
             f"{b}: accuracy {m['target_accuracy']:.3f}, refused {m['refusal_rate']:.3f}, wrong "

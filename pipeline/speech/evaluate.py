@@ -168,14 +168,24 @@ def confusion(results: list[Result]) -> tuple[list[str], list[str], np.ndarray]:
     return true, pred, m
 
 
-def plot_confusion(results: list[Result], path: Path, title: str) -> None:
+def plot_confusion(
+    results: list[Result], path: Path, title: str, by_condition: dict | None = None
+) -> None:
+    """Confusion matrix (refusals in the ``none`` column) and, with ``by_condition`` (noise
+    condition -> :func:`rates`), stacked bars of accuracy, refusals and wrong targets."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     true, pred, m = confusion(results)
-    fig, ax = plt.subplots(figsize=(1.0 + 0.45 * len(pred), 1.0 + 0.4 * len(true)))
+    width = 1.0 + 0.45 * len(pred)
+    height = 1.0 + 0.4 * len(true)
+    panels = 2 if by_condition else 1
+    fig, axes = plt.subplots(
+        1, panels, figsize=(width + (4.5 if by_condition else 0), max(height, 3.5)), squeeze=False
+    )
+    ax = axes[0, 0]
     ax.imshow(m / np.maximum(m.sum(1, keepdims=True), 1), cmap="Blues", vmin=0, vmax=1)
     for i, j in zip(*np.nonzero(m), strict=True):
         ax.text(j, i, str(m[i, j]), ha="center", va="center", fontsize=7)
@@ -184,6 +194,26 @@ def plot_confusion(results: list[Result], path: Path, title: str) -> None:
     ax.set_xlabel("predicted")
     ax.set_ylabel("spoken")
     ax.set_title(title, fontsize=9)
+    if by_condition:
+        bx = axes[0, 1]
+        names = list(by_condition)
+        y = np.arange(len(names))
+        left = np.zeros(len(names))
+        for key, colour, label in (
+            ("accuracy", "tab:green", "right"),
+            ("refusal_rate", "tab:grey", "refused"),
+            ("wrong_rate", "tab:red", "wrong target"),
+        ):
+            values = np.array([by_condition[n][key] for n in names])
+            bx.barh(y, values, left=left, color=colour, label=label)
+            left += values
+        for i, n in enumerate(names):
+            bx.text(0.01, i, f"{100 * by_condition[n]['accuracy']:.0f}%", va="center", fontsize=7)
+        bx.set_yticks(y, [f"{n} ({by_condition[n]['clips']})" for n in names], fontsize=8)
+        bx.set_xlim(0, 1)
+        bx.invert_yaxis()
+        bx.set_title("per noise condition (clips)", fontsize=9)
+        bx.legend(fontsize=7, loc="lower right")
     fig.tight_layout()
     tmp = path.with_name(path.name + ".tmp.png")
     fig.savefig(tmp, dpi=120)
