@@ -10,6 +10,9 @@ from pipeline.constants import CLASSES, SPLITS
 
 MODALITIES: tuple[str, ...] = ("rgb", "segmentation", "depth", "region")
 SOURCES: tuple[str, ...] = ("model", "sensor")
+PRECISIONS: tuple[str, ...] = ("float32", "bfloat16")
+"""Numeric paths of a network encoder (``ModalityConfig.precision``; ``featurize.stage``
+documents each one)."""
 BACKBONE_CACHE = "cache"
 """``region.backbone`` value: pool from the rgb modality's feature cache (see ``backbone``)."""
 CACHE_PREFIX = "cache:"
@@ -49,6 +52,13 @@ class ModalityConfig:
     region cache records the rgb cache's fingerprint (``rgb_cache`` in its meta.json)."""
     backbone_weights: str = "pretrained"
     """Weights of a backbone this stage runs (same meaning as ``weights``)."""
+    precision: str = "float32"
+    """What the network computes in: ``float32`` (true float32: no autocast, no TF32) or
+    ``bfloat16`` (``torch.autocast`` bfloat16 on channels_last tensors: AMX/AVX-512 BF16 on
+    Xeons, tensor cores on GPUs; features within ~3 % of float32, README). Recorded in the
+    cache as ``compute_precision``, so training refuses a cache of another precision. Only
+    encoders that run a network take ``bfloat16``; a region sensor with ``backbone: cache``
+    takes the rgb modality's (what its map was computed in)."""
     exclude_classes: tuple[str, ...] = ("Floor", "Wall", "Ceiling")
     """Ground-truth classes never taken as regions."""
 
@@ -67,6 +77,10 @@ class ModalityConfig:
             raise ConfigError(f"featurize regions must be in 1..100, got {self.regions}")
         if self.order not in ("nearest", "largest"):
             raise ConfigError(f"featurize order must be nearest or largest, got {self.order!r}")
+        if self.precision not in PRECISIONS:
+            raise ConfigError(
+                f"featurize precision must be one of {list(PRECISIONS)}, got {self.precision!r}"
+            )
         bad = [c for c in self.exclude_classes if c not in CLASSES]
         if bad:
             raise ConfigError(f"featurize exclude_classes: unknown classes {bad}")
@@ -120,7 +134,7 @@ class FeaturizeConfig:
     def modality(self, name: str) -> ModalityConfig:
         """The spec of one modality as the encoders take it. A region sensor with
         ``backbone: cache`` comes back with ``backbone: cache:<rgb encoder>`` and the rgb
-        modality's weights and input size: what its features were pooled from."""
+        modality's weights, input size and precision: what its features were pooled from."""
         if name not in MODALITIES:
             raise ConfigError(f"unknown modality {name!r}; valid: {list(MODALITIES)}")
         spec = getattr(self, name)
@@ -133,6 +147,7 @@ class FeaturizeConfig:
                 backbone=CACHE_PREFIX + encoder_name("rgb", rgb),
                 backbone_weights=rgb.weights,
                 input_size=rgb.input_size,
+                precision=rgb.precision,
             )
         return spec
 

@@ -129,8 +129,12 @@ class Encoder:
     needs: tuple[str, ...] = ("rgb",)
 
     HUB_FILES: tuple[str, ...] = ()
+    precisions: tuple[str, ...] = ("float32",)
+    """Numeric paths this encoder runs (``ModalityConfig.precision``); only networks take
+    ``bfloat16``."""
 
     def __init__(self, spec: ModalityConfig, device: str = "cpu"):
+        self.compute_precision_of(spec)
         self.spec = spec
         self.device = torch.device(device)
         self.weights_fingerprint = self.fingerprint(spec)
@@ -145,6 +149,21 @@ class Encoder:
     def fingerprint(cls, spec: ModalityConfig) -> str:
         """What ``weights_fingerprint`` the cache of this spec records (no network is built)."""
         return fingerprint_of(cls.weights_path(spec))
+
+    @classmethod
+    def compute_precision_of(cls, spec: ModalityConfig) -> str:
+        """The numeric path a cache of this spec records; refuses one this encoder lacks."""
+        if spec.precision not in cls.precisions:
+            raise ValueError(
+                f"featurize.{cls.modality}: encoder {cls.name} computes in {list(cls.precisions)}, "
+                f"not {spec.precision!r} (set `precision: float32`)"
+            )
+        return spec.precision
+
+    @property
+    def bfloat16(self) -> bool:
+        """Whether this encoder runs the bfloat16 path (channels_last, autocast bfloat16)."""
+        return self.spec.precision == "bfloat16"
 
     @classmethod
     def input_size_of(cls, spec: ModalityConfig) -> list[int]:
@@ -181,10 +200,13 @@ class RGBMapEncoder(Encoder):
     """An RGB network's last conv feature map, (C, H/32, W/32)."""
 
     channels: int
+    precisions = ("float32", "bfloat16")
 
     def __init__(self, spec, device="cpu"):
         super().__init__(spec, device)
         self.net = self.build(self.weights_path(spec)).eval().to(self.device)
+        if self.bfloat16:  # oneDNN's AMX convolutions want NHWC: no reorder around each one
+            self.net = self.net.to(memory_format=torch.channels_last)
         h, w = (halvings(n, 5) for n in spec.input_size)
         self.outputs = {"features": ((self.channels, h, w), "float")}
 
@@ -192,6 +214,21 @@ class RGBMapEncoder(Encoder):
         raise NotImplementedError
 
     def feature_map(self, rgb: torch.Tensor) -> torch.Tensor:
+        """(B, H, W, 3) uint8 -> (B, C, h, w) float32 map (contiguous whatever the path)."""
+        x = self.preprocess(to_float_images(rgb, self.spec.input_size))
+        if not self.bfloat16:
+            return self.forward(x)
+        # Autocast here, not around the whole encoder: what follows the map (a region sensor's
+        # RoIAlign) stays float32. Pre-processing (resize, normalise) is float32 on both paths.
+        with torch.autocast(self.device.type, dtype=torch.bfloat16):
+            y = self.forward(x.contiguous(memory_format=torch.channels_last))
+        return y.float().contiguous()
+
+    def preprocess(self, x: torch.Tensor) -> torch.Tensor:
+        """(B, 3, h, w) float in [0, 1] -> what the network takes."""
+        raise NotImplementedError
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
         raise NotImplementedError
 
     def encode(self, batch):
@@ -223,8 +260,11 @@ class ResNet18(RGBMapEncoder):
             load_state(net, path)
         return ResNet18Trunk(net)
 
-    def feature_map(self, rgb):
-        return self.net(imagenet_normalise(to_float_images(rgb, self.spec.input_size)))
+    def preprocess(self, x):
+        return imagenet_normalise(x)
+
+    def forward(self, x):
+        return self.net(x)
 
 
 @register("rgb", "model", "efficientnet_lite0")
@@ -249,9 +289,11 @@ class EfficientNetLite0(RGBMapEncoder):
             return EfficientNet.from_name("efficientnet-lite0")
         return EfficientNet.from_pretrained("efficientnet-lite0", weights_path=str(path))
 
-    def feature_map(self, rgb):
+    def preprocess(self, x):
         # EfficientNet-Lite's own preprocessing: (x - 127) / 128 on 0..255 pixels.
-        x = to_float_images(rgb, self.spec.input_size).mul_(255.0).sub_(127.0).div_(128.0)
+        return x.mul_(255.0).sub_(127.0).div_(128.0)
+
+    def forward(self, x):
         return self.net.extract_features(x)
 
 
@@ -482,6 +524,7 @@ class GroundTruthRegions(RegionEncoder):
 
     OBJECT_KEYS = ("objects.class", "objects.box", "objects.pixels", "objects.distance")
     needs = ("rgb", *OBJECT_KEYS)
+    precisions = ("float32", "bfloat16")  # the backbone's; RoIAlign itself runs in float32
 
     @classmethod
     def backbone_of(cls, spec: ModalityConfig) -> tuple[str, bool]:
@@ -501,7 +544,9 @@ class GroundTruthRegions(RegionEncoder):
 
     @classmethod
     def backbone_spec(cls, spec: ModalityConfig) -> ModalityConfig:
-        return ModalityConfig(weights=spec.backbone_weights, input_size=spec.input_size)
+        return ModalityConfig(
+            weights=spec.backbone_weights, input_size=spec.input_size, precision=spec.precision
+        )
 
     @classmethod
     def fingerprint(cls, spec):

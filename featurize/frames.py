@@ -12,6 +12,10 @@ encoder runs here.
   are parquet columns, depth in whole millimetres). A damaged dataset or video raises the
   reader's ``CorruptDatasetError`` naming the file (when the source is made, or when a frame
   fails to decode).
+  A loader's batch (``__getitems__``) decodes its rgb frames in one pass per video file: the
+  container opened once, frames close ahead of the last one decoded reached by decoding on,
+  others by a seek to their keyframe (the same pixels as LeRobot's per-frame decode, which
+  opens the file and seeks for every frame: about six times the cost).
 - :class:`SimFrames` renders the states with the simulator (tests, benchmarks, no dataset).
 
 Either may be given the rgb modality's feature cache (:meth:`FrameSource.use_rgb_cache`), which
@@ -119,8 +123,13 @@ class FrameSource(torch.utils.data.Dataset):
         raise NotImplementedError
 
     def __getitem__(self, row: int) -> dict[str, np.ndarray]:
-        row = int(row)
-        out = self.load(row)
+        return self._item(int(row), self.load(int(row)))
+
+    def __getitems__(self, rows: list[int]) -> list[dict[str, np.ndarray]]:
+        """The items of a loader batch (``torch.utils.data`` fetches a batch through this)."""
+        return [self[r] for r in rows]
+
+    def _item(self, row: int, out: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         if "rgb_map" in self.keys:
             if self.rgb_cache is None:
                 raise RuntimeError("rgb_map asked for, but no rgb cache was given (use_rgb_cache)")
@@ -163,6 +172,29 @@ class RolloutFrames(FrameSource):
             for sid, k in zip(table[SCENE_ID].to_numpy(), keys, strict=True)
         ]
         self._keys = [graphs[sid].key(s) for sid, s in self.items]
+        self._rgb_at = self._video_locations(OBS_RGB) if "rgb" in self.keys else None
+
+    def _video_locations(self, key: str) -> list[tuple[str, float]]:
+        """Per row: the video file holding its ``key`` frame and the frame's time in that file
+        (LeRobot v3 concatenates episodes in a file: the episode's offset plus the frame's)."""
+        meta, timing = self.dataset.lerobot.meta, self.dataset._timing
+        out = []
+        for frame in self.frames:
+            ep = int(timing["episode"][frame])
+            offset = float(meta.episodes[ep][f"videos/{key}/from_timestamp"])
+            path = str(self.root / meta.get_video_file_path(ep, key))
+            out.append((path, offset + float(timing["timestamp"][frame])))
+        return out
+
+    def __getitems__(self, rows):
+        rows = [int(r) for r in rows]
+        if self._rgb_at is None:
+            return super().__getitems__(rows)
+        try:
+            rgb = decode_frames([self._rgb_at[r] for r in rows], self.dataset.lerobot.tolerance_s)
+        except Exception:  # LeRobot's per-frame path names the damaged file
+            return super().__getitems__(rows)
+        return [self._item(r, self.load(r, rgb[i])) for i, r in enumerate(rows)]
 
     def row_meta(self):
         return {
@@ -179,12 +211,15 @@ class RolloutFrames(FrameSource):
 
         return dataset_fingerprint(file_fingerprint(self.root / ROLLOUTS_META), self.max_frames)
 
-    def load(self, row):
-        # Only the features the keys need: no video stream is decoded unless rgb or depth is
-        # asked for, and then only that one (``RolloutDataset.read``).
-        x = self.dataset.read(self.frames[row], self._features)
+    def load(self, row, rgb: np.ndarray | None = None):
+        # Only the features the keys need: no video stream is decoded unless rgb is asked for
+        # and not given (decoded already, for a whole batch), and then only that one.
+        features = [f for f in self._features if rgb is None or f != OBS_RGB]
+        x = self.dataset.read(self.frames[row], features) if features else {}
         out = {}
-        if "rgb" in self.keys:
+        if rgb is not None:
+            out["rgb"] = rgb
+        elif "rgb" in self.keys:
             rgb = x[OBS_RGB].mul(255).round_().clamp_(0, 255).to(torch.uint8)
             out["rgb"] = rgb.permute(1, 2, 0).numpy()
         if "depth" in self.keys:
@@ -197,6 +232,50 @@ class RolloutFrames(FrameSource):
         if "image_size" in self.keys:
             out["image_size"] = self._image_size
         return out
+
+
+DECODE_ON = 8
+"""A frame at most this many frames after the last one decoded is reached by decoding on; a
+farther one (or an earlier one) by seeking to its keyframe."""
+
+
+def decode_frames(where: list[tuple[str, float]], tolerance_s: float) -> list[np.ndarray]:
+    """(H, W, 3) uint8 RGB of each (video file, time in seconds), in order: one pass per file,
+    in time order. A frame is the one within ``tolerance_s`` of its time (LeRobot's rule);
+    none there raises LookupError."""
+    import av
+
+    out: list[np.ndarray | None] = [None] * len(where)
+    by_file: dict[str, list[tuple[float, int]]] = {}
+    for i, (path, t) in enumerate(where):
+        by_file.setdefault(path, []).append((t, i))
+    for path, wanted in by_file.items():
+        wanted.sort()
+        with av.open(path) as container:
+            stream = container.streams.video[0]
+            step = 1.0 / float(stream.average_rate or 1)
+            frames, last, given = None, None, None
+            for t, i in wanted:
+                ahead = last is not None and last - tolerance_s < t <= last + DECODE_ON * step
+                if not ahead:
+                    # LeRobot's seek: the keyframe at or before one tick ahead of the time
+                    container.seek(round(t / stream.time_base) - 1, backward=True,
+                                   any_frame=False, stream=stream)  # fmt: skip
+                    frames = (f for f in container.decode(stream) if f.pts is not None)
+                    last = None
+                if last is not None and abs(last - t) < tolerance_s:  # the frame just given
+                    out[i] = given
+                    continue
+                for f in frames:
+                    last = float(f.pts * stream.time_base)
+                    if abs(last - t) < tolerance_s:
+                        out[i] = given = f.to_ndarray(format="rgb24")
+                        break
+                    if last > t:
+                        raise LookupError(f"{path}: no frame at {t:.4f} s (next at {last:.4f} s)")
+                else:
+                    raise LookupError(f"{path}: no frame at {t:.4f} s (the video ends first)")
+    return out
 
 
 class SimFrames(FrameSource):

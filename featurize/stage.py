@@ -37,10 +37,15 @@ from pipeline.outputs import clean_stale_temporaries, output_lock, temporary_pat
 
 DEFAULT_ROLLOUTS = Path("datasets/rollouts")
 DEFAULT_OUT = Path("datasets/features")
-COMPUTE_PRECISION = "float32"
-"""What encoders compute in: float32 with autocast and TF32 off (``float32_compute``), on every
-device, so a cache's numbers depend on its weights and inputs, not on global torch flags a
-process happened to set. Recorded in every cache and asked for by ``expected_for``."""
+COMPUTE_PATHS = {
+    "float32": "float32; autocast and TF32 off",
+    "bfloat16": "float32 pre-processing; network under torch.autocast(bfloat16), channels_last",
+}
+"""What an encoder computes in, by ``ModalityConfig.precision``. Either way the stage runs it
+inside ``float32_compute`` (autocast and TF32 off), so a cache's numbers depend on its weights,
+inputs and this setting, not on global torch flags a process happened to set; the bfloat16
+path turns autocast on around the network's forward pass only (``RGBMapEncoder``). A cache
+records ``compute_precision`` and ``compute_path``; ``expected_for`` asks for both."""
 SHARD_RECORD = "__shard__"
 """Key of a shard's own record (plan, row range, checksums) inside its ``.npz``."""
 
@@ -54,9 +59,13 @@ def spec_record(spec: ModalityConfig) -> dict:
     return json.loads(dumps(dataclasses.asdict(spec)))
 
 
-def numeric_meta(fcfg: FeaturizeConfig) -> dict:
-    """The numeric path of a cache: float storage type and the encoders' compute precision."""
-    return {"storage_dtype": fcfg.dtype, "compute_precision": COMPUTE_PRECISION}
+def numeric_meta(fcfg: FeaturizeConfig, precision: str) -> dict:
+    """The numeric path of a cache: float storage type and the encoder's compute precision."""
+    return {
+        "storage_dtype": fcfg.dtype,
+        "compute_precision": precision,
+        "compute_path": COMPUTE_PATHS[precision],
+    }
 
 
 def expected_meta(encoder_cls_or_enc, spec, dataset_fingerprint: str) -> dict:
@@ -217,7 +226,7 @@ def _featurize_locked(frames, encoder, out, fcfg, meta, on_shard, progress) -> P
     plan = {
         "encoder": desc,
         "spec": spec_record(encoder.spec),
-        "compute_precision": COMPUTE_PRECISION,
+        **numeric_meta(fcfg, encoder.spec.precision),
         "dataset_fingerprint": frames.fingerprint(),
         "items": hashlib.sha256(dumps(frames.items).encode()).hexdigest(),
         "inputs": frames.inputs(),
@@ -301,7 +310,7 @@ def _featurize_locked(frames, encoder, out, fcfg, meta, on_shard, progress) -> P
         **{k: desc[k] for k in ("modality", "source", "encoder", "weights_fingerprint")},
         "input_size": desc["input_size"],
         "dataset_fingerprint": plan["dataset_fingerprint"],
-        **numeric_meta(fcfg),
+        **numeric_meta(fcfg, encoder.spec.precision),
         "spec": plan["spec"],
         "split": out.parent.name,
         **plan["inputs"],
@@ -402,5 +411,5 @@ def expected_for(cfg, modality: str, split: str, rollouts: Path = DEFAULT_ROLLOU
         **expected_meta(cls, spec, ds),
         "input_size": cls.input_size_of(spec),
         "spec": spec_record(spec),
-        **numeric_meta(fcfg),
+        **numeric_meta(fcfg, cls.compute_precision_of(spec)),
     }
