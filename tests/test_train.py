@@ -452,3 +452,69 @@ def train_config_of(cfg):
     from train.config import train_config
 
     return train_config(cfg)
+
+
+@pytest.mark.parametrize("learner", ["a3c", "savn"])
+def test_time_batched_gates_give_the_plain_gradients(learner, monkeypatch):
+    """The LSTM gates' weight gradient taken once per batch of episodes (``TimeBatchedGates``;
+    savn with the LSTM shared, the rest adapted) equals autograd's per-step sum, and so do
+    all other gradients (float64, forced actions, through savn's inner steps)."""
+    import train.learners as learners
+
+    torch.manual_seed(0)
+    tables = line_world()
+    shapes = {"rgb": {"features": [2, 7, 7]}}
+    store = ArrayStore({"rgb": {"features": torch.rand(3, 2, 7, 7, dtype=torch.float64)}})
+    model = MVVIN(("rgb",), shapes, INPUT_CACHE, hidden_size=4).double()
+    loss_net = InteractionLoss(2).double()
+    cfg = TrainConfig(learner=learner, inner_every=2, inner_max=2, inner_lr=0.5,
+                      adapt=("processors", "target", "action", "fuse", "actor", "critic"))  # fmt: skip
+    targets = torch.rand(C, 50, dtype=torch.float64)
+    actions = torch.tensor([[4, 1], [1, 0], [0, 3], [3, 0], [0, 5], [5, 5]])
+    params = list(model.parameters()) + list(loss_net.parameters())
+
+    def gradients():
+        env = NavEnv(tables)
+        env.reset([0, 0], [SINK, SINK], [0, 1], 6)
+        ro = rollout(model, env, store, targets, cfg, None, loss_net=loss_net,
+                     adapt=learner == "savn", actions=actions)  # fmt: skip
+        assert model.lstm.time_batched is None  # set for the rollout only
+        for p in params:
+            p.grad = None
+        learners.a3c_loss(ro, cfg)[0].backward()
+        return [torch.zeros_like(p) if p.grad is None else p.grad.clone() for p in params]
+
+    batched = gradients()
+    real = learners.time_batched_gates
+    monkeypatch.setattr(learners, "time_batched_gates", lambda m, c, d, on: real(m, c, d, False))
+    per_step = gradients()
+    names = [k for k, _ in model.named_parameters()] + [k for k, _ in loss_net.named_parameters()]
+    for name, a, b in zip(names, batched, per_step, strict=True):
+        assert torch.allclose(a, b, rtol=1e-10, atol=1e-12), name
+    assert float(batched[names.index("lstm.ih.weight")].abs().sum()) > 0
+
+
+def test_shared_lstm_outside_vmap_is_the_same_function():
+    """savn with the LSTM not adapted runs it (and the heads) batched outside vmap: the same
+    outputs as vmap over the whole network with every episode's copy of the same weights."""
+    from train.learners import forward
+
+    torch.manual_seed(0)
+    shapes = shapes_for("rgb")
+    model = MVVIN(("rgb",), shapes, INPUT_CACHE, hidden_size=8).double().eval()
+    n = 3
+    obs = {"rgb": {"features": torch.rand(n, 512, 7, 7, dtype=torch.float64)}}
+    args = (torch.rand(n, 50, dtype=torch.float64), torch.rand(n, 6, dtype=torch.float64),
+            torch.rand(n, 8, dtype=torch.float64), torch.rand(n, 8, dtype=torch.float64))  # fmt: skip
+    per_episode = {k: v.unsqueeze(0).expand(n, *v.shape) + 0.01 * torch.randn(n, *v.shape)
+                   for k, v in model.named_parameters()}  # fmt: skip
+    heads = {k: v for k, v in per_episode.items() if not k.startswith("lstm.")}
+    lstm = {k: v[0].expand_as(v) for k, v in per_episode.items() if k.startswith("lstm.")}
+    with torch.no_grad():
+        for k, v in model.named_parameters():
+            if k.startswith("lstm."):
+                v.copy_(lstm[k][0])
+    split = forward(model, heads, obs, *args)
+    whole = forward(model, {**heads, **lstm}, obs, *args)
+    for a, b in zip(split, whole, strict=True):
+        assert torch.allclose(a, b, rtol=1e-10, atol=1e-12)

@@ -18,13 +18,16 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from contextlib import contextmanager
 from dataclasses import dataclass
+from functools import partial
 
 import torch
 import torch.nn.functional as F
 from torch.func import functional_call, vmap
 
 from pipeline.constants import NUM_ACTIONS
+from train.model import TimeBatchedGates
 
 
 @dataclass
@@ -60,16 +63,39 @@ def expert_nll(log_probs: torch.Tensor, label: torch.Tensor) -> torch.Tensor:
 
 def forward(model, params, obs, emb, prev, hx, cx):
     """Shared weights (``params`` None) run batched; per-episode weights ``params`` (N, ...)
-    run under vmap, with the parameters that are not adapted shared (``in_dims`` None)."""
+    run under vmap, with the parameters that are not adapted shared (``in_dims`` None).
+    An LSTM that is not adapted runs outside vmap, batched like a3c's (its weights are the
+    same for every episode; ``TimeBatchedGates`` then applies), and so do the heads."""
     if params is None:
         return model(obs, emb, prev, hx, cx)
     shared = {k: v for k, v in model.named_parameters() if k not in params}
+    if any(k.startswith("lstm.") for k in params):
 
-    def one(p, s, o, e, a, h, c):
-        return functional_call(model, {**s, **p}, (o, e, a, h, c))
+        def one(p, s, o, e, a, h, c):
+            return functional_call(model, {**s, **p}, (o, e, a, h, c))
 
-    dims = (0, None, 0, 0, 0, 0, 0)
-    return vmap(one, in_dims=dims, randomness="different")(params, shared, obs, emb, prev, hx, cx)
+        dims = (0, None, 0, 0, 0, 0, 0)
+        run = vmap(one, in_dims=dims, randomness="different")
+        return run(params, shared, obs, emb, prev, hx, cx)
+
+    def embed(p, s, o, e, a):
+        return functional_call(model, {**s, **p}, (o, e, a))
+
+    x = vmap(embed, in_dims=(0, None, 0, 0, 0), randomness="different")(
+        params, shared, obs, emb, prev
+    )
+    hx, cx = model.lstm(x, hx, cx)
+    logits = _head(params, shared, "actor", hx)
+    return logits, _head(params, shared, "critic", hx).squeeze(-1), hx, cx
+
+
+def _head(params, shared, name: str, h: torch.Tensor) -> torch.Tensor:
+    """A Linear head with shared (out, in) or per-episode (N, out, in) weights."""
+    w = params.get(f"{name}.weight", shared.get(f"{name}.weight"))
+    b = params.get(f"{name}.bias", shared.get(f"{name}.bias"))
+    if w.dim() == 2:
+        return F.linear(h, w, b)
+    return torch.baddbmm(b.unsqueeze(-1), w, h.unsqueeze(-1)).squeeze(-1)
 
 
 def adapted_names(model, prefixes: tuple[str, ...]) -> list[str]:
@@ -125,7 +151,7 @@ def rollout(
     cx = torch.zeros_like(hx)
     prev = torch.zeros(n, NUM_ACTIONS, device=dev, dtype=dtype)  # SAVN: no previous action
     emb = target_table[env.target].to(dtype)
-    params, updates, history = None, torch.zeros(n, dtype=torch.long, device=dev), []
+    params = None
     if adapt:
         # Per-episode views of theta from the first step on: the inner gradient of episode i
         # must be taken with respect to the weights episode i used.
@@ -135,64 +161,101 @@ def rollout(
             for k, v in model.named_parameters()
             if k in chosen
         }
+    # Training rollouts of shared LSTM weights take the gates' weight gradient once per batch
+    # (``TimeBatchedGates``); test-time adaptation (no outer gradient) keeps the plain cell.
+    shared_lstm = params is None or not any(k.startswith("lstm.") for k in params)
+    batched = torch.is_grad_enabled() and create_graph and shared_lstm
+    updates, history = torch.zeros(n, dtype=torch.long, device=dev), []
     keys = ("log_prob", "entropy", "value", "reward", "mask", "actions")
     rec = {k: [] for k in keys + (("imitation",) if expert else ())}
     t, env_steps, step_seconds = 0, 0, []
-    while not bool(env.done.all()):
-        t0 = time.perf_counter()
-        active = ~env.done
-        obs = {
-            m: {k: v.to(dtype) if v.is_floating_point() else v for k, v in a.items()}
-            for m, a in store.gather(env.state).items()
-        }
-        with autocast(cfg, dev):
-            logits, value, hx, cx = forward(model, params, obs, emb, prev, hx, cx)
-        logits, value = logits.to(dtype), value.to(dtype)
-        log_probs = F.log_softmax(logits, -1)
-        probs = log_probs.exp()
-        if actions is not None:
-            a = actions[t]
-        elif greedy:
-            a = probs.argmax(-1)
-        else:
-            a = torch.multinomial(probs.detach().float(), 1, generator=generator).squeeze(1)
-        if expert:  # labels of the state the action is taken in, before the step
-            rec["imitation"].append(expert_nll(log_probs, env.expert()))
-        reward, done = env.step(a)
-        rec["log_prob"].append(log_probs.gather(1, a[:, None]).squeeze(1))
-        rec["entropy"].append(-(log_probs * probs).sum(-1))
-        rec["value"].append(value)
-        rec["reward"].append(reward.to(dtype))
-        rec["mask"].append(active.to(dtype))
-        rec["actions"].append(a)
-        env_steps += int(active.sum())
-        # The previous action's probabilities feed the next step (SAVN, not detached).
-        prev = probs
-        t += 1
-        if adapt:
-            history.append(torch.cat([hx, probs], -1))
-            history = history[-cfg.inner_every :]
-            running = ~done & (updates < cfg.inner_max)
-            if t % cfg.inner_every == 0 and bool(running.any()):
-                with torch.enable_grad():
-                    params = inner_update(
-                        loss_net,
-                        params,
-                        torch.stack(history, 1),
-                        running,
-                        cfg.inner_lr,
-                        create_graph,
-                    )
-                updates += running
-            if not create_graph and t % cfg.inner_every == 0:
-                # Test-time adaptation needs no outer gradient: cut the graph once per window,
-                # so it spans just the steps the learned loss sees.
-                hx, cx, prev = hx.detach(), cx.detach(), prev.detach()
-        if dev.type == "cuda":
-            torch.cuda.synchronize(dev)
-        step_seconds.append(time.perf_counter() - t0)
+    with time_batched_gates(model, cfg, dtype, batched):
+        while not bool(env.done.all()):
+            t0 = time.perf_counter()
+            active = ~env.done
+            # Only the episodes still running go through the network: a finished one's
+            # outputs are masked out of every loss, so its rows would be work for nothing
+            # (with SAVN's 30-step cap most rows of the last steps are finished episodes).
+            rows = active.nonzero().squeeze(1)
+            every = len(rows) == n
+            pick = partial(_take, rows=None if every else rows)
+            obs = {
+                m: {k: v.to(dtype) if v.is_floating_point() else v for k, v in a.items()}
+                for m, a in store.gather(pick(env.state)).items()
+            }
+            mine = None if params is None else {k: pick(v) for k, v in params.items()}
+            with autocast(cfg, dev):
+                logits, value, h, c = forward(model, mine, obs, pick(emb), pick(prev),
+                                              pick(hx), pick(cx))  # fmt: skip
+            logits, value = logits.to(dtype), value.to(dtype)
+            if every:
+                hx, cx = h, c
+            else:
+                logits = logits.new_zeros(n, logits.shape[1]).index_copy(0, rows, logits)
+                value = value.new_zeros(n).index_copy(0, rows, value)
+                hx, cx = hx.index_copy(0, rows, h.to(dtype)), cx.index_copy(0, rows, c.to(dtype))
+            log_probs = F.log_softmax(logits, -1)
+            probs = log_probs.exp()
+            if actions is not None:
+                a = actions[t]
+            elif greedy:
+                a = probs.argmax(-1)
+            else:
+                a = torch.multinomial(probs.detach().float(), 1, generator=generator).squeeze(1)
+            if expert:  # labels of the state the action is taken in, before the step
+                rec["imitation"].append(expert_nll(log_probs, env.expert()))
+            reward, done = env.step(a)
+            rec["log_prob"].append(log_probs.gather(1, a[:, None]).squeeze(1))
+            rec["entropy"].append(-(log_probs * probs).sum(-1))
+            rec["value"].append(value)
+            rec["reward"].append(reward.to(dtype))
+            rec["mask"].append(active.to(dtype))
+            rec["actions"].append(a)
+            env_steps += int(active.sum())
+            # The previous action's probabilities feed the next step (SAVN, not detached).
+            prev = probs
+            t += 1
+            if adapt:
+                history.append(torch.cat([hx, probs], -1))
+                history = history[-cfg.inner_every :]
+                running = ~done & (updates < cfg.inner_max)
+                if t % cfg.inner_every == 0 and bool(running.any()):
+                    with torch.enable_grad():
+                        params = inner_update(
+                            loss_net,
+                            params,
+                            torch.stack(history, 1),
+                            running,
+                            cfg.inner_lr,
+                            create_graph,
+                        )
+                    updates += running
+                if not create_graph and t % cfg.inner_every == 0:
+                    # Test-time adaptation needs no outer gradient: cut the graph once per window,
+                    # so it spans just the steps the learned loss sees.
+                    hx, cx, prev = hx.detach(), cx.detach(), prev.detach()
+            if dev.type == "cuda":
+                torch.cuda.synchronize(dev)
+            step_seconds.append(time.perf_counter() - t0)
     out = {k: torch.stack(v) for k, v in rec.items()}
     return Rollout(**out, env_steps=env_steps, step_seconds=step_seconds)
+
+
+def _take(x: torch.Tensor, rows: torch.Tensor | None) -> torch.Tensor:
+    return x if rows is None else x.index_select(0, rows)
+
+
+@contextmanager
+def time_batched_gates(model, cfg, dtype: torch.dtype, enabled: bool):
+    """``model.lstm.time_batched`` for the episodes run inside (bfloat16 products under
+    ``train.precision: bfloat16``)."""
+    if enabled:
+        fast = torch.bfloat16 if cfg.precision == "bfloat16" else dtype
+        model.lstm.time_batched = TimeBatchedGates(model.lstm, fast)
+    try:
+        yield
+    finally:
+        model.lstm.time_batched = None
 
 
 def a3c_loss(ro: Rollout, cfg) -> tuple[torch.Tensor, dict[str, float]]:

@@ -242,17 +242,91 @@ def _region_proposal(shapes, dropout=0.0):
 
 class LSTMCell(nn.Module):
     """A plain LSTM cell (same maths as ``nn.LSTMCell``) written with Linear layers so that
-    ``torch.func.vmap`` over per-episode weights needs no special batching rule."""
+    ``torch.func.vmap`` over per-episode weights needs no special batching rule.
+
+    ``time_batched`` (a ``TimeBatchedGates``, set by the rollout for one batch of episodes)
+    switches to one fused gate product per step whose weight gradient is taken once over the
+    whole episode instead of once per step (same maths, see ``TimeBatchedGates``)."""
+
+    time_batched: TimeBatchedGates | None = None
 
     def __init__(self, dim_in: int, hidden: int):
         super().__init__()
         self.ih, self.hh = nn.Linear(dim_in, 4 * hidden), nn.Linear(hidden, 4 * hidden)
 
+    def gates(self, x, hx):
+        if self.time_batched is not None:
+            return self.time_batched(x, hx)
+        return self.ih(x) + self.hh(hx)
+
     def forward(self, x, hx, cx):
         # Gates in the state's dtype (float32 under bfloat16 autocast): the cell runs 200 steps.
-        i, f, g, o = (self.ih(x) + self.hh(hx)).to(hx.dtype).chunk(4, dim=-1)
+        i, f, g, o = self.gates(x, hx).to(hx.dtype).chunk(4, dim=-1)
         c = torch.sigmoid(f) * cx + torch.sigmoid(i) * torch.tanh(g)
         return torch.sigmoid(o) * torch.tanh(c), c
+
+
+class _FusedGates(torch.autograd.Function):
+    """y = [x, h] [W_ih, W_hh]^T + b_ih + b_hh with the weights' gradient left to
+    ``TimeBatchedGates.flush``; the inputs' and biases' gradients are returned per step."""
+
+    @staticmethod
+    def forward(ctx, xh, w_ih, w_hh, b_ih, b_hh, owner):
+        ctx.owner = owner
+        ctx.save_for_backward(xh, w_ih, w_hh)
+        return torch.addmm((b_ih + b_hh).to(xh.dtype), xh, owner.weight.t())
+
+    @staticmethod
+    def backward(ctx, g):
+        xh, w_ih, w_hh = ctx.saved_tensors
+        owner = ctx.owner
+        g = g.to(xh.dtype)
+        bias = g.sum(0).to(w_ih.dtype)
+        if torch.is_grad_enabled():
+            # A savn inner step differentiates this gradient again (create_graph): the plain,
+            # recorded product, so the outer pass sees its dependence on the weights.
+            w = torch.cat([w_ih, w_hh], 1).to(xh.dtype)
+            return g @ w, None, None, bias, bias, None
+        owner.stash(xh, g)
+        return g @ owner.weight, None, None, bias, bias, None
+
+
+class TimeBatchedGates:
+    """The LSTM gate product of one batch of episodes, with its weight gradient taken at the
+    end of the backward pass as one product over all steps: sum_t G_t^T [x_t, h_t] with
+    K = T * N rows, instead of T products of K = N rows each added into a 6.4M-element
+    gradient (at 512x7x7 and hidden 512 those per-step products and sums were a third of an
+    update). ``dtype``: the products' dtype (bfloat16 under ``train.precision: bfloat16``,
+    whose matrix units accumulate in float32); the weights are cast to it once per rollout.
+
+    Only for shared LSTM weights (a3c, or savn with the LSTM not adapted per episode)."""
+
+    def __init__(self, lstm: LSTMCell, dtype: torch.dtype):
+        self.lstm, self.dtype = lstm, dtype
+        with torch.no_grad():
+            self.weight = torch.cat([lstm.ih.weight, lstm.hh.weight], 1).to(dtype)
+        self.rows: list[tuple[torch.Tensor, torch.Tensor]] = []
+
+    def __call__(self, x, hx):
+        xh = torch.cat([x.to(self.dtype), hx.to(self.dtype)], -1)
+        ih, hh = self.lstm.ih, self.lstm.hh
+        return _FusedGates.apply(xh, ih.weight, hh.weight, ih.bias, hh.bias, self)
+
+    def stash(self, xh: torch.Tensor, g: torch.Tensor) -> None:
+        if not self.rows:
+            # Runs once the engine has finished this backward pass (as DDP's reducer does).
+            torch.autograd.Variable._execution_engine.queue_callback(self.flush)
+        self.rows.append((xh, g))
+
+    def flush(self) -> None:
+        xh = torch.cat([r[0] for r in self.rows])
+        g = torch.cat([r[1] for r in self.rows])
+        self.rows = []
+        dw = (g.t() @ xh).to(self.lstm.ih.weight.dtype)
+        split = self.lstm.ih.in_features
+        for layer, part in ((self.lstm.ih, dw[:, :split]), (self.lstm.hh, dw[:, split:])):
+            w = layer.weight
+            w.grad = part.contiguous() if w.grad is None else w.grad + part
 
 
 class MVVIN(nn.Module):
@@ -322,7 +396,11 @@ class MVVIN(nn.Module):
         parts.append(tile(F.relu(self.action(prev_probs))))
         return F.relu(self.fuse(torch.cat(parts, dim=-3))).flatten(-3)
 
-    def forward(self, obs, target_emb, prev_probs, hx, cx):
+    def forward(self, obs, target_emb, prev_probs, hx=None, cx=None):
+        """Logits, value and the new LSTM state; without a state (``hx`` None) the embedding
+        alone (``train.learners.forward`` runs it per episode under vmap)."""
+        if hx is None:
+            return self.embed(obs, target_emb, prev_probs)
         hx, cx = self.lstm(self.embed(obs, target_emb, prev_probs), hx, cx)
         return self.actor(hx), self.critic(hx).squeeze(-1), hx, cx
 
