@@ -67,8 +67,11 @@ rollouts:
   workers: 2
   fps: 10
   max_objects: 64
-  rgb_crf: 30
+  rgb_codec: h264
+  rgb_crf: 23
+  rgb_preset: veryfast
   video_gop: 2
+  encoder_threads: 1
   chunk_frames: 128
   splits: [train, val, test]
   scenes: []

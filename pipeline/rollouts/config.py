@@ -7,6 +7,9 @@ from dataclasses import dataclass
 from pipeline.config import ConfigError, PipelineConfig, build
 from pipeline.constants import SPLITS
 
+RGB_CODECS = ("libsvtav1", "h264", "hevc")
+"""Software encoders LeRobot configures (``lerobot.configs.video``), all decoded by pyav."""
+
 
 @dataclass(frozen=True)
 class RolloutsConfig:
@@ -26,10 +29,18 @@ class RolloutsConfig:
     """Frame rate written into the dataset (one frame per agent step)."""
     max_objects: int = 64
     """Slots of the padded per-frame object arrays; a scene with more instances is refused."""
-    rgb_crf: int = 30
-    """AV1 quality of the RGB video (lower: better and bigger)."""
+    rgb_codec: str = "h264"
+    """Encoder of the RGB video, one of ``RGB_CODECS`` (LeRobot's names; libsvtav1 is AV1)."""
+    rgb_crf: int = 23
+    """Constant-quality factor of the RGB video (lower: better and bigger; codec-specific scale)."""
+    rgb_preset: int | str | None = "veryfast"
+    """Speed preset of the encoder (libsvtav1: 0..13, h264/hevc: ultrafast..veryslow; None:
+    LeRobot's default, 12 for libsvtav1)."""
     video_gop: int = 2
     """Keyframe interval of the RGB video (LeRobot: 2; longer GOPs broke pyav frame seeking here)."""
+    encoder_threads: int = 1
+    """Threads of the RGB encoder (0: the codec decides). Frames of 128x128 are too small to
+    split, and the render processes want the other cores."""
     chunk_frames: int = 128
     """Frames rendered per worker job (bounds the memory held between render and write)."""
     splits: tuple[str, ...] = SPLITS
@@ -54,6 +65,16 @@ class RolloutsConfig:
             raise ConfigError(f"rollouts.fps must be in 1..1000, got {self.fps}")
         if not 1 <= self.max_objects <= 4096:
             raise ConfigError(f"rollouts.max_objects must be in 1..4096, got {self.max_objects}")
+        if self.rgb_codec not in RGB_CODECS:
+            raise ConfigError(
+                f"rollouts.rgb_codec: unknown {self.rgb_codec!r}; valid: {sorted(RGB_CODECS)}"
+            )
+        if self.rgb_preset is not None and not isinstance(self.rgb_preset, int | str):
+            raise ConfigError(
+                f"rollouts.rgb_preset: a number, a name or null, not {self.rgb_preset!r}"
+            )
+        if self.encoder_threads < 0:
+            raise ConfigError(f"rollouts.encoder_threads must be >= 0, got {self.encoder_threads}")
         if not 0 <= self.rgb_crf <= 63:
             raise ConfigError(f"rollouts.rgb_crf must be in 0..63, got {self.rgb_crf}")
         if not 1 <= self.video_gop <= 300:

@@ -18,13 +18,16 @@ nothing changed. One run per output at a time (a lock beside it); what a killed 
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import json
+import os
 import shutil
 import sys
 import zlib
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ProcessPoolExecutor
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -230,26 +233,41 @@ def render_jobs(plans: list[EpisodePlan], render: RenderConfig, rcfg: RolloutsCo
             yield e, i + n >= len(p.states), job
 
 
-def ordered_map(fn: Callable, items: Iterable, workers: int, window: int | None = None) -> Iterator:
-    """``map(fn, items)`` in order, over ``workers`` processes with a bounded number in flight.
+@contextmanager
+def ordered_map(fn: Callable, items: Iterable, workers: int, window: int | None = None):
+    """A context whose value iterates ``map(fn, items)`` in order, over ``workers`` processes with a
+    bounded number in flight (0 or 1: in this process, lazily).
 
+    The workers start and the first jobs are submitted on entry, so whatever the caller does
+    before reading the first result (importing LeRobot, creating the dataset) overlaps their
+    start-up. One worker process is not used: on the shared 2-core machines here it made the
+    recording slower than rendering in the writing process (30.6 against 49.9 frames/s in one
+    run of ``bench rollouts``), its start-up and transfers costing more than the overlap gave.
     The bound keeps rendered frames from piling up in memory when writing is the slower side.
     """
     if workers <= 1:
-        yield from map(fn, items)
+        yield map(fn, items)
         return
     import multiprocessing as mp
 
     window = window or 2 * workers
+    items = iter(items)
     # spawn, not fork: the writer runs encoder threads, and forking a threaded process can hang.
     with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
-        pending: deque = deque()
-        for item in items:
-            pending.append(pool.submit(fn, item))
-            if len(pending) >= window:
+        pending = deque(pool.submit(fn, item) for item in itertools.islice(items, window))
+
+        def results() -> Iterator:
+            for item in items:
                 yield pending.popleft().result()
-        while pending:
-            yield pending.popleft().result()
+                pending.append(pool.submit(fn, item))
+            while pending:
+                yield pending.popleft().result()
+
+        try:
+            yield results()
+        finally:
+            for f in pending:
+                f.cancel()
 
 
 # --- Writing -----------------------------------------------------------------------------------
@@ -259,8 +277,46 @@ def task_text(room_type: str) -> str:
     return f"explore the {room_type.replace('_', ' ')}"
 
 
-def _create(root: Path, split: str, cfg: PipelineConfig, rcfg: RolloutsConfig, longest: int):
+VIDEO_BACKEND = "pyav"
+"""Decoder LeRobot is told to use: torchcodec's libraries do not load here (and would log a
+traceback per dataset while LeRobot probes them)."""
+
+
+def rgb_encoder(rcfg: RolloutsConfig):
+    """LeRobot's encoder settings of the RGB video (its streaming encoder thread applies them)."""
     from lerobot.configs.video import RGBEncoderConfig
+
+    return RGBEncoderConfig(
+        vcodec=rcfg.rgb_codec, crf=rcfg.rgb_crf, g=rcfg.video_gop, preset=rcfg.rgb_preset
+    )
+
+
+def quiet_video_logs() -> None:
+    """Keep the stage's log to what matters: SVT-AV1 prints a banner of ~20 lines per episode to
+    stderr (its own logger, not libav's; ``SVT_LOG`` is read when an encoder opens); LeRobot's
+    encoder thread hands libav's log back to FFmpeg's printer at the end of each episode, whose
+    level then decides (x264 prints its statistics at info); and the ``datasets`` library
+    draws a progress bar per saved episode."""
+    import av
+
+    import datasets
+
+    os.environ.setdefault("SVT_LOG", "1")  # errors only
+    av.logging.set_libav_level(av.logging.ERROR)
+    datasets.disable_progress_bars()
+
+
+def describe_video(rcfg: RolloutsConfig) -> str:
+    enc = rgb_encoder(rcfg)
+    threads = rcfg.encoder_threads or "auto"
+    return (
+        f"rollouts: {OBS_RGB} encoded by LeRobot's streaming encoder as {enc.vcodec} "
+        f"(crf {enc.crf}, preset {enc.preset}, gop {enc.g}, {enc.pix_fmt}, {threads} thread(s)); "
+        f"video backend {VIDEO_BACKEND}"
+    )
+
+
+def _create(root: Path, split: str, cfg: PipelineConfig, rcfg: RolloutsConfig, longest: int):
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     return LeRobotDataset.create(
@@ -269,13 +325,45 @@ def _create(root: Path, split: str, cfg: PipelineConfig, rcfg: RolloutsConfig, l
         features(cfg.render, rcfg.max_objects),
         root=root,
         use_videos=True,
-        # Encode while frames arrive instead of writing PNGs first and encoding at the end.
+        video_backend=VIDEO_BACKEND,
+        # Encode while frames arrive instead of writing PNGs first and encoding at the end: the
+        # encoder runs in its own thread (PyAV releases the GIL) beside the writer's Python work.
         # LeRobot's streaming encoder DROPS frames when its queue is full (only a log warning),
         # which misaligns video and data; a queue that holds a whole episode never fills.
         streaming_encoding=True,
         encoder_queue_maxsize=longest + 1,
-        rgb_encoder=RGBEncoderConfig(crf=rcfg.rgb_crf, g=rcfg.video_gop),
+        rgb_encoder=rgb_encoder(rcfg),
+        encoder_threads=rcfg.encoder_threads or None,
     )
+
+
+@contextmanager
+def skip_empty_embedding():
+    """While recording, LeRobot's ``embed_images`` returns a dataset without image features
+    unchanged, instead of mapping ``datasets``' embed_table_storage over it row by row (which
+    copies every column of every frame to embed nothing: about a third of the writer's time per
+    frame at 128x128). With no feature to embed, that function only rebuilds the same table, so
+    the bytes written are the same (a test compares them). A LeRobot without the function is
+    left alone."""
+    try:
+        import lerobot.datasets.dataset_writer as dataset_writer
+        from datasets.features.features import require_storage_embed
+
+        original = dataset_writer.embed_images
+    except (ImportError, AttributeError):
+        yield
+        return
+
+    def embed_images(dataset):
+        if any(require_storage_embed(f) for f in dataset.features.values()):
+            return original(dataset)
+        return dataset
+
+    dataset_writer.embed_images = embed_images
+    try:
+        yield
+    finally:
+        dataset_writer.embed_images = original
 
 
 def _check_no_dropped_frames(ds, plan: EpisodePlan) -> None:
@@ -309,47 +397,54 @@ def record(
     """Render and write ``plans`` into ``out_dir/SPLIT`` (LeRobot datasets, finalised)."""
     from tqdm import tqdm
 
+    quiet_video_logs()
+    if progress:
+        print(describe_video(rcfg), file=sys.stderr)
     total = sum(len(p.states) for p in plans)
     bar = tqdm(total=total, desc="rollout frames", file=sys.stderr, disable=not progress)
     episodes: dict[str, list[dict]] = {}
     ds, split, index = None, None, 0
     jobs = list(render_jobs(plans, cfg.render, rcfg))
-    results = ordered_map(render_frames, (j for _, _, j in jobs), workers)
-    try:
-        for (e, last, _), frames in zip(jobs, results, strict=True):
-            p = plans[e]
-            if p.split != split:
-                if ds is not None:
-                    ds.finalize()
-                split, index = p.split, 0
-                longest = max(len(q.states) for q in plans if q.split == split)
-                ds = _create(out_dir / split, split, cfg, rcfg, longest)
-                episodes[split] = []
-            task = task_text(p.room_type)
-            for f in frames:
-                ds.add_frame({**f, "task": task})
-            bar.update(len(frames))
-            if last:
-                _check_no_dropped_frames(ds, p)
-                ds.save_episode()
-                episodes[split].append(
-                    {
-                        "episode_index": len(episodes[split]),
-                        "scene_id": p.scene_id,
-                        "room_type": p.room_type,
-                        "number": p.number,
-                        "policy": rcfg.policy,
-                        "start_key": p.start_key,
-                        "length": len(p.states),
-                        "from_index": index,
-                        "to_index": index + len(p.states),
-                    }
-                )
-                index += len(p.states)
-    finally:
-        bar.close()
-        if ds is not None:
-            ds.finalize()
+    render = ordered_map(render_frames, (j for _, _, j in jobs), workers)
+    with render as results, skip_empty_embedding():
+        try:
+            for e, last, _ in jobs:
+                p = plans[e]
+                if p.split != split:
+                    # Before this chunk's frames are awaited: the first dataset's creation
+                    # (LeRobot's import included) overlaps the render workers' start-up.
+                    if ds is not None:
+                        ds.finalize()
+                    split, index = p.split, 0
+                    longest = max(len(q.states) for q in plans if q.split == split)
+                    ds = _create(out_dir / split, split, cfg, rcfg, longest)
+                    episodes[split] = []
+                task = task_text(p.room_type)
+                frames = next(results)
+                for f in frames:
+                    ds.add_frame({**f, "task": task})
+                bar.update(len(frames))
+                if last:
+                    _check_no_dropped_frames(ds, p)
+                    ds.save_episode()
+                    episodes[split].append(
+                        {
+                            "episode_index": len(episodes[split]),
+                            "scene_id": p.scene_id,
+                            "room_type": p.room_type,
+                            "number": p.number,
+                            "policy": rcfg.policy,
+                            "start_key": p.start_key,
+                            "length": len(p.states),
+                            "from_index": index,
+                            "to_index": index + len(p.states),
+                        }
+                    )
+                    index += len(p.states)
+        finally:
+            bar.close()
+            if ds is not None:
+                ds.finalize()
     return episodes
 
 
