@@ -207,16 +207,50 @@ def featurize_split(
     progress: bool = True,
 ) -> Path:
     """Encode every row of ``frames`` into the cache at ``out`` (resuming from ``out.partial``).
-    Refuses (OutputBusyError) while another process writes ``out``."""
+    Refuses (OutputBusyError) while another process writes ``out``.
+
+    Under ``torch.distributed`` (``torchrun``) every rank calls this with the same arguments:
+    rank r makes shards r, r + W, r + 2W... of the W ranks into the shared ``out.partial``,
+    and rank 0 (holding the output's lock) joins them into the cache once all are made, so the
+    cache is the same bytes as a single process's: batches never straddle shards and shards do
+    not depend on who made them. The folder must be on storage every rank sees."""
     out = Path(out)
-    with output_lock(out, what=f"featurize {encoder.modality}"):
-        clean_stale_temporaries(out)
-        return _featurize_locked(frames, encoder, out, fcfg, meta, on_shard, progress)
+    rank, world = distributed_rank()
+    if world == 1:
+        with output_lock(out, what=f"featurize {encoder.modality}"):
+            clean_stale_temporaries(out)
+            return _featurize_locked(frames, encoder, out, fcfg, meta, on_shard, progress)
+    with contextlib.ExitStack() as stack:
+        if rank == 0:
+            stack.enter_context(output_lock(out, what=f"featurize {encoder.modality}"))
+            clean_stale_temporaries(out)
+        return _featurize_locked(
+            frames, encoder, out, fcfg, meta, on_shard, progress and rank == 0, (rank, world)
+        )
 
 
-def _featurize_locked(frames, encoder, out, fcfg, meta, on_shard, progress) -> Path:
+def distributed_rank() -> tuple[int, int]:
+    """(rank, world size) of this process: (0, 1) unless a process group is initialised."""
+    import torch.distributed as dist
+
+    if dist.is_available() and dist.is_initialized():
+        return dist.get_rank(), dist.get_world_size()
+    return 0, 1
+
+
+def _barrier(world: int) -> None:
+    if world > 1:
+        import torch.distributed as dist
+
+        dist.barrier()
+
+
+def _featurize_locked(
+    frames, encoder, out, fcfg, meta, on_shard, progress, rank_world=(0, 1)
+) -> Path:
     from tqdm import tqdm
 
+    rank, world = rank_world
     rows = len(frames)
     if rows == 0:
         raise ValueError(f"{out}: the frame source has no frames")
@@ -236,12 +270,15 @@ def _featurize_locked(frames, encoder, out, fcfg, meta, on_shard, progress) -> P
     }
     plan_id = hashlib.sha256(dumps(plan).encode()).hexdigest()[:16]
     partial = out.with_name(out.name + ".partial")
-    _prepare_partial(partial, plan)
+    if rank == 0:
+        _prepare_partial(partial, plan)
+    _barrier(world)  # the partial folder is this plan's before any rank writes a shard there
 
     nshards = -(-rows // fcfg.shard_size)
     span = [(k * fcfg.shard_size, min((k + 1) * fcfg.shard_size, rows)) for k in range(nshards)]
+    mine = [k for k in range(nshards) if k % world == rank]
     done = set()
-    for k in range(nshards):
+    for k in mine:
         f = shard_file(partial, k)
         if not f.exists():
             continue
@@ -251,9 +288,10 @@ def _featurize_locked(frames, encoder, out, fcfg, meta, on_shard, progress) -> P
         except BadShard as e:
             print(f"featurize: {f}: {e}; making it again", file=sys.stderr)
             f.unlink()
-    todo = [k for k in range(nshards) if k not in done]
+    todo = [k for k in mine if k not in done]
     batches = shard_batches(todo, rows, fcfg.shard_size, fcfg.batch_size)
-    bar = tqdm(total=rows, initial=rows - sum(map(len, batches)), file=sys.stderr,
+    share = sum(span[k][1] - span[k][0] for k in mine)
+    bar = tqdm(total=share, initial=share - sum(map(len, batches)), file=sys.stderr,
                desc=f"featurize {encoder.modality} {out.parent.name}", disable=not progress)  # fmt: skip
     if batches:
         loader = torch.utils.data.DataLoader(
@@ -290,6 +328,10 @@ def _featurize_locked(frames, encoder, out, fcfg, meta, on_shard, progress) -> P
                     on_shard(shard)
                 filled, shard = 0, None
     bar.close()
+    _barrier(world)  # every rank's shards are written
+    if rank != 0:
+        _barrier(world)  # rank 0 has joined them into the cache
+        return out
 
     arrays = {}
     for name, (shape, dtype) in outputs.items():
@@ -321,6 +363,7 @@ def _featurize_locked(frames, encoder, out, fcfg, meta, on_shard, progress) -> P
     write_cache(out, arrays, frames.index(), full_meta)
     del arrays
     shutil.rmtree(partial)
+    _barrier(world)
     return out
 
 
@@ -334,11 +377,12 @@ def run_featurize(
     on_shard: Callable[[int], None] | None = None,
     progress: bool = True,
 ) -> list[Path]:
-    """The DVC stage ``featurize@MODALITY``: one cache per split of ``featurize.splits``."""
+    """The DVC stage ``featurize@MODALITY``: one cache per split of ``featurize.splits``.
+
+    Started by ``torchrun`` (``WORLD_SIZE`` > 1) it joins the process group (NCCL on CUDA
+    devices, each rank on ``cuda:LOCAL_RANK``; gloo on CPUs) and every rank makes its share
+    of each split's shards (``featurize_split``)."""
     from featurize.config import featurize_config
-    from featurize.encoders import build_encoder
-    from featurize.frames import RolloutFrames
-    from pipeline.provenance import file_fingerprint, provenance
     from pipeline.rollouts.writer import ROLLOUTS_META
 
     fcfg = featurize_config(cfg)
@@ -353,7 +397,40 @@ def run_featurize(
             )
     if fcfg.threads:
         torch.set_num_threads(fcfg.threads)
-    encoder = build_encoder(modality, spec, device or fcfg.device)
+    device = device or fcfg.device
+    with joined_process_group(device) as device:
+        return _run_splits(cfg, fcfg, modality, spec, rollouts, out, device, on_shard, progress)
+
+
+@contextlib.contextmanager
+def joined_process_group(device: str) -> Iterator[str]:
+    """Join the ``torchrun`` process group for the block (left again after it), when this
+    process was started by one and none is joined yet; gives the device this rank uses."""
+    import torch.distributed as dist
+
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world == 1 or dist.is_initialized():
+        yield device
+        return
+    cuda = device.startswith("cuda")
+    if cuda:
+        device = f"cuda:{int(os.environ.get('LOCAL_RANK', '0'))}"
+        torch.cuda.set_device(device)
+    dist.init_process_group("nccl" if cuda else "gloo")
+    try:
+        yield device
+    finally:
+        dist.destroy_process_group()
+
+
+def _run_splits(cfg, fcfg, modality, spec, rollouts, out, device, on_shard, progress) -> list[Path]:
+    from featurize.encoders import build_encoder
+    from featurize.frames import RolloutFrames
+    from pipeline.provenance import file_fingerprint, provenance
+    from pipeline.rollouts.writer import ROLLOUTS_META
+
+    roots = {s: Path(rollouts) / s for s in fcfg.splits}
+    encoder = build_encoder(modality, spec, device)
     rgb_caches = {}
     if "rgb_map" in encoder.needs:  # every split's rgb cache checked before any work
         rgb_caches = {s: open_rgb_cache(cfg, out, s, rollouts) for s in roots}
