@@ -232,7 +232,6 @@ def write_rollouts(
 ) -> dict:
     """One LeRobot dataset per split (the states with images), with the scene metadata and
     ``meta/rollouts.json``; a split without any image gets the metadata only."""
-    from lerobot.configs.video import RGBEncoderConfig
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     from pipeline.rollouts.config import rollouts_config
@@ -240,7 +239,9 @@ def write_rollouts(
         FORMAT_VERSION,
         ROLLOUTS_META,
         SCENES_META,
+        VIDEO_BACKEND,
         repo_id,
+        rgb_encoder,
         task_text,
     )
 
@@ -273,9 +274,11 @@ def write_rollouts(
                             shape = img.shape
                             ds = LeRobotDataset.create(
                                 repo_id(split), rcfg.fps, frame_features(*shape[:2]), root=tmp,
-                                use_videos=True, streaming_encoding=True,
+                                use_videos=True, video_backend=VIDEO_BACKEND,
+                                streaming_encoding=True,
                                 encoder_queue_maxsize=max(len(st) for _, st in plans) + 1,
-                                rgb_encoder=RGBEncoderConfig(crf=rcfg.rgb_crf, g=rcfg.video_gop),
+                                rgb_encoder=rgb_encoder(rcfg),
+                                encoder_threads=rcfg.encoder_threads or None,
                             )  # fmt: skip
                         elif img.shape != shape:
                             raise problem(
