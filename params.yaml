@@ -52,6 +52,7 @@ speech:
   pocketsphinx_grammar: true
   threads: 1
   rescore: true
+  denoise: true
   second_opinion: pocketsphinx
   min_confidence: 0.72
   eval_splits: [test]
@@ -82,7 +83,7 @@ rollouts:
 # `random`, or a file path. A profile replaces a modality's whole mapping.
 featurize:
   modalities: [rgb, segmentation, depth, region]
-  rgb: {source: model, encoder: resnet18, weights: pretrained, input_size: [224, 224]}
+  rgb: {source: model, encoder: resnet18, weights: pretrained, input_size: [224, 224], precision: float32}
   segmentation: {source: model, encoder: deeplabv3_resnet50, weights: pretrained, input_size: [224, 224]}
   depth: {source: model, encoder: monodepth2_resnet18, weights: pretrained, input_size: [192, 256], map_size: [384, 512]}
   region: {source: model, encoder: faster_rcnn_resnet50_fpn, weights: pretrained, input_size: [224, 224], regions: 7}
@@ -182,8 +183,11 @@ profiles:
     # Pretrained offline RGB (EfficientNet-Lite0) and the simulator's own channels for the rest:
     # depth at the render size (the training side resizes it to 384x512; 32 KB a state instead
     # of 393 KB), regions RoIAligned from the rgb cache (backbone: cache).
+    # RGB in bfloat16 (autocast on channels_last; AMX here): `python -m pipeline bench featurize`
+    # measured it against float32 side by side (README, Featurize): cosine 0.9995 and relative
+    # error ~3 % on the stored features, for about twice the frames/s.
     featurize:
-      rgb: {source: model, encoder: efficientnet_lite0, weights: pretrained}
+      rgb: {source: model, encoder: efficientnet_lite0, weights: pretrained, precision: bfloat16}
       segmentation: {source: sensor}
       depth: {source: sensor, map_size: [128, 128]}
       region: {source: sensor, backbone: cache}

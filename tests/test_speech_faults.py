@@ -83,3 +83,15 @@ def test_listen_a_folder(tmp_path, capsys):
     err = capsys.readouterr().err
     assert err.startswith("error: ") and "is a folder" in err and str(tmp_path) in err
     assert err.count("\n") == 1
+
+
+def test_a_second_speech_run_on_the_same_corpus_is_refused(tmp_path, capsys):
+    from pipeline.outputs import output_lock
+
+    corpus = tmp_path / "corpus"
+    argv = ["speech", "--profile", "tiny", "--corpus", str(corpus)]
+    argv += ["--metrics", str(tmp_path / "m.json"), "--plot", str(tmp_path / "c.png")]
+    with output_lock(corpus, "a test"):
+        assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert "being written by another process" in err and str(corpus) in err

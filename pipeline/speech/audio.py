@@ -253,3 +253,42 @@ def reverberate(
     y *= np.sqrt(speech_level(x, rate) / max(speech_level(y, rate), 1e-12))
     peak = np.abs(y).max()
     return (y / peak * 0.9 if peak > 0.99 else y).astype(np.float32)
+
+
+def denoise(
+    x: np.ndarray,
+    frame: int = 400,
+    hop: int = 160,
+    oversubtract: float = 1.5,
+    floor: float = 0.15,
+    noise_percentile: float = 15.0,
+) -> np.ndarray:
+    """Spectral subtraction (Boll 1979) for steady noise (fans, hiss, traffic hum), 16 kHz.
+
+    The noise power of each frequency is the ``noise_percentile`` of its power over the clip's
+    25 ms frames (a command leaves gaps between words, so the quiet frames are noise), and each
+    frame keeps ``sqrt(max(1 - a * noise / power, floor**2))`` of its magnitude, the gain
+    smoothed over neighbouring frames against musical noise. On digital silence the noise
+    estimate is zero and the audio passes unchanged.
+    """
+    if len(x) < 4 * frame:
+        return x
+    window = np.hanning(frame).astype(np.float32)
+    n = 1 + (len(x) - frame) // hop
+    index = np.arange(frame)[None, :] + hop * np.arange(n)[:, None]
+    spectrum = np.fft.rfft(x[index] * window, axis=1)
+    power = np.abs(spectrum) ** 2
+    noise = np.percentile(power, noise_percentile, axis=0, keepdims=True)
+    gain = np.sqrt(np.maximum(1.0 - oversubtract * noise / np.maximum(power, 1e-12), floor**2))
+    g = np.pad(gain, ((1, 1), (0, 0)), mode="edge")
+    gain = 0.25 * g[:-2] + 0.5 * g[1:-1] + 0.25 * g[2:]
+    frames = np.fft.irfft(spectrum * gain, frame, axis=1) * window
+    y = np.zeros(len(x), np.float64)
+    norm = np.zeros(len(x), np.float64)
+    for i in range(n):  # weighted overlap-add
+        y[i * hop : i * hop + frame] += frames[i]
+        norm[i * hop : i * hop + frame] += window**2
+    covered = norm > 1e-3
+    out = x.astype(np.float64).copy()
+    out[covered] = y[covered] / norm[covered]
+    return out.astype(np.float32)

@@ -53,6 +53,14 @@ def _config(args) -> SpeechConfig:
 
 
 def cmd_speech(args) -> int:
+    from pipeline.outputs import output_lock
+
+    # One writer per output: a second `speech` run on the same corpus or report is refused.
+    with output_lock(args.corpus, "speech corpus"), output_lock(args.metrics, "speech metrics"):
+        return _run_speech(args)
+
+
+def _run_speech(args) -> int:
     from pipeline.speech.corpus import build_corpus, read_manifest
     from pipeline.speech.evaluate import evaluate, evaluation_rows, plot_confusion, write_json
 

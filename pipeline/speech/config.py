@@ -53,6 +53,8 @@ class SpeechConfig:
     rescore: bool = True
     """When a transcript names no target, rescore the room type's names on the audio with the
     recogniser (Whisper only; :mod:`pipeline.speech.rescore`), refusing unless one class wins."""
+    denoise: bool = True
+    """Spectral subtraction of steady noise before recognition (``audio.denoise``)."""
     second_opinion: str = "pocketsphinx"
     """A second recogniser heard on every Whisper command ("" for none): a target is refused
     when it names another class, and taken when it agrees with the audio's best class."""

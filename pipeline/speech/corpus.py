@@ -24,6 +24,7 @@ import numpy as np
 from tqdm import tqdm
 
 from pipeline.constants import TARGETS
+from pipeline.outputs import clean_stale_temporaries, replace, temporary_path
 from pipeline.speech.audio import add_noise, reverberate, write_wav
 from pipeline.speech.config import SpeechConfig
 from pipeline.speech.synth import synthesize
@@ -153,7 +154,8 @@ def plan(cfg: SpeechConfig) -> list[dict]:
 def build_corpus(cfg: SpeechConfig, out_dir: Path) -> list[ClipRow]:
     """Synthesise the corpus into ``out_dir`` (replacing what was there) and return its rows."""
     out_dir = Path(out_dir)
-    tmp = out_dir.with_name(out_dir.name + ".tmp")
+    clean_stale_temporaries(out_dir)
+    tmp = temporary_path(out_dir)  # unique per process: a second writer never shares it
     shutil.rmtree(tmp, ignore_errors=True)
     for split in ("dev", "test"):
         (tmp / split).mkdir(parents=True)
@@ -186,8 +188,7 @@ def build_corpus(cfg: SpeechConfig, out_dir: Path) -> list[ClipRow]:
     with (tmp / MANIFEST).open("w") as f:
         for r in rows:
             f.write(json.dumps(asdict(r)) + "\n")
-    shutil.rmtree(out_dir, ignore_errors=True)
-    tmp.replace(out_dir)
+    replace(tmp, out_dir)
     return rows
 
 

@@ -20,6 +20,7 @@ from __future__ import annotations
 import numpy as np
 
 from pipeline.speech.asr import get_recognizer
+from pipeline.speech.audio import denoise
 from pipeline.speech.config import SpeechConfig
 from pipeline.speech.errors import NoSpeechError, NoTargetError
 from pipeline.speech.extract import (
@@ -37,6 +38,8 @@ def understand_audio(
     audio: np.ndarray, cfg: SpeechConfig, room_type: str | None, backend: str | None = None
 ) -> tuple[str, Extraction]:
     """16 kHz mono audio -> (transcript, Extraction); raises SpeechError subclasses."""
+    if cfg.denoise:
+        audio = denoise(audio)
     rec = get_recognizer(cfg, backend)
     scorable = cfg.rescore and hasattr(rec, "sentence_logprobs")
     encoded = rec.encode(audio) if scorable else None
