@@ -256,3 +256,56 @@ def test_dropped_frame_guard_fails_when_lerobot_renames_its_counter(env, tmp_pat
     finally:
         monkeypatch.undo()
         ds.writer._streaming_encoder.cancel_episode()
+
+
+# --- What LeRobot is asked to do, and what the stage prints -----------------------------------
+
+
+def test_skipped_embedding_pass_writes_the_same_data(env, tmp_path, monkeypatch):
+    """``skip_empty_embedding`` only drops LeRobot's row-by-row pass that embeds nothing here:
+    every file is the same as with LeRobot's own pass, but for the parquet schema's record of
+    that pass (the ``datasets`` fingerprint of its map): same tables, same features."""
+    import contextlib
+    import json
+
+    import pyarrow.parquet as pq
+
+    import pipeline.provenance
+    import pipeline.rollouts.writer as writer
+
+    monkeypatch.setattr(pipeline.provenance, "git_revision", lambda: "0" * 40)
+    a, b = tmp_path / "a", tmp_path / "b"
+    assert _rollouts(env, a) == 0
+    monkeypatch.setattr(writer, "skip_empty_embedding", contextlib.nullcontext)
+    assert _rollouts(env, b) == 0
+    fa, fb = _files(a), _files(b)
+    assert fa.keys() == fb.keys()
+    differ = [k for k in fa if fa[k] != fb[k]]
+    assert differ and all(k.endswith(".parquet") and "/data/" in k for k in differ), differ
+    for k in differ:
+        ta, tb = pq.read_table(a / k), pq.read_table(b / k)
+        assert ta.equals(tb)
+        ha, hb = (json.loads(t.schema.metadata[b"huggingface"]) for t in (ta, tb))
+        assert ha == {k: v for k, v in hb.items() if k != "fingerprint"}
+
+
+@pytest.mark.parametrize("codec", ["h264", "libsvtav1"])
+def test_stage_log_is_quiet_and_names_the_backend_once(env, tmp_path, capfd, codec):
+    """No SVT-AV1 banner, x264 statistics, torchcodec traceback or progress bar of ``datasets``
+    in the log (read at the file descriptors: the encoders print from C); one line says which
+    encoder and video backend are used."""
+    import yaml
+
+    params = yaml.safe_load(env["params"].read_text())
+    params["profiles"]["tiny"]["rollouts"]["rgb_codec"] = codec
+    params["profiles"]["tiny"]["rollouts"]["rgb_preset"] = 12 if codec == "libsvtav1" else None
+    path = tmp_path / "params.yaml"
+    path.write_text(yaml.safe_dump(params))
+    capfd.readouterr()
+    assert main(["rollouts", "--profile", "tiny", "--params", str(path),
+                 "--scenes", str(env["root"] / "scenes"), "--out", str(tmp_path / "o")]) == 0  # fmt: skip
+    err = capfd.readouterr().err
+    for noise in ("Svt[", "libx264", "torchcodec", "Traceback", "Map:"):
+        assert noise not in err, (noise, err[:2000])
+    (line,) = [x for x in err.splitlines() if "video backend" in x]
+    assert codec in line and "video backend pyav" in line

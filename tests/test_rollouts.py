@@ -103,6 +103,21 @@ def test_random_policy_length_and_legality(tiny_scene, tiny_cfg):
     assert all(a in moving_actions(graph, s) for s, a in zip(states, actions[:-1], strict=False))
 
 
+def test_rgb_encoder_settings_checked_and_passed_to_lerobot():
+    from pipeline.config import ConfigError, build
+    from pipeline.rollouts.config import RolloutsConfig
+    from pipeline.rollouts.writer import rgb_encoder
+
+    with pytest.raises(ConfigError, match="valid"):
+        build(RolloutsConfig, {"rgb_codec": "vp9"}, "rollouts")
+    with pytest.raises(ConfigError, match="encoder_threads"):
+        build(RolloutsConfig, {"encoder_threads": -1}, "rollouts")
+    rcfg = build(RolloutsConfig, {"rgb_codec": "libsvtav1", "rgb_preset": 10}, "rollouts")
+    enc = rgb_encoder(rcfg)
+    assert (enc.vcodec, enc.preset, enc.crf, enc.g) == ("libsvtav1", 10, rcfg.rgb_crf, 2)
+    assert "lp=1" in enc.get_codec_options(rcfg.encoder_threads)["svtav1-params"]
+
+
 def test_unknown_policy_refused(tiny_cfg):
     from pipeline.config import ConfigError, build
     from pipeline.rollouts.config import RolloutsConfig
@@ -151,7 +166,7 @@ def test_round_trip_against_fresh_render(rollout_env, split, scene_id):
             x[f"{OBS_OBJECTS}.visible"].numpy()[:n], scene.visible[s, f.box_instances]
         )
         assert x["task"] == "explore the kitchen"
-    assert np.mean(rgb_err) < 12.0  # AV1 at crf 30 is lossy; this catches a channel swap
+    assert np.mean(rgb_err) < 12.0  # the RGB codec is lossy; this catches a channel swap
 
 
 def test_actions_follow_the_states(rollout_env):

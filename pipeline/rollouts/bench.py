@@ -172,13 +172,23 @@ def bench_rollouts(args) -> dict:
                 record([plan], cfg, r, out, r.workers, progress=False)
             return time.perf_counter() - t, out / "train"
 
-        # Render, record (this path, then the previous one), render again: the mean of the two
-        # renders brackets the recordings, so a machine that speeds up or slows down during the
-        # run biases neither side.
-        r1 = render_only()
-        e2e, root = record_with(rcfg)
-        e2e_prev, root_prev = record_with(previous, contextlib.nullcontext)
-        r2 = render_only()
+        # A short recording first: the first in a process pays one-off costs (LeRobot's lazy
+        # imports, first writers) that would fall on whichever path went first. Then renders
+        # bracket the recordings in the order A B B A (A: this path, B: the previous one), so a
+        # machine that speeds up or slows down during the run biases neither side.
+        warm = EpisodePlan(**{**dataclasses.asdict(plan), "actions": plan.actions[:32],
+                              "states": plan.states[:32]})  # fmt: skip
+        record([warm], cfg, rcfg, tmp / "warm", 0, progress=False)
+        renders, e2e, e2e_prev = [render_only()], [], []
+        for this_first in (True, False):
+            for r in (rcfg, previous) if this_first else (previous, rcfg):
+                if r is rcfg:
+                    t, root = record_with(rcfg)
+                    e2e.append(t)
+                else:
+                    t, root_prev = record_with(previous, contextlib.nullcontext)
+                    e2e_prev.append(t)
+            renders.append(render_only())
         rendered = np.stack(rgb)
         (video,) = (root / "videos" / OBS_RGB).rglob("*.mp4")
         psnr = psnr_db(decode_rgb(video), rendered)
@@ -187,7 +197,8 @@ def bench_rollouts(args) -> dict:
         size, videos = _size_mb(root), _size_mb(root / "videos")
         size_prev = _size_mb(root_prev)
         candidates = compare_encoders(rendered, rcfg)
-    render_fps = n / ((r1 + r2) / 2)
+    render_fps = n / np.mean(renders)
+    e2e_fps = n / np.mean(e2e)
     return {
         "profile": cfg.profile,
         "frames": n,
@@ -198,14 +209,17 @@ def bench_rollouts(args) -> dict:
         "rgb_encoder": describe_video(rcfg),
         "lerobot_import_s": round(import_s, 2),
         "render_fps": round(render_fps, 1),
-        "render_s": [round(r1, 2), round(r2, 2)],
-        "end_to_end_fps": round(n / e2e, 1),
-        "end_to_end_over_render": round(n / e2e / render_fps, 3),
+        "render_s": [round(t, 2) for t in renders],
+        "end_to_end_fps": round(e2e_fps, 1),
+        "end_to_end_over_render": round(e2e_fps / render_fps, 3),
+        "end_to_end_s": [round(t, 2) for t in e2e],
         "rgb_psnr_db": round(psnr, 2),
         "mb_per_1000_frames": round(size / n * 1000, 2),
         "video_mb_per_1000_frames": round(videos / n * 1000, 2),
-        "previous_end_to_end_fps": round(n / e2e_prev, 1),
-        "previous_end_to_end_over_render": round(n / e2e_prev / render_fps, 3),
+        "previous_end_to_end_fps": round(n / np.mean(e2e_prev), 1),
+        "previous_end_to_end_over_render": round(n / np.mean(e2e_prev) / render_fps, 3),
+        "previous_end_to_end_s": [round(t, 2) for t in e2e_prev],
+        "speedup_vs_previous": round(np.mean(e2e_prev) / np.mean(e2e), 3),
         "previous_rgb_psnr_db": round(psnr_prev, 2),
         "previous_mb_per_1000_frames": round(size_prev / n * 1000, 2),
         "rgb_candidates": candidates,

@@ -286,8 +286,14 @@ def rgb_encoder(rcfg: RolloutsConfig):
     """LeRobot's encoder settings of the RGB video (its streaming encoder thread applies them)."""
     from lerobot.configs.video import RGBEncoderConfig
 
+    # x265 prints its banner through its own logger, which only its parameters quiet.
+    extra = {"x265-params": "log-level=error"} if rcfg.rgb_codec == "hevc" else {}
     return RGBEncoderConfig(
-        vcodec=rcfg.rgb_codec, crf=rcfg.rgb_crf, g=rcfg.video_gop, preset=rcfg.rgb_preset
+        vcodec=rcfg.rgb_codec,
+        crf=rcfg.rgb_crf,
+        g=rcfg.video_gop,
+        preset=rcfg.rgb_preset,
+        extra_options=extra,
     )
 
 
@@ -342,9 +348,10 @@ def skip_empty_embedding():
     """While recording, LeRobot's ``embed_images`` returns a dataset without image features
     unchanged, instead of mapping ``datasets``' embed_table_storage over it row by row (which
     copies every column of every frame to embed nothing: about a third of the writer's time per
-    frame at 128x128). With no feature to embed, that function only rebuilds the same table, so
-    the bytes written are the same (a test compares them). A LeRobot without the function is
-    left alone."""
+    frame at 128x128). With no feature to embed, that function only rebuilds the same table: the
+    data written are the same, and only the ``datasets`` fingerprint of that map is missing from
+    the parquet schema's metadata (a test compares them). A LeRobot without the function is left
+    alone."""
     try:
         import lerobot.datasets.dataset_writer as dataset_writer
         from datasets.features.features import require_storage_embed
