@@ -177,8 +177,9 @@ profiles:
     # That fits the hour on 2 cores because EfficientNet-Lite0 runs once per state (rgb, ~45-55
     # frames/s here when the cores are free: ~7 min), region pools from the rgb cache (~1 min)
     # and each stage decodes only the video stream it needs (segmentation, depth ~2 min each).
-    # Rollouts: ~6.5 min; workers 1, as 2 render workers were slower (38-40 against 43-45
-    # frames/s in `python -m pipeline bench rollouts`: the video encoders need the second core).
+    # Rollouts: workers 1 (rendering in the writing process), as 2 render workers were slower
+    # (38-40 against 43-45 frames/s in `python -m pipeline bench rollouts`), and so was one
+    # separate render process (30.6 against 49.9) on the shared 2-core machine.
     rollouts: {policy: coverage, workers: 1}
     # Pretrained offline RGB (EfficientNet-Lite0) and the simulator's own channels for the rest:
     # depth at the render size (the training side resizes it to 384x512; 32 KB a state instead

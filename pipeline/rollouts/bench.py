@@ -23,9 +23,15 @@ from pipeline.bench import benchmark
 from pipeline.config import load_config
 
 CANDIDATES: list[dict] = [
-    {"rgb_codec": "libsvtav1", "rgb_preset": 12, "encoder_threads": 0},  # LeRobot's default
-    {"rgb_codec": "libsvtav1", "rgb_preset": 12, "encoder_threads": 1},
-    {"rgb_codec": "libsvtav1", "rgb_preset": 8, "encoder_threads": 1},
+    {
+        "rgb_codec": "libsvtav1",
+        "rgb_preset": 12,
+        "rgb_crf": 30,
+        "encoder_threads": 0,
+    },  # LeRobot default
+    {"rgb_codec": "libsvtav1", "rgb_preset": 12, "rgb_crf": 30, "encoder_threads": 1},
+    {"rgb_codec": "libsvtav1", "rgb_preset": 8, "rgb_crf": 30, "encoder_threads": 1},
+    {"rgb_codec": "libsvtav1", "rgb_preset": 12, "rgb_crf": 23, "encoder_threads": 1},
     {"rgb_codec": "h264", "rgb_preset": "veryfast", "rgb_crf": 23, "encoder_threads": 1},
     {"rgb_codec": "h264", "rgb_preset": "faster", "rgb_crf": 23, "encoder_threads": 1},
     {"rgb_codec": "h264", "rgb_preset": "ultrafast", "rgb_crf": 23, "encoder_threads": 1},
