@@ -1,5 +1,5 @@
-"""``python -m pipeline bench train``: env stepping alone, a3c and savn training env steps/s, and
-the ratio of a bare model forward + backward to full training on the same batch.
+"""``python -m pipeline bench train``: env stepping alone, and a3c and savn training env steps/s
+on the fast path (``train.precision: bfloat16``) and on float32, side by side in one run.
 
 Runs on synthetic caches with the paper's RGB shape (512x7x7) keyed by one tiny-profile scene,
 so it needs no featurize output. ``--quick`` for smoke runs.
@@ -58,88 +58,24 @@ def env_steps_per_second(split, n: int, steps: int, device) -> float:
     return n * steps / (time.perf_counter() - t)
 
 
-def training(tc, split, model, loss_net, updates: int, device) -> dict[str, float]:
-    """Full updates (sampling, stepping, gathering, loss, backward, Adam) side by side with the
-    bare forward + backward of the model on the same recorded batch."""
+def timed_update(tc, split, model, loss_net, opt, u: int, device) -> tuple[float, int]:
+    """Seconds and env steps of one full update (sampling, stepping, gathering, loss,
+    backward, Adam) seeded by ``u``."""
     from train.driver import update_step
-    from train.learners import LEARNERS, a3c_loss, forward
 
-    params = list(model.parameters()) + list(loss_net.parameters())
-    opt = torch.optim.Adam(params, lr=tc.lr, eps=tc.adam_eps, amsgrad=True)
-    full = bare = 0.0
-    steps = 0
-    for u in range(updates + 1):
-        gen = torch.Generator(device=device).manual_seed(u)
-        _sync(device)
-        t = time.perf_counter()
-        info = update_step(model, loss_net, opt, tc.learner, split, tc, gen)
-        _sync(device)
-        dt = time.perf_counter() - t
-        # The same episodes again, features gathered and actions fixed beforehand: only the
-        # model's forward (with the inner steps for savn) and backward remain.
-        gen = torch.Generator(device=device).manual_seed(u)
-        split.env.sample(tc.num_envs, tc.max_steps, gen)
-        env = split.env
-        ro = LEARNERS[tc.learner][0](model, loss_net, env, split.store, split.targets, tc, gen)
-        acts = ro.actions
-        gen = torch.Generator(device=device).manual_seed(u)
-        split.env.sample(tc.num_envs, tc.max_steps, gen)
-        states, env2 = [], split.env
-        for a in acts:
-            states.append(env2.state.clone())
-            env2.step(a)
-        obs = [split.store.gather(s) for s in states]
-        _sync(device)
-        t = time.perf_counter()
-        bare_loss(model, loss_net, obs, split, tc, acts, ro, forward, a3c_loss)
-        _sync(device)
-        if u > 0:  # the first update warms up
-            full += dt
-            bare += time.perf_counter() - t
-            steps += info["env_steps"]
-    return {"env_steps_per_s": steps / full, "bare_over_full": bare / full}
-
-
-def bare_loss(model, loss_net, obs, split, tc, acts, ro, forward, a3c_loss) -> None:
-    """Forward over recorded observations and actions, the A3C loss, backward."""
-    import torch.nn.functional as F
-
-    from train.learners import Rollout, adapted_names, autocast, inner_update
-
-    n = acts.shape[1]
-    hx = torch.zeros(n, model.hidden_size, device=acts.device)
-    cx, prev = torch.zeros_like(hx), torch.zeros(n, 6, device=acts.device)
-    emb = split.targets[split.env.target]
-    adapt = tc.learner == "savn"
-    params = None
-    if adapt:
-        chosen = set(adapted_names(model, tc.adapt))
-        params = {k: v.unsqueeze(0).expand(n, *v.shape) for k, v in model.named_parameters()
-                  if k in chosen}  # fmt: skip
-    lp, ent, val, hist = [], [], [], []
-    for t, (o, a) in enumerate(zip(obs, acts, strict=True)):
-        with autocast(tc, acts.device):
-            logits, v, hx, cx = forward(model, params, o, emb, prev, hx, cx)
-        logits, v = logits.float(), v.float()
-        logp = F.log_softmax(logits, -1)
-        prev = logp.exp()
-        lp.append(logp.gather(1, a[:, None]).squeeze(1))
-        ent.append(-(logp * prev).sum(-1))
-        val.append(v)
-        if adapt:
-            hist = (hist + [torch.cat([hx, prev], -1)])[-tc.inner_every :]
-            if (t + 1) % tc.inner_every == 0 and (t + 1) // tc.inner_every <= tc.inner_max:
-                running = ro.mask[min(t + 1, len(acts) - 1)].bool()
-                if bool(running.any()):
-                    params = inner_update(loss_net, params, torch.stack(hist, 1), running,
-                                          tc.inner_lr, True)  # fmt: skip
-    r = Rollout(torch.stack(lp), torch.stack(ent), torch.stack(val), ro.reward, ro.mask, acts, 0)
-    loss, _ = a3c_loss(r, tc)
-    loss.backward()
+    gen = torch.Generator(device=device).manual_seed(u)
+    _sync(device)
+    t = time.perf_counter()
+    info = update_step(model, loss_net, opt, tc.learner, split, tc, gen)
+    _sync(device)
+    return time.perf_counter() - t, info["env_steps"]
 
 
 @benchmark("train")
 def bench_train(args) -> dict:
+    """a3c and savn env steps/s under ``train.precision: bfloat16`` (the fast path: bfloat16
+    matrix products on AMX) and float32, at the paper's shapes; the four are timed in turns,
+    one update each per round, so a busy machine slows them alike."""
     from pipeline.config import load_config
 
     cfg = load_config(args.profile, args.params)
@@ -148,27 +84,108 @@ def bench_train(args) -> dict:
     if threads:
         torch.set_num_threads(threads)
     quick = getattr(args, "quick", False)
-    n_env, updates = (16, 1) if quick else (64, 4)
-    tc, split, model, loss_net = _setup(cfg, "a3c", n_env, 512, device)
+    n_env, rounds = (16, 1) if quick else (64, 6)
+    runs = {}
+    for learner in ("a3c", "savn"):
+        for precision in ("bfloat16", "float32"):
+            tc, split, model, loss_net = _setup(cfg, learner, n_env, 512, device, precision)
+            params = list(model.parameters()) + list(loss_net.parameters())
+            opt = torch.optim.Adam(params, lr=tc.lr, eps=tc.adam_eps, amsgrad=True)
+            runs[learner, precision] = (tc, split, model, loss_net, opt)
     out = {
         "device": device,
         "threads": torch.get_num_threads(),
         "num_envs": n_env,
         "hidden_size": 512,
         "env_steps_per_s_stepping": env_steps_per_second(
-            split, 4096 if quick else 65536, 20 if quick else 200, device
+            runs["a3c", "float32"][1], 4096 if quick else 65536, 20 if quick else 200, device
         ),
     }
-    a3c = training(tc, split, model, loss_net, updates, device)
-    out["a3c_env_steps_per_s"], out["a3c_bare_over_full"] = a3c.values()
-    tc, split, model, loss_net = _setup(cfg, "savn", n_env, 512, device)
-    savn = training(tc, split, model, loss_net, updates, device)
-    out["savn_env_steps_per_s"], out["savn_bare_over_full"] = savn.values()
-    # The same under bfloat16 autocast (train.precision), side by side in this run.
+    seconds = {k: 0.0 for k in runs}
+    steps = {k: 0 for k in runs}
+    for u in range(rounds + 1):
+        for key, run in runs.items():
+            dt, n = timed_update(*run, u, device)
+            if u > 0:  # the first round warms up
+                seconds[key] += dt
+                steps[key] += n
     for learner in ("a3c", "savn"):
-        tc, split, model, loss_net = _setup(cfg, learner, n_env, 512, device, "bfloat16")
-        r = training(tc, split, model, loss_net, updates, device)
-        out[f"{learner}_bf16_env_steps_per_s"] = r["env_steps_per_s"]
-        out[f"{learner}_bf16_over_fp32"] = r["env_steps_per_s"] / out[f"{learner}_env_steps_per_s"]
-    out["savn_adapted"] = list(tc.adapt)
+        fast = steps[learner, "bfloat16"] / seconds[learner, "bfloat16"]
+        fp32 = steps[learner, "float32"] / seconds[learner, "float32"]
+        out[f"{learner}_env_steps_per_s"] = fast
+        out[f"{learner}_fp32_env_steps_per_s"] = fp32
+        out[f"{learner}_speedup_vs_fp32"] = fast / fp32
+    out["fast_path"] = "train.precision: bfloat16"
+    out["savn_adapted"] = list(runs["savn", "float32"][0].adapt)
     return {k: round(v, 3) if isinstance(v, float) else v for k, v in out.items()}
+
+
+LEARNING = {
+    "learner": "a3c", "episodes": 6000, "num_envs": 32, "eval_every": 6000, "hidden_size": 128,
+    "lr": 5e-4, "pretrain_updates": 300, "pretrain_batch": 128, "imitation_episodes": 3000,
+    "imitation_lr": 2e-3, "val_per_room_type": 100, "normalize_features": True,
+    "missing_features": "zero",
+}  # fmt: skip
+"""``bench train-learning``'s recipe: the default profile's (behaviour cloning, DAgger, then
+a3c) scaled to minutes on generated caches, with 100 validation episodes per room type."""
+
+
+@benchmark("train-learning")
+def bench_train_learning(args) -> dict:
+    """Does the fast path learn as well as float32? ``LEARNING`` over the profile's ``train``
+    section (``--profile tiny``: its scenes), on generated caches (``train.synthetic``) of the
+    profile's train and val scenes, once per precision with the same seed; validation success
+    of the final policy on ``val_per_room_type`` episodes per room type, with Wilson 95 %
+    intervals. Same seeds, so the two runs differ only by the numeric path."""
+    import dataclasses
+    import json
+    from pathlib import Path
+
+    from evaluate.metrics import wilson_interval
+    from pipeline.config import load_config
+    from pipeline.sim.scene import scene_ids
+    from pipeline.sim.store import get_scene
+    from train.driver import train
+    from train.synthetic import synthetic_config, write_synthetic_caches
+
+    cfg = synthetic_config(load_config(args.profile, args.params))
+    quick = getattr(args, "quick", False)
+    root = Path(tempfile.mkdtemp(prefix="bench-train-learning-"))
+    scenes = {
+        split: [get_scene(i.id, cfg) for i in scene_ids(cfg.scenes) if i.split == split]
+        for split in ("train", "val")
+    }
+    for k, (split, sc) in enumerate(scenes.items()):
+        write_synthetic_caches(root / "features", split, sc, seed=k)
+    variant = (cfg.section("train").get("variants") or ["baseline"])[0]
+    out = {"profile": cfg.profile, "variant": variant}
+    for precision in ("bfloat16", "float32"):
+        sections = dict(cfg.sections)
+        extra = {**LEARNING, "episodes": 64, "eval_every": 64} if quick else LEARNING
+        sections["train"] = {**sections["train"], "features": str(root / "features"),
+                             "precision": precision, **extra}  # fmt: skip
+        run = dataclasses.replace(cfg, sections=sections)
+        t = time.perf_counter()
+        train(run, variant, root / precision, fresh=True, scenes=scenes, progress=False)
+        metrics = json.loads((root / precision / "metrics.json").read_text())
+        final = metrics["final"]
+        n = _val_episodes(run, scenes["val"])
+        lo, hi = wilson_interval(round(final["val_success"] * n), n)
+        name = "fp32" if precision == "float32" else "bf16"
+        out[f"{name}_val_success"] = final["val_success"]
+        out[f"{name}_val_success_95"] = [round(lo, 4), round(hi, 4)]
+        out[f"{name}_val_spl"] = final["val_spl"]
+        out[f"{name}_seconds"] = time.perf_counter() - t
+    out["val_episodes"] = n
+    out["random_val_success"] = metrics["random_val_success"]
+    lo, hi = out["fp32_val_success_95"]
+    out["bf16_within_fp32_interval"] = lo <= out["bf16_val_success"] <= hi
+    return {k: round(v, 4) if isinstance(v, float) else v for k, v in out.items()}
+
+
+def _val_episodes(cfg, scenes) -> int:
+    from pipeline.sim.episodes import sample_episodes
+    from train.config import train_config
+
+    tc = train_config(cfg)
+    return len(sample_episodes(scenes, tc.val_per_room_type, tc.seed))

@@ -71,8 +71,18 @@ class Standardised(nn.Module):
             w = w / self.in_std.view(shape)
             b = b - (w * self.in_mean.view(shape)).flatten(1).sum(1)
         if isinstance(layer, nn.Conv2d):
+            if layer.kernel_size == (1, 1) and layer.stride == (1, 1):
+                return pointwise(x, w, b)
             return F.conv2d(x, w, b, layer.stride)
         return F.linear(x, w, b)
+
+
+def pointwise(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor) -> torch.Tensor:
+    """A 1x1 convolution of (..., C, H, W) as one matrix product over the channels: the
+    same maths as ``F.conv2d``, but under vmap with per-episode weights (savn) it is a batched
+    matrix product rather than a grouped convolution (much slower on CPUs, also in bfloat16)."""
+    y = torch.matmul(weight.flatten(1), x.flatten(-2)) + bias[:, None]
+    return y.unflatten(-1, x.shape[-2:])
 
 
 class VectorProcessor(Standardised):
@@ -394,7 +404,8 @@ class MVVIN(nn.Module):
             )
         parts.append(tile(F.relu(self.target(target_emb))))
         parts.append(tile(F.relu(self.action(prev_probs))))
-        return F.relu(self.fuse(torch.cat(parts, dim=-3))).flatten(-3)
+        fused = pointwise(torch.cat(parts, dim=-3), self.fuse.weight, self.fuse.bias)
+        return F.relu(fused).flatten(-3)
 
     def forward(self, obs, target_emb, prev_probs, hx=None, cx=None):
         """Logits, value and the new LSTM state; without a state (``hx`` None) the embedding
