@@ -139,6 +139,7 @@ stages:
     foreach: [random, oracle]
     do:
       cmd: python -m pipeline evaluate --agent ${item} --overwrite --out datasets/eval/${item}
+        --timing reports/timing/${item}.json
       deps:
         - datasets/scenes
         - evaluate
@@ -148,6 +149,10 @@ stages:
         - profiles.${profile}
       outs:
         - datasets/eval/${item}
+      # Wall-clock figures, apart from the evaluation (which the same inputs reproduce).
+      metrics:
+        - reports/timing/${item}.json:
+            cache: false
   evaluate:
     # Each Table II row on the test split, told the true target and the recognised one.
     foreach: ${variants}
@@ -155,6 +160,7 @@ stages:
       cmd: >-
         python -m pipeline evaluate --agent policy --variant ${key} --overwrite
         --voice-from datasets/commands/commands.jsonl --out datasets/eval/${key}
+        --timing reports/timing/${key}.json
       deps:
         - datasets/scenes
         - datasets/features/test
@@ -168,8 +174,12 @@ stages:
         - profiles.${profile}
       outs:
         - datasets/eval/${key}
+      metrics:
+        - reports/timing/${key}.json:
+            cache: false
   report:
     cmd: python -m pipeline report --evals datasets/eval --out reports/eval --metrics reports/metrics.json
+      --timing reports/timing
     deps:
       - datasets/eval/baseline
       - datasets/eval/segmentation
@@ -181,6 +191,16 @@ stages:
       - datasets/eval/segmentation_region
       - datasets/eval/random
       - datasets/eval/oracle
+      - reports/timing/baseline.json
+      - reports/timing/segmentation.json
+      - reports/timing/depth.json
+      - reports/timing/region_feature.json
+      - reports/timing/region_attention.json
+      - reports/timing/region_proposal.json
+      - reports/timing/segmentation_proposal.json
+      - reports/timing/segmentation_region.json
+      - reports/timing/random.json
+      - reports/timing/oracle.json
       - evaluate/report.py
     params:
       - profile

@@ -23,6 +23,10 @@ from pipeline.provenance import provenance
 from pipeline.sim.store import DEFAULT_STORE
 
 EVAL_ROOT = Path("datasets/eval")
+TIMING_ROOT = Path("reports/timing")
+"""Wall-clock measurements of each evaluation (per-step decision times, speech seconds): kept
+apart from the evaluation folder, which holds only what the same inputs reproduce byte for
+byte, so DVC sees an unchanged evaluation when it is run again."""
 COMMANDS_FILE = Path("datasets/commands/commands.jsonl")
 SPEECH_KEYS = (
     "command",
@@ -30,7 +34,6 @@ SPEECH_KEYS = (
     "transcript",
     "recognised_target",
     "confidence",
-    "seconds",
     "error",
 )
 
@@ -46,6 +49,9 @@ def register(sub) -> None:
     p.add_argument("--voice-from", type=Path, help="commands already recognised (`commands`)")
     p.add_argument("--scenes", type=Path, default=DEFAULT_STORE)
     p.add_argument("--out", type=Path, help="output folder (default: datasets/eval/NAME)")
+    p.add_argument(
+        "--timing", type=Path, help="wall-clock measurements (default: reports/timing/NAME.json)"
+    )
     p.add_argument("--overwrite", action="store_true", help="replace an existing output folder")
     p.set_defaults(func=cmd_evaluate)
 
@@ -69,6 +75,7 @@ def register(sub) -> None:
     p.add_argument("--evals", type=Path, default=EVAL_ROOT)
     p.add_argument("--out", type=Path, default=Path("reports/eval"))
     p.add_argument("--metrics", type=Path, default=Path("reports/metrics.json"))
+    p.add_argument("--timing", type=Path, default=TIMING_ROOT, help="evaluations' timing files")
     p.add_argument("--scenes", type=Path, default=DEFAULT_STORE)
     p.set_defaults(func=cmd_report)
 
@@ -188,8 +195,9 @@ def _evaluate(args, cfg, out: Path) -> int:
     except NotTrainedError as e:
         # The profile does not train this Table II row: say so, so the report does too.
         write_evaluation(
-            out, {"agent": args.variant, "split": split, "not_trained": str(e)}, [], [], cfg, []
+            out, {"agent": args.variant, "split": split, "not_trained": str(e)}, [], cfg, []
         )
+        write_text(timing_path(args, out), json.dumps({"agent": args.variant, "not_trained": True}))
         print(f"{out}: {e}")
         return 0
     scenes, episodes = _episodes(cfg, split, args.scenes)
@@ -203,24 +211,21 @@ def _evaluate(args, cfg, out: Path) -> int:
     elif args.voice:
         heard = _hear(cfg, episodes)
     records, timings = evaluate_agent(agent, scenes, episodes, heard, split)
-    metrics = {
-        "agent": name,
-        "split": split,
-        "true_target": evaluate_metrics(records),
-        "latency": _latency(timings),
-    }
+    metrics = {"agent": name, "split": split, "true_target": evaluate_metrics(records)}
+    timing = {"agent": name, "latency": _latency(timings), "episode_step_seconds": timings}
     if heard is not None:
         metrics["voice"] = evaluate_metrics([{**r, **r["voice"]} for r in records])
         metrics["speech"] = {
             "target_accuracy": float(
                 np.mean([r["speech"]["recognised_target"] == r["target"] for r in records])
             ),
-            "mean_seconds": float(np.mean([r["speech"]["seconds"] for r in records])),
         }
+        timing["speech_seconds_mean"] = float(np.mean([h["seconds"] for h in heard]))
     figures = (
         _attention_figure(agent, scenes, records, split, cfg) if hasattr(agent, "play") else []
     )
-    write_evaluation(out, metrics, records, timings, cfg, [s.id for s in scenes], figures)
+    write_evaluation(out, metrics, records, cfg, [s.id for s in scenes], figures)
+    write_text(timing_path(args, out), json.dumps(timing))
     a, h = metrics["true_target"]["all"], metrics["true_target"]["hard"]
     line = f"{name}: {a['episodes']} episodes, success {100 * a['success']:.1f}%, SPL {100 * a['spl']:.1f}% (L>=5: {100 * h['success']:.1f}%, {100 * h['spl']:.1f}%)"
     if heard is not None:
@@ -259,8 +264,12 @@ def _attention_figure(agent, scenes, records, split, cfg) -> list[Path]:
     return []
 
 
+def timing_path(args, out: Path) -> Path:
+    return args.timing or TIMING_ROOT / f"{out.name}.json"
+
+
 def write_evaluation(
-    out: Path, metrics: dict, records: list, timings: list, cfg, scene_list: list, figures=None
+    out: Path, metrics: dict, records: list, cfg, scene_list: list, figures=None
 ) -> None:
     """Write an evaluation folder atomically (temporary folder, then rename)."""
     tmp = temporary_path(out)
@@ -270,7 +279,6 @@ def write_evaluation(
     for f in figures or []:
         shutil.copy(f, tmp / Path(f).name)
     (tmp / "episodes.jsonl").write_text("".join(json.dumps(r) + "\n" for r in records))
-    (tmp / "timing.json").write_text(json.dumps({"episode_step_seconds": timings}))
     (tmp / "metrics.json").write_text(json.dumps(metrics, indent=1))
     prov = provenance(
         cfg, stage="evaluate", inputs={"agent": metrics.get("agent"), "scenes": scene_list}
@@ -319,6 +327,6 @@ def cmd_report(args) -> int:
     cfg = load_config(args.profile, args.params)
     with output_lock(args.out, "report"):
         clean_stale_temporaries(args.out)
-        path = write_report(cfg, args.evals, args.out, args.scenes, args.metrics)
+        path = write_report(cfg, args.evals, args.out, args.scenes, args.metrics, args.timing)
     print(path)
     return 0

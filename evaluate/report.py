@@ -48,17 +48,23 @@ def _read_json(path: Path, name: str):
         raise UserError(f"{path} is corrupt ({e.msg}); {_rerun(name)}") from None
 
 
-def check_evaluation(d: Path, metrics: dict, episodes: list[dict], timing: list) -> None:
-    """Refuse an evaluation folder whose files disagree: the table comes from metrics.json, the
-    plots from episodes.jsonl and timing.json, so they must describe the same episodes."""
+def check_evaluation(d: Path, metrics: dict, episodes: list[dict], timing: Path, steps) -> None:
+    """Refuse an evaluation whose files disagree: the table comes from metrics.json, the plots
+    from episodes.jsonl and the timing file, so they must describe the same episodes."""
     from evaluate.metrics import evaluate_metrics
 
     name = d.name
     said = metrics.get("true_target", {}).get("all", {}).get("episodes")
-    if said != len(episodes) or len(timing) != len(episodes):
+    if said != len(episodes) or len(steps) != len(episodes):
         raise UserError(
             f"{d}: metrics.json counts {said} episodes, episodes.jsonl has {len(episodes)} and "
-            f"timing.json {len(timing)}: the folder is damaged or mixed; {_rerun(name)}"
+            f"{timing} {len(steps)}: the evaluation is damaged or mixed; {_rerun(name)}"
+        )
+    lengths = [r["episode_length"] for r in episodes]
+    if [len(s) for s in steps] != lengths:
+        raise UserError(
+            f"{timing} does not time the steps of {d}/episodes.jsonl (another run's?); "
+            f"{_rerun(name)}"
         )
     again = evaluate_metrics(episodes)["all"]
     for key in ("success", "spl"):
@@ -69,9 +75,12 @@ def check_evaluation(d: Path, metrics: dict, episodes: list[dict], timing: list)
             )
 
 
-def load_evaluations(root: Path, skipped: dict | None = None) -> dict[str, dict]:
-    """Every finished evaluation under ``root``, each checked for agreement between its files;
-    variants the profile does not train go to ``skipped`` (name -> reason)."""
+def load_evaluations(
+    root: Path, skipped: dict | None = None, timing_root: Path = Path("reports/timing")
+) -> dict[str, dict]:
+    """Every finished evaluation under ``root`` with its timing file (``timing_root/NAME.json``),
+    each checked for agreement between its files; variants the profile does not train go to
+    ``skipped`` (name -> reason)."""
     from pipeline.jsonl import read_jsonl
 
     out = {}
@@ -84,9 +93,17 @@ def load_evaluations(root: Path, skipped: dict | None = None) -> dict[str, dict]
             skipped[d.name] = metrics["not_trained"]
             continue
         episodes = read_jsonl(d / "episodes.jsonl", _rerun(d.name))
-        timing = _read_json(d / "timing.json", d.name).get("episode_step_seconds", [])
-        check_evaluation(d, metrics, episodes, timing)
-        out[d.name] = {"metrics": metrics, "episodes": episodes, "timing": timing}
+        tfile = Path(timing_root) / f"{d.name}.json"
+        timing = _read_json(tfile, d.name)
+        steps = timing.get("episode_step_seconds", [])
+        check_evaluation(d, metrics, episodes, tfile, steps)
+        out[d.name] = {
+            "metrics": metrics,
+            "episodes": episodes,
+            "timing": steps,
+            "latency": timing.get("latency", {}),
+            "speech_seconds": timing.get("speech_seconds_mean"),
+        }
     if not out:
         raise FileNotFoundError(
             f"no evaluations under {root}: run `dvc repro` (or `python -m pipeline evaluate`) first"
@@ -153,20 +170,23 @@ def flat_metrics(evals: dict[str, dict]) -> dict:
                 row[f"{pre}success_all"] = round(100 * m[which]["all"]["success"], 2)
                 row[f"{pre}spl_l5"] = round(100 * m[which]["hard"]["spl"], 2)
                 row[f"{pre}success_l5"] = round(100 * m[which]["hard"]["success"], 2)
-        if m.get("latency", {}).get("mean_ms") is not None:
-            row["step_ms"] = round(m["latency"]["mean_ms"], 3)
         out[name] = row
     return out
 
 
 def write_report(
-    cfg, evals_root: Path, out: Path, scenes_store: Path, metrics_path: Path | None = None
+    cfg,
+    evals_root: Path,
+    out: Path,
+    scenes_store: Path,
+    metrics_path: Path | None = None,
+    timing_root: Path = Path("reports/timing"),
 ) -> Path:
     import matplotlib
 
     matplotlib.use("Agg")
     skipped: dict[str, str] = {}
-    evals = load_evaluations(evals_root, skipped)
+    evals = load_evaluations(evals_root, skipped, timing_root)
     check_complete(cfg, evals_root, evals, skipped)
     tmp = temporary_path(out)
     if tmp.exists():
@@ -231,8 +251,10 @@ def render_markdown(
         for name in _order(evals):
             s = evals[name]["metrics"].get("speech")
             if s:
+                sec = evals[name].get("speech_seconds")
                 lines.append(
-                    f"| {name} | {100 * s['target_accuracy']:.1f} | {s['mean_seconds']:.3f} |"
+                    f"| {name} | {100 * s['target_accuracy']:.1f} | "
+                    f"{'-' if sec is None else f'{sec:.3f}'} |"
                 )
         lines.append("")
     lines += [
@@ -242,8 +264,8 @@ def render_markdown(
         "|---|---|---|---|",
     ]
     for name in _order(evals):
-        lat = evals[name]["metrics"]["latency"]
-        if lat["mean_ms"] is not None:
+        lat = evals[name]["latency"]
+        if lat.get("mean_ms") is not None:
             lines.append(
                 f"| {name} | {lat['mean_ms']:.3f} | {lat['p95_ms']:.3f} | {lat['steps']} |"
             )

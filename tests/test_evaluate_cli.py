@@ -38,6 +38,8 @@ def evaluate(tmp_path, store, agent, *extra):
             str(store),
             "--out",
             str(out),
+            "--timing",
+            str(tmp_path / "timing" / f"{agent}.json"),
             *extra,
         ]
     )

@@ -74,10 +74,16 @@ def trained(tmp_path_factory, tiny_scene):
     return root, cfg, store, models, scenes
 
 
+def timing_of(out: Path) -> Path:
+    """Tests keep evaluations in X/eval/NAME and their timing files in X/timing/NAME.json."""
+    return out.parent.parent / "timing" / f"{out.name}.json"
+
+
 def run_evaluate(root, store, agent_args, out, *extra) -> int:
     return main(
         ["evaluate", *agent_args, "--profile", "tiny", "--params", str(root / "params.yaml"),
-         "--scenes", str(store), "--out", str(out), "--overwrite", *extra]
+         "--scenes", str(store), "--out", str(out), "--timing", str(timing_of(out)),
+         "--overwrite", *extra]
     )  # fmt: skip
 
 
@@ -85,8 +91,14 @@ def run_report(root, store, evals, out) -> int:
     return main(
         ["report", "--profile", "tiny", "--params", str(root / "params.yaml"), "--evals",
          str(evals), "--out", str(out), "--scenes", str(store), "--metrics",
-         str(out.parent / f"{out.name}_metrics.json")]
+         str(out.parent / f"{out.name}_metrics.json"), "--timing", str(evals.parent / "timing")]
     )  # fmt: skip
+
+
+def copy_evaluations(root: Path, dest: Path) -> Path:
+    shutil.copytree(root / "eval", dest / "eval")
+    shutil.copytree(root / "timing", dest / "timing")
+    return dest / "eval"
 
 
 def read_log(folder: Path) -> list[dict]:
@@ -103,14 +115,17 @@ def test_policy_evaluation_logs_every_episode_with_measured_step_times(trained):
         metrics = json.loads((folder / "metrics.json").read_text())
         assert len(log) == metrics["true_target"]["all"]["episodes"] == 4 * 8
         assert metrics["agent"] == v
-        timing = json.loads((folder / "timing.json").read_text())["episode_step_seconds"]
+        measured = json.loads(timing_of(folder).read_text())
+        timing = measured["episode_step_seconds"]
         for rec, steps in zip(log, timing, strict=True):
             assert len(steps) == rec["episode_length"] <= max_steps(rec["room_type"])
             assert rec["success"] == (rec["actions"][-1:] == ["Done"] and rec["success"])
         flat = [t for ts in timing for t in ts]
         # Each step is timed on its own: the times differ (not an episode's mean repeated).
         assert len(set(flat)) > len(timing)
-        assert metrics["latency"]["steps"] == len(flat)
+        assert measured["latency"]["steps"] == len(flat)
+        # The evaluation folder holds nothing that changes from run to run.
+        assert "latency" not in metrics and not (folder / "timing.json").exists()
 
 
 def test_play_judges_success_on_the_true_target(trained):
@@ -211,8 +226,7 @@ def test_report_of_every_trained_row(trained, tmp_path):
 
 def test_report_messages(trained, tmp_path, capsys):
     root, cfg, store, *_ = trained
-    evals = tmp_path / "eval"
-    shutil.copytree(root / "eval", evals)
+    evals = copy_evaluations(root, tmp_path)
     log = evals / "baseline/episodes.jsonl"
     lines = log.read_text().splitlines()
     log.write_text("\n".join(lines[:20]) + "\n")
@@ -318,7 +332,7 @@ def _evaluate_in_child(root, store, out, q):
 
     buf = io.StringIO()
     with contextlib.redirect_stderr(buf):
-        code = run_evaluate(Path(root), store, ["--agent", "oracle"], out)
+        code = run_evaluate(Path(root), store, ["--agent", "oracle"], Path(out))
     q.put((code, buf.getvalue()))
 
 
