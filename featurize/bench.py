@@ -3,11 +3,17 @@
 For each encoder, side by side on the same frames and batch size: decoding alone (LeRobot,
 pyav), the bare forward pass on batches already in memory, and the whole stage
 (``featurize_split``: decode, encode, shard, write) with no loader workers and with
-``featurize.workers`` workers (decoding overlapping the forward pass). The ratio the issue asks
-for is end-to-end over bare forward (goal >= 0.85). Also the cache's disk size per 1000 frames.
+``featurize.workers`` workers (decoding overlapping the forward pass). Also the cache's disk
+size per 1000 frames.
 
-Frames come from ``datasets/rollouts/train`` when it is there, else from a small random-policy
-split recorded here at the profile's render size.
+Then the rgb encoder's numeric paths side by side (``bench_rgb_paths``): float32 with
+per-frame decoding (the stage as it was), float32 with batched decoding, and the fast path
+(the profile's ``precision``, bfloat16 if that is float32), each end to end and bare, and the
+fast path's features against float32's. The last JSON object holds ``fp32_frames_per_s``,
+``frames_per_s``, ``speedup_vs_fp32``, ``end_to_end_over_bare`` and ``cosine_vs_fp32``.
+
+Frames come from ``datasets/rollouts/val`` when it is there (the validation split), else from
+a random-policy split recorded here at the profile's render size.
 """
 
 from __future__ import annotations
@@ -18,8 +24,10 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
 import torch
 
+from featurize.stage import featurize_split, float32_compute
 from pipeline.bench import benchmark
 
 
@@ -62,13 +70,29 @@ def synthetic_batch(frames, size: int) -> dict[str, torch.Tensor]:
     return {key: full[key] for key in frames.keys}
 
 
+def _end_to_end(frames, enc, fcfg, path: Path) -> float:
+    """Frames/s of the whole stage (decode, encode, shard, join, write) into a fresh ``path``."""
+    shutil.rmtree(path.parent.parent, ignore_errors=True)
+    t = time.perf_counter()
+    featurize_split(frames, enc, path, fcfg, progress=False)
+    return len(frames) / (time.perf_counter() - t)
+
+
+def _bare(enc, batches) -> float:
+    """Frames/s of the encoder alone on batches already in memory."""
+    with float32_compute():
+        t = time.perf_counter()
+        for b in batches:
+            enc(b)
+    return sum(len(next(iter(b.values()))) for b in batches) / (time.perf_counter() - t)
+
+
 def bench_encoder(
     frames_root: Path, modality: str, spec, fcfg, out: Path, limit: int, rgb_cache=None
 ) -> dict:
     from featurize.cache import open_cache
     from featurize.encoders import build_encoder
     from featurize.frames import RolloutFrames
-    from featurize.stage import featurize_split
 
     enc = build_encoder(modality, spec, fcfg.device)
     frames = RolloutFrames(frames_root, enc.needs, limit)
@@ -77,32 +101,110 @@ def bench_encoder(
             raise ValueError(f"{modality} pools from the rgb cache: bench rgb first")
         frames.use_rgb_cache(open_cache(rgb_cache))
     n = len(frames)
-    res = {"frames": n}
-    for size in {fcfg.batch_size, n % fcfg.batch_size or fcfg.batch_size}:
-        enc(synthetic_batch(frames, size))  # warm-up: kernels for both batch shapes, no decoding
+    res = {"frames": n, "precision": spec.precision}
+    _warm_up(enc, frames, fcfg)
     # Forked loader workers first: LeRobot warns that decoding video in the parent process
     # before forking workers can crash them.
-    if fcfg.threads:
-        torch.set_num_threads(fcfg.threads)
     for workers in sorted({0, max(fcfg.workers, 1)}, reverse=True):
-        cfg_w = dataclasses.replace(fcfg, workers=workers)
         path = out / f"w{workers}" / "train" / modality
-        t = time.perf_counter()
-        featurize_split(frames, enc, path, cfg_w, progress=False)
-        res[f"end_to_end_fps_workers{workers}"] = round(n / (time.perf_counter() - t), 2)
+        fps = _end_to_end(frames, enc, dataclasses.replace(fcfg, workers=workers), path)
+        res[f"end_to_end_fps_workers{workers}"] = round(fps, 2)
         res["mb_per_1000_frames"] = round(_dir_bytes(path) / n * 1000 / 2**20, 2)
     loader = torch.utils.data.DataLoader(frames, batch_size=fcfg.batch_size, num_workers=0)
     t = time.perf_counter()
     batches = [{k: v for k, v in b.items() if k != "row"} for b in loader]
     res["decode_fps"] = round(n / (time.perf_counter() - t), 2)
-    t = time.perf_counter()
-    for b in batches:
-        enc(b)
-    bare = n / (time.perf_counter() - t)
+    bare = _bare(enc, batches)
     res["forward_fps"] = round(bare, 2)
     for k in [k for k in res if k.startswith("end_to_end_fps_workers")]:
         res[k.replace("end_to_end_fps", "ratio")] = round(res[k] / bare, 3)
     return res
+
+
+def _warm_up(enc, frames, fcfg) -> None:
+    """Kernels for both batch shapes the run will see (no decoding)."""
+    n = len(frames)
+    with float32_compute():
+        for size in {fcfg.batch_size, n % fcfg.batch_size or fcfg.batch_size}:
+            enc(synthetic_batch(frames, size))
+
+
+def fidelity(a: np.ndarray, ref: np.ndarray) -> dict:
+    """Per-row cosine similarity (mean, min) and relative error ||a - ref|| / ||ref|| of
+    features ``a`` against ``ref`` (float32 maths on the stored values)."""
+    a = np.asarray(a, np.float32).reshape(len(a), -1)
+    ref = np.asarray(ref, np.float32).reshape(len(ref), -1)
+    cos = (a * ref).sum(1) / (np.linalg.norm(a, axis=1) * np.linalg.norm(ref, axis=1) + 1e-12)
+    return {
+        "cosine_mean": round(float(cos.mean()), 5),
+        "cosine_min": round(float(cos.min()), 5),
+        "relative_error": round(float(np.linalg.norm(a - ref) / np.linalg.norm(ref)), 5),
+    }
+
+
+def bench_rgb_paths(frames_root: Path, spec, fcfg, out: Path, limit: int, repeats: int) -> dict:
+    """The rgb encoder's float32 path as it was (per-frame decoding) against the fast path
+    (``spec``'s precision, a batch's frames decoded in one pass), side by side: end to end
+    with ``featurize.workers`` loader workers and the bare forward pass of each, alternated
+    ``repeats`` times (best of each kept: the machine is shared), and the stored features'
+    fidelity against float32."""
+    from featurize.cache import open_cache
+    from featurize.encoders import build_encoder
+    from featurize.frames import RolloutFrames
+
+    fast_spec = spec if spec.precision != "float32" else dataclasses.replace(
+        spec, precision="bfloat16")  # fmt: skip
+    paths = {
+        "fp32": (dataclasses.replace(spec, precision="float32"), False),
+        "fp32_batch_decode": (dataclasses.replace(spec, precision="float32"), True),
+        "fast": (fast_spec, True),
+    }
+    encs = {k: build_encoder("rgb", s, fcfg.device) for k, (s, _) in paths.items()}
+    frames = {}
+    for k, (_, batched) in paths.items():
+        frames[k] = RolloutFrames(frames_root, encs[k].needs, limit)
+        frames[k].batch_decode = batched
+    n = len(frames["fp32"])
+    for k in paths:
+        _warm_up(encs[k], frames[k], fcfg)
+    workers = max(fcfg.workers, 1)
+    cfg_w = dataclasses.replace(fcfg, workers=workers)
+    e2e = {k: 0.0 for k in paths}
+    for _ in range(repeats):
+        for k in paths:
+            path = out / k / "train" / "rgb"
+            e2e[k] = max(e2e[k], _end_to_end(frames[k], encs[k], cfg_w, path))
+    loader = torch.utils.data.DataLoader(frames["fp32"], batch_size=fcfg.batch_size)
+    batches = [{k: v for k, v in b.items() if k != "row"} for b in loader]
+    bare = {k: 0.0 for k in ("fp32", "fast")}
+    for _ in range(repeats):
+        for k in bare:
+            bare[k] = max(bare[k], _bare(encs[k], batches))
+    # The caches of the last repeats are the stage's own output (float16 storage).
+    ref = open_cache(out / "fp32" / "train" / "rgb").features
+    got = open_cache(out / "fast" / "train" / "rgb").features
+    same = open_cache(out / "fp32_batch_decode" / "train" / "rgb").features
+    fid = fidelity(got, ref)
+    return {
+        "frames": n,
+        "repeats": repeats,
+        "workers": workers,
+        "batch_size": fcfg.batch_size,
+        "precision": fast_spec.precision,
+        "fp32_frames_per_s": round(e2e["fp32"], 2),
+        "fp32_batch_decode_frames_per_s": round(e2e["fp32_batch_decode"], 2),
+        "frames_per_s": round(e2e["fast"], 2),
+        "speedup_vs_fp32": round(e2e["fast"] / e2e["fp32"], 3),
+        "fp32_forward_fps": round(bare["fp32"], 2),
+        "forward_fps": round(bare["fast"], 2),
+        "forward_speedup_vs_fp32": round(bare["fast"] / bare["fp32"], 3),
+        "fp32_end_to_end_over_bare": round(e2e["fp32"] / bare["fp32"], 3),
+        "end_to_end_over_bare": round(e2e["fast"] / bare["fast"], 3),
+        "cosine_vs_fp32": fid["cosine_mean"],
+        "cosine_min_vs_fp32": fid["cosine_min"],
+        "relative_error_vs_fp32": fid["relative_error"],
+        "batch_decode_same_features": bool(np.array_equal(same, ref)),
+    }
 
 
 @benchmark("featurize")
@@ -115,10 +217,10 @@ def bench_featurize(args) -> dict:
     fcfg = featurize_config(cfg)
     if fcfg.threads:
         torch.set_num_threads(fcfg.threads)
-    limit = 16 if args.quick else 96
+    limit = 16 if args.quick else 320
     tmp = Path(tempfile.mkdtemp(prefix="bench-featurize-"))
     try:
-        root = Path("datasets/rollouts/train")
+        root = Path("datasets/rollouts/val")
         if not (root / "meta" / "rollouts.json").exists():
             root = _record(cfg, tmp, limit)
         figures = {
@@ -139,6 +241,11 @@ def bench_featurize(args) -> dict:
                 rgb_cache = tmp / "features" / m / "w0" / "train" / m
             print(key, r, flush=True)
             figures[key] = r
+        spec = fcfg.modality("rgb")
+        if spec.source == "model":
+            rgb = bench_rgb_paths(root, spec, fcfg, tmp / "paths", limit, 1 if args.quick else 3)
+            print(f"rgb/model/{encoder_name('rgb', spec)} paths", rgb, flush=True)
+            figures.update(rgb)
         return figures
     finally:
         shutil.rmtree(tmp, ignore_errors=True)

@@ -186,9 +186,13 @@ class RolloutFrames(FrameSource):
             out.append((path, offset + float(timing["timestamp"][frame])))
         return out
 
+    batch_decode = True
+    """Decode a loader batch's rgb frames in one pass per file (False: frame by frame through
+    LeRobot, as ``self[row]``; same pixels, the benchmark's baseline)."""
+
     def __getitems__(self, rows):
         rows = [int(r) for r in rows]
-        if self._rgb_at is None:
+        if self._rgb_at is None or not self.batch_decode:
             return super().__getitems__(rows)
         try:
             rgb = decode_frames([self._rgb_at[r] for r in rows], self.dataset.lerobot.tolerance_s)

@@ -487,6 +487,6 @@ def expected_for(cfg, modality: str, split: str, rollouts: Path = DEFAULT_ROLLOU
     return {
         **expected_meta(cls, spec, ds),
         "input_size": cls.input_size_of(spec),
-        "spec": spec_record(spec),
         **numeric_meta(fcfg, cls.compute_precision_of(spec)),
+        "spec": spec_record(spec),  # after the numeric path: a refusal names that setting
     }

@@ -165,7 +165,8 @@ def stage_caches(rollout_env):
 
 def test_expected_for_refuses_a_cache_made_differently(rollout_env, stage_caches, tmp_path):
     """A cache made under one config is refused by a config with another encoder, weights,
-    input size, dataset subset, storage type or encoder setting, naming the setting."""
+    input size, dataset subset, storage type, compute precision or encoder setting, naming the
+    setting."""
     from pipeline.config import load_config
 
     env, rollouts = rollout_env, rollout_env["root"] / "rollouts"
@@ -183,6 +184,7 @@ def test_expected_for_refuses_a_cache_made_differently(rollout_env, stage_caches
         ("rgb", "input_size", {"rgb": {**rgb, "input_size": [64, 64]}}),
         ("rgb", "dataset_fingerprint", {"max_frames": 3}),
         ("rgb", "storage_dtype", {"dtype": "float32"}),
+        ("rgb", "compute_precision", {"rgb": {**rgb, "precision": "bfloat16"}}),
         ("region", r"spec\.order", {"region": {"source": "sensor", "backbone": "resnet18",
                                                "backbone_weights": "random",
                                                "input_size": [32, 32], "order": "largest"}}),

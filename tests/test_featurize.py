@@ -146,6 +146,69 @@ def test_config_refuses_bad_values():
         build_encoder("rgb", ModalityConfig(source="sensor"))
 
 
+# --- Numeric paths -------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("name", ["resnet18", "efficientnet_lite0"])
+def test_float32_path_is_the_plain_forward_pass(name):
+    """float32 runs the network as it is (contiguous tensors, no autocast): bit for bit."""
+    from featurize.encoders import imagenet_normalise, to_float_images
+    from featurize.stage import float32_compute
+
+    enc = build_encoder("rgb", tiny_spec("model", name))
+    rgb = hand_batch()["rgb"]
+    with float32_compute():
+        got = enc({"rgb": rgb})["features"]
+        with torch.inference_mode():
+            x = to_float_images(rgb, (32, 32))
+            if name == "resnet18":
+                want = enc.net(imagenet_normalise(x))
+            else:
+                want = enc.net.extract_features(x.mul(255.0).sub(127.0).div(128.0))
+    assert got.dtype == torch.float32 and got.is_contiguous()
+    torch.testing.assert_close(got, want, rtol=0, atol=0)
+
+
+@pytest.mark.parametrize("name", ["resnet18", "efficientnet_lite0"])
+def test_bfloat16_path_is_close_to_float32(name):
+    """bfloat16 (autocast, channels_last) gives float32 contiguous maps close to float32's.
+    EfficientNet-Lite0 with its ImageNet weights: randomly initialised, its batch norms
+    amplify rounding until the maps are unrelated (cosine ~0.3)."""
+    from featurize.stage import float32_compute
+
+    b = {"rgb": hand_batch(4)["rgb"]}
+    kw = {"weights": "pretrained", "input_size": (64, 64)} if name != "resnet18" else {}
+    with float32_compute():
+        ref = build_encoder("rgb", tiny_spec("model", name, **kw))(b)["features"]
+        enc = build_encoder("rgb", tiny_spec("model", name, precision="bfloat16", **kw))
+        got = enc(b)["features"]
+    assert enc.bfloat16 and got.dtype == torch.float32 and got.is_contiguous()
+    assert got.shape == ref.shape and not torch.equal(got, ref)  # another path indeed
+    cos = torch.nn.functional.cosine_similarity(got.flatten(1), ref.flatten(1))
+    assert cos.min() > 0.98, cos
+    assert float((got - ref).norm() / ref.norm()) < 0.15
+
+
+def test_precision_is_recorded_and_checked(sim_frames, tmp_path):
+    from pipeline.config import ConfigError
+
+    with pytest.raises(ConfigError, match="precision"):
+        featurize_config({"rgb": {"precision": "float16"}})
+    with pytest.raises(ValueError, match="computes in.*float32"):  # no network to run in bf16
+        build_encoder("segmentation", tiny_spec("sensor", "semantic_grid", precision="bfloat16"))
+    spec = tiny_spec("model", "resnet18", precision="bfloat16")
+    fcfg = dataclasses.replace(small_cfg(), rgb=spec,
+                               region=tiny_spec("sensor", "gt_instances", backbone="cache"))  # fmt: skip
+    assert fcfg.modality("region").precision == "bfloat16"  # what the pooled map was made in
+    path = featurize_split(sim_frames, build_encoder("rgb", spec), tmp_path / "train" / "rgb",
+                           fcfg, progress=False)  # fmt: skip
+    meta = open_cache(path).meta
+    assert meta["compute_precision"] == "bfloat16" and "autocast(bfloat16)" in meta["compute_path"]
+    assert meta["spec"]["precision"] == "bfloat16"
+    with pytest.raises(CacheError, match="compute_precision='bfloat16'.*'float32'"):
+        open_cache(path, expect={"compute_precision": "float32"})
+
+
 # --- Region sensor -------------------------------------------------------------------------------
 
 
@@ -461,6 +524,35 @@ def test_rollout_frames_decode_only_the_streams_asked_for(rollout_env, monkeypat
         for k in ("rgb", "depth", "semantic"):
             np.testing.assert_array_equal(whole[k], got[(k,)][k])
         assert whole["image_size"].tolist() == [32, 32]
+
+
+def test_a_batch_decodes_its_frames_in_one_pass(rollout_env, monkeypatch):
+    """A loader batch (``__getitems__``) gives the items ``self[row]`` gives, to the pixel, for
+    batches in and out of time order, with one opening of the rgb video and none of LeRobot's
+    per-frame decodes; without rgb it decodes nothing."""
+    import av
+
+    from featurize.frames import DEFAULT_KEYS, RolloutFrames
+
+    root = rollout_env["root"] / "rollouts" / "train"
+    frames = RolloutFrames(root, DEFAULT_KEYS)
+    n = len(frames)
+    batches = [list(range(n)), [n - 1, 0, n // 2, 1], [2, 2]]
+    wants = [[frames[r] for r in rows] for rows in batches]
+    calls, opened, av_open = _count_decodes(monkeypatch), [], av.open
+    monkeypatch.setattr(av, "open", lambda path, *a, **k: opened.append(str(path)) or av_open(path, *a, **k))  # fmt: skip
+    for rows, want in zip(batches, wants, strict=True):
+        opened.clear()
+        got = frames.__getitems__(rows)
+        assert calls == [] and len(opened) == 1 and "observation.images.rgb" in opened[0]
+        for g, w in zip(got, want, strict=True):
+            assert g.keys() == w.keys()
+            for k in w:
+                np.testing.assert_array_equal(g[k], w[k])
+    others = RolloutFrames(root, ("depth", "semantic"))  # (opening checks the videos' lengths)
+    opened.clear()
+    others.__getitems__([0, 1])
+    assert opened == [] and calls == []
 
 
 def _params_with(env, root: Path, **featurize) -> list[str]:
