@@ -149,6 +149,10 @@ def _episodes(cfg, split: str, store: Path):
     from pipeline.sim.scene import scene_ids
     from pipeline.sim.store import get_scene
 
+    if cfg.scenes.source == "savn":  # SAVN's own episodes, in their scenes
+        from pipeline.savn_import.importer import release_episodes
+
+        return release_episodes(cfg, split, store)
     scenes = [get_scene(s.id, cfg, store) for s in scene_ids(cfg.scenes) if s.split == split]
     if not scenes:
         raise UserError(f"profile {cfg.profile!r} has no {split} scenes")

@@ -303,6 +303,30 @@ RGB_BACKBONES: dict[str, type[RGBMapEncoder]] = {
 }
 
 
+@register("rgb", "model", "savn_resnet18")
+class SavnResNet18(ResNet18):
+    """SAVN's observation: ImageNet ResNet-18's conv5 map, 512x7x7 of a 224x224 frame. With
+    ``weights: savn_release`` the maps are those of SAVN's release (resnet18_featuremap.hdf5),
+    imported as the rgb cache by ``python -m pipeline import-savn``, never computed here; with
+    other weights it computes them as ``resnet18`` does."""
+
+    RELEASE = "savn_release"
+    RELEASE_FINGERPRINT = "savn-release:resnet18_featuremap.hdf5"
+
+    @classmethod
+    def weights_path(cls, spec):
+        if spec.weights == cls.RELEASE:
+            raise WeightsMissingError(
+                "featurize.rgb savn_resnet18 with weights savn_release is SAVN's released feature "
+                "maps: import them (`python -m pipeline import-savn SRC`, or scenes.source: savn)"
+            )
+        return super().weights_path(spec)
+
+    @classmethod
+    def fingerprint(cls, spec):
+        return cls.RELEASE_FINGERPRINT if spec.weights == cls.RELEASE else super().fingerprint(spec)
+
+
 # --- Segmentation --------------------------------------------------------------------------------
 
 

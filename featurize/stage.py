@@ -384,7 +384,12 @@ def run_featurize(
     of each split's shards (``featurize_split``)."""
     from featurize.config import featurize_config
     from pipeline.rollouts.writer import ROLLOUTS_META
+    from pipeline.savn_import.switch import rgb_uses_release
 
+    if modality == "rgb" and rgb_uses_release(cfg):  # SAVN's own maps: imported, not encoded
+        from pipeline.savn_import.importer import rgb_stage
+
+        return rgb_stage(cfg, rollouts, out)
     fcfg = featurize_config(cfg)
     if workers is not None:
         fcfg = dataclasses.replace(fcfg, workers=workers)

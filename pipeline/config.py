@@ -48,6 +48,10 @@ class ScenesConfig:
     """Multiplies the sampled room size (below 1 makes smaller rooms with fewer states)."""
     max_attempts: int = 50
     """Seeds tried for one scene before generation gives up."""
+    source: str = "procedural"
+    """`procedural` (this simulator) or `savn` (SAVN's AI2-THOR release, imported from `savn_dir`)."""
+    savn_dir: str = ""
+    """SAVN's checkout or its data/ folder, read when `source` is `savn` (README: SAVN's release)."""
 
     def __post_init__(self) -> None:
         bad = [t for t in self.room_types if t not in ROOM_TYPES]
@@ -63,6 +67,8 @@ class ScenesConfig:
             )
         if not 0.5 <= self.size_scale <= 1.5:
             raise ConfigError(f"scenes.size_scale must be in [0.5, 1.5], got {self.size_scale}")
+        if self.source not in ("procedural", "savn"):
+            raise ConfigError(f"scenes.source must be procedural or savn, got {self.source!r}")
 
 
 @dataclass(frozen=True)

@@ -419,3 +419,96 @@ def test_training_runs_on_the_imported_release(imported, params, monkeypatch, ca
     summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert summary["variant"] == "baseline" and summary["episodes"] > 0
     assert (out.parent / "models" / "baseline" / "checkpoints" / "last.pt").exists()
+
+
+# --- The stages under scenes.source: savn (what `dvc repro` runs) ------------------------------
+
+
+@pytest.fixture(scope="module")
+def savn_params(imported, params, tmp_path_factory):
+    """The test profile switched to the release: scenes.source savn, scenes.savn_dir SRC."""
+    src, _ = imported
+    p = yaml.safe_load(params.read_text())
+    tiny = p["profiles"]["tiny"]
+    tiny["scenes"] = {**tiny["scenes"], "source": "savn", "savn_dir": str(src)}
+    path = tmp_path_factory.mktemp("savn_params") / "params.yaml"
+    path.write_text(yaml.safe_dump(p))
+    return path
+
+
+def test_stages_import_the_release(savn_params, imported, ours, tmp_path, capsys):
+    from featurize.cache import open_cache
+    from featurize.stage import expected_for
+    from pipeline.cli import main
+    from pipeline.config import load_config
+    from pipeline.sim.store import get_scene
+
+    cfg = load_config("tiny", savn_params)
+    d = tmp_path / "datasets"
+    prof = ["--profile", "tiny", "--params", str(savn_params)]
+    assert main(["generate", "--out", str(d / "scenes"), *prof]) == 0
+    assert (
+        main(["rollouts", "--scenes", str(d / "scenes"), "--out", str(d / "rollouts"), *prof]) == 0
+    )
+    rgb = [
+        "featurize",
+        "--modality",
+        "rgb",
+        "--rollouts",
+        str(d / "rollouts"),
+        "--out",
+        str(d / "features"),
+    ]
+    assert main([*rgb, *prof]) == 0
+    for sid, o in ours.items():
+        assert get_scene(sid, cfg, d / "scenes").graph.keys() == o["scene"].graph.keys()
+    for split in ("train", "val", "test"):
+        cache = open_cache(
+            d / "features" / split / "rgb", expect=expected_for(cfg, "rgb", split, d / "rollouts")
+        )
+        for sid in cache.meta["index"]:
+            assert np.array_equal(
+                cache.gather(sid, ours[sid]["states"])["features"], ours[sid]["maps"]
+            )
+    capsys.readouterr()
+    # Evaluation takes SAVN's test episodes (in their scenes, one of them numbered val here).
+    out = tmp_path / "eval"
+    assert (
+        main(
+            [
+                "evaluate",
+                "--agent",
+                "oracle",
+                "--scenes",
+                str(d / "scenes"),
+                "--out",
+                str(out),
+                *prof,
+            ]
+        )
+        == 0
+    )
+    records = [json.loads(line) for line in (out / "episodes.jsonl").read_text().splitlines()]
+    want = savn_episodes(ours, "test", cfg)
+    assert [(r["scene"], r["target"]) for r in records] == [(e.scene_id, e.target) for e in want]
+    assert all(r["success"] for r in records)
+    # A scene missing from the store is an error, never a generated stand-in.
+    from pipeline.cli import UserError
+
+    with pytest.raises(UserError, match="imported, not generated"):
+        get_scene("FloorPlan402", cfg, d / "scenes")
+
+
+def test_savn_encoder_entry():
+    """``savn_resnet18`` with ``weights: savn_release`` is imported, never computed; with other
+    weights it is ResNet-18 as the registry's other RGB encoders are."""
+    from featurize.config import ModalityConfig
+    from featurize.encoders import WeightsMissingError, build_encoder
+
+    with pytest.raises(WeightsMissingError, match="import-savn"):
+        build_encoder("rgb", ModalityConfig(encoder="savn_resnet18", weights="savn_release"))
+    enc = build_encoder(
+        "rgb", ModalityConfig(encoder="savn_resnet18", weights="random", input_size=(32, 32))
+    )
+    out = enc({"rgb": torch.zeros(2, 32, 32, 3, dtype=torch.uint8)})
+    assert tuple(out["features"].shape) == (2, *enc.outputs["features"][0]) == (2, 512, 1, 1)

@@ -32,7 +32,12 @@ def cmd_rollouts(args) -> int:
 
     cfg = load_config(args.profile, args.params)
     rcfg = rollouts_config(cfg)
-    summary = write_rollouts(cfg, rcfg, args.scenes, args.out, args.overwrite, args.workers)
+    if cfg.scenes.source == "savn":  # SAVN's images, not rendered rollouts
+        from pipeline.savn_import.importer import rollouts_stage
+
+        summary = {"splits": rollouts_stage(cfg, args.scenes, args.out, args.overwrite)}
+    else:
+        summary = write_rollouts(cfg, rcfg, args.scenes, args.out, args.overwrite, args.workers)
     for split, s in summary["splits"].items():
         print(f"{args.out / split}: {s['episodes']} episodes, {s['frames']} frames, "
               f"{len(s['scenes'])} scenes")  # fmt: skip

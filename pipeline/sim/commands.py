@@ -134,6 +134,10 @@ def cmd_generate(args) -> int:
     from tqdm import tqdm
 
     cfg = load_config(args.profile, args.params)
+    if cfg.scenes.source == "savn":  # SAVN's released scenes, imported instead of generated
+        from pipeline.savn_import.importer import scenes_stage
+
+        return print(f"{len(scenes_stage(cfg, args.out)['scenes'])} scenes in {args.out}") or 0
     ids = [s.id for s in scene_ids(cfg.scenes)]
     out = args.out
     with output_lock(out, "python -m pipeline generate"):

@@ -206,4 +206,9 @@ def get_scene(scene_id: str, cfg: PipelineConfig, store: Path | None = DEFAULT_S
             return load_scene(Path(store) / scene_id, cfg)
         except StaleSceneError:
             pass
+    if cfg.scenes.source == "savn":
+        raise StaleSceneError(
+            f"{scene_id} is not in the scene store {store} under these settings: scenes.source is "
+            f"savn, so scenes are imported, not generated; re-run `dvc repro scenes`"
+        )
     return generate_scene(scene_id, cfg)
