@@ -207,3 +207,12 @@ profiles:
       adapt: [processors, target, action, fuse, actor, critic]}
   # The paper's scale: 4 room types x 30 scenes (20/5/5), 224x224, 250 episodes per room type.
   paper: {}
+  # SAVN's AI2-THOR release instead of the simulator, at the paper's scale (README: "SAVN's
+  # AI2-THOR release"): unpack SAVN's data and test_val_split/ at savn_dir first. RGB is the
+  # release's own ResNet-18 maps; the other modalities need images.hdf5 and their models'
+  # weights, so only the baseline is trained unless train.variants names more.
+  savn:
+    scenes: {source: savn, savn_dir: data/savn}
+    featurize:
+      rgb: {source: model, encoder: savn_resnet18, weights: savn_release}
+    train: {variants: [baseline]}

@@ -256,6 +256,9 @@ def test_resume_is_exact(tiny_setup, tmp_path, learner):
     assert (tmp_path / "a/checkpoints/best.pt").exists()
     for f in ("metrics.json", "curves.json", "curves.png"):
         assert (tmp_path / "a" / f).exists()
+    import json
+
+    assert json.loads((tmp_path / "a/metrics.json").read_text())["world_size"] == 1
 
 
 def test_policy_api_and_bad_input(tiny_setup, tmp_path, monkeypatch):

@@ -134,7 +134,7 @@ a3c) scaled to minutes on generated caches, with 100 validation episodes per roo
 def bench_train_learning(args) -> dict:
     """Does the fast path learn as well as float32? ``LEARNING`` over the profile's ``train``
     section (``--profile tiny``: its scenes), on generated caches (``train.synthetic``) of the
-    profile's train and val scenes, once per precision with the same seed; validation success
+    profile's train scenes, once per precision with the same seed; validation success
     of the final policy on ``val_per_room_type`` episodes per room type, with Wilson 95 %
     intervals. Same seeds, so the two runs differ only by the numeric path."""
     import dataclasses
@@ -151,12 +151,12 @@ def bench_train_learning(args) -> dict:
     cfg = synthetic_config(load_config(args.profile, args.params))
     quick = getattr(args, "quick", False)
     root = Path(tempfile.mkdtemp(prefix="bench-train-learning-"))
-    scenes = {
-        split: [get_scene(i.id, cfg) for i in scene_ids(cfg.scenes) if i.split == split]
-        for split in ("train", "val")
-    }
-    for k, (split, sc) in enumerate(scenes.items()):
-        write_synthetic_caches(root / "features", split, sc, seed=k)
+    # Validated on the training scenes: at this scale the policy fits its scenes but does not
+    # yet generalise to new ones, and the question is whether both paths learn alike.
+    train_scenes = [get_scene(i.id, cfg) for i in scene_ids(cfg.scenes) if i.split == "train"]
+    scenes = {"train": train_scenes, "val": train_scenes}
+    for split, sc in scenes.items():
+        write_synthetic_caches(root / "features", split, sc)
     variant = (cfg.section("train").get("variants") or ["baseline"])[0]
     out = {"profile": cfg.profile, "variant": variant}
     for precision in ("bfloat16", "float32"):

@@ -95,8 +95,11 @@ class TrainConfig:
     imitation_lr: float = 0.0
     """Adam learning rate during the warm start (0: ``lr``)."""
     precision: str = "float32"
-    """``float32``, or ``bfloat16``: matrix products and convolutions under torch.autocast (CPUs
-    with AVX-512 BF16/AMX and GPUs run them faster); the LSTM gates and the losses stay float32."""
+    """``float32`` (SAVN's recipe, the paper profile), or ``bfloat16``, the fast path: matrix
+    products and 1x1 convolutions under torch.autocast, the LSTM's fused gate product and its
+    weight gradient in bfloat16 (CPUs with AMX or AVX-512 BF16 and GPUs run them several times
+    faster; they accumulate in float32); LSTM state, gates' nonlinearities, losses, gradients
+    and Adam stay float32. ``python -m pipeline bench train`` and ``bench train-learning``."""
     normalize_features: bool = False
     """Standardise every cached feature per channel with the training caches' mean and std (kept
     in the checkpoint). Not in the paper (off at its scale); it speeds learning up at small ones."""

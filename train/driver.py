@@ -147,7 +147,17 @@ def _world() -> tuple[int, int]:
 
 
 def average_gradients(params) -> None:
-    """All-reduce the gradients over the processes (torchrun), as one synchronous A3C step."""
+    """All-reduce the gradients over the processes (torchrun), as one synchronous A3C step.
+
+    Written by hand rather than through ``DistributedDataParallel``: DDP all-reduces from
+    hooks on each parameter's gradient accumulation while ``backward`` runs, and supports
+    neither what savn's update is nor what the gates' gradient does here. savn runs the
+    network through ``functional_call`` under ``vmap`` with per-episode copies of the weights
+    (DDP's forward is never called) and takes its inner steps with ``autograd.grad``
+    (``create_graph``), which DDP does not support; ``TimeBatchedGates`` writes the LSTM
+    weights' gradient in a callback at the very end of the backward pass, after DDP's buckets
+    would have been reduced. One all-reduce per parameter after ``backward``, before the clip,
+    gives every process the same averaged gradient and so the same weights, as DDP would."""
     rank, world = _world()
     if world == 1:
         return
@@ -477,6 +487,7 @@ def write_reports(out: Path, variant: str, state: dict, resolved: dict) -> None:
         "variant": variant,
         "trained": True,
         "learner": resolved["train"]["learner"],
+        "world_size": resolved["world_size"],
         "updates": state["update"],
         "env_steps": state["env_steps"],
         "best_val_success": state["best_success"],
