@@ -7,6 +7,7 @@ Data are generated: the tiny two-scene recording of ``test_rollouts`` (32x32, 24
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import struct
@@ -145,6 +146,25 @@ def test_two_runs_write_identical_bytes(env, tmp_path, monkeypatch):
     assert any(k.endswith(".mp4") for k in fa) and any(k.endswith(".parquet") for k in fa)
     differ = [k for k in fa if fa[k] != fb[k]]
     assert not differ, differ
+    # LeRobot orders stats.json by a set's iteration, which follows the per-process string
+    # hash: the writer sorts it, so another process (another hash seed) writes the same bytes.
+    stats = json.loads((a / "train/meta/stats.json").read_text())
+    assert list(stats) == sorted(stats)
+
+
+def test_stats_bytes_do_not_depend_on_key_order(tmp_path):
+    from pipeline.rollouts.writer import STATS, canonical_stats
+
+    stats = {f"observation.{k}": {"min": [0.0], "max": [float(i)]} for i, k in enumerate("zyxab")}
+    texts = []
+    for k, order in enumerate((list(stats), sorted(stats), sorted(stats, reverse=True))):
+        root = tmp_path / f"order{k}"
+        (root / "meta").mkdir(parents=True)
+        (root / STATS).write_text(json.dumps({k: stats[k] for k in order}, indent=4))
+        canonical_stats(root)
+        texts.append((root / STATS).read_bytes())
+    assert texts[0] == texts[1] == texts[2]
+    assert json.loads(texts[0]) == stats
 
 
 # --- Killed and concurrent runs ------------------------------------------------------------------

@@ -46,7 +46,13 @@ from pipeline.constants import (
     SCENE_ID,
     STATE_KEY,
 )
-from pipeline.outputs import clean_stale_temporaries, output_lock, replace, temporary_path
+from pipeline.outputs import (
+    clean_stale_temporaries,
+    output_lock,
+    replace,
+    temporary_path,
+    write_text,
+)
 from pipeline.provenance import file_fingerprint, provenance
 from pipeline.rollouts.config import RolloutsConfig
 from pipeline.rollouts.policies import POLICIES, start_state, states_of
@@ -505,9 +511,23 @@ def _inputs(store: Path, plans: list[EpisodePlan]) -> dict[str, str]:
     return {f"{store / i}/tables.npz": file_fingerprint(store / i / "tables.npz") for i in ids}
 
 
+STATS = "meta/stats.json"
+
+
+def canonical_stats(root: Path) -> None:
+    """Rewrite LeRobot's ``meta/stats.json`` with its keys sorted. LeRobot builds it from sets
+    of feature names, whose order follows Python's per-process string hash, so two identical
+    runs would otherwise write the same numbers in another order (other bytes for DVC)."""
+    path = Path(root) / STATS
+    if path.exists():
+        stats = json.loads(path.read_text())
+        write_text(path, json.dumps(stats, indent=4, ensure_ascii=False, sort_keys=True))
+
+
 def _attach_metadata(
     root: Path, split: str, eps: list[dict], cfg: PipelineConfig, rcfg: RolloutsConfig, store: Path
 ) -> dict:
+    canonical_stats(root)
     scenes = sorted({e["scene_id"] for e in eps})
     for sid in scenes:
         shutil.copytree(store / sid, root / SCENES_META / sid)
