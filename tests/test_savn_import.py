@@ -436,7 +436,7 @@ def savn_params(imported, params, tmp_path_factory):
     return path
 
 
-def test_stages_import_the_release(savn_params, imported, ours, tmp_path, capsys):
+def test_stages_import_the_release(savn_params, imported, ours, tmp_path, capsys, monkeypatch):
     from featurize.cache import open_cache
     from featurize.stage import expected_for
     from pipeline.cli import main
@@ -497,6 +497,16 @@ def test_stages_import_the_release(savn_params, imported, ours, tmp_path, capsys
 
     with pytest.raises(UserError, match="imported, not generated"):
         get_scene("FloorPlan402", cfg, d / "scenes")
+    # A policy trained on the stages' outputs is evaluated on the same SAVN episodes.
+    monkeypatch.chdir(tmp_path)
+    assert main(["train", "--variant", "baseline", *prof]) == 0
+    policy = tmp_path / "eval_policy"
+    args = ["evaluate", "--agent", "policy", "--variant", "baseline", "--out", str(policy)]
+    assert main([*args, *prof]) == 0
+    records = [json.loads(line) for line in (policy / "episodes.jsonl").read_text().splitlines()]
+    assert [(r["scene"], r["start_key"]) for r in records] == [
+        (e.scene_id, e.start_key) for e in want
+    ]
 
 
 def test_savn_encoder_entry():
