@@ -49,9 +49,14 @@ def train(cfg, out, scenes, **kw):
     return run(cfg, "baseline", out, scenes=scenes, progress=False, **kw)
 
 
+# The code revision is held still: the checkpoints record it (provenance), and a commit made
+# in this working tree between the two children would change their bytes for no fault of
+# training's.
 TRAIN_IN_CHILD = """
 import dataclasses, pickle, sys
 from pathlib import Path
+import pipeline.provenance
+pipeline.provenance.git_revision = lambda: "held-still"
 from train.driver import train
 cfg, scenes, out = pickle.loads(Path(sys.argv[1]).read_bytes())
 train(cfg, "segmentation_region", out, scenes=scenes, progress=False)
