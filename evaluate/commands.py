@@ -50,7 +50,10 @@ def register(sub) -> None:
     p.add_argument("--scenes", type=Path, default=DEFAULT_STORE)
     p.add_argument("--out", type=Path, help="output folder (default: datasets/eval/NAME)")
     p.add_argument(
-        "--timing", type=Path, help="wall-clock measurements (default: reports/timing/NAME.json)"
+        "--timing",
+        type=Path,
+        help="wall-clock measurements (default: reports/timing/NAME.json, or OUT.timing.json "
+        "beside an --out folder)",
     )
     p.add_argument("--overwrite", action="store_true", help="replace an existing output folder")
     p.set_defaults(func=cmd_evaluate)
@@ -75,7 +78,12 @@ def register(sub) -> None:
     p.add_argument("--evals", type=Path, default=EVAL_ROOT)
     p.add_argument("--out", type=Path, default=Path("reports/eval"))
     p.add_argument("--metrics", type=Path, default=Path("reports/metrics.json"))
-    p.add_argument("--timing", type=Path, default=TIMING_ROOT, help="evaluations' timing files")
+    p.add_argument(
+        "--timing",
+        type=Path,
+        help="folder of the evaluations' NAME.json timing files (default: EVALS/NAME.timing.json "
+        "where it exists, else reports/timing)",
+    )
     p.add_argument("--scenes", type=Path, default=DEFAULT_STORE)
     p.set_defaults(func=cmd_report)
 
@@ -269,7 +277,13 @@ def _attention_figure(agent, scenes, records, split, cfg) -> list[Path]:
 
 
 def timing_path(args, out: Path) -> Path:
-    return args.timing or TIMING_ROOT / f"{out.name}.json"
+    """``--timing``, else ``reports/timing/NAME.json`` for the default output folder, else
+    ``OUT.timing.json`` beside an output folder given with ``--out``."""
+    if args.timing:
+        return args.timing
+    if args.out:
+        return out.with_name(f"{out.name}.timing.json")
+    return TIMING_ROOT / f"{out.name}.json"
 
 
 def write_evaluation(

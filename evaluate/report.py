@@ -75,8 +75,16 @@ def check_evaluation(d: Path, metrics: dict, episodes: list[dict], timing: Path,
             )
 
 
+def timing_file(evals_root: Path, name: str, timing_root: Path | None) -> Path:
+    """Where the evaluation ``name`` keeps its wall-clock figures (see ``evaluate --timing``)."""
+    if timing_root is not None:
+        return Path(timing_root) / f"{name}.json"
+    beside = Path(evals_root) / f"{name}.timing.json"
+    return beside if beside.exists() else Path("reports/timing") / f"{name}.json"
+
+
 def load_evaluations(
-    root: Path, skipped: dict | None = None, timing_root: Path = Path("reports/timing")
+    root: Path, skipped: dict | None = None, timing_root: Path | None = None
 ) -> dict[str, dict]:
     """Every finished evaluation under ``root`` with its timing file (``timing_root/NAME.json``),
     each checked for agreement between its files; variants the profile does not train go to
@@ -93,7 +101,7 @@ def load_evaluations(
             skipped[d.name] = metrics["not_trained"]
             continue
         episodes = read_jsonl(d / "episodes.jsonl", _rerun(d.name))
-        tfile = Path(timing_root) / f"{d.name}.json"
+        tfile = timing_file(root, d.name, timing_root)
         timing = _read_json(tfile, d.name)
         steps = timing.get("episode_step_seconds", [])
         check_evaluation(d, metrics, episodes, tfile, steps)
@@ -180,7 +188,7 @@ def write_report(
     out: Path,
     scenes_store: Path,
     metrics_path: Path | None = None,
-    timing_root: Path = Path("reports/timing"),
+    timing_root: Path | None = None,
 ) -> Path:
     import matplotlib
 

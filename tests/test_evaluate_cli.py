@@ -202,3 +202,18 @@ def test_export_evaluation_episode_to_mcap(tmp_path, store, tiny_scene, tiny_cfg
             if c.topic == "/camera/attention"
         ]
     assert [t["text"] for t in msgs[0]["texts"]] == ["0.50", "0.30", "0.20"]
+
+
+def test_timing_goes_beside_an_out_folder(tmp_path, store):
+    from evaluate.report import load_evaluations
+
+    out = tmp_path / "evals" / "oracle"
+    args = ["evaluate", "--agent", "oracle", "--profile", "tiny", "--params", PARAMS]
+    assert main([*args, "--scenes", str(store), "--out", str(out)]) == 0
+    timing = json.loads((tmp_path / "evals" / "oracle.timing.json").read_text())
+    assert len(timing["episode_step_seconds"]) == 32 and timing["latency"]["steps"] > 0
+    # The evaluation folder itself holds no wall-clock figure.
+    assert not (out / "timing.json").exists()
+    assert "latency" not in json.loads((out / "metrics.json").read_text())
+    evals = load_evaluations(tmp_path / "evals")
+    assert list(evals) == ["oracle"] and evals["oracle"]["latency"]["steps"] > 0
