@@ -473,21 +473,8 @@ def test_stages_import_the_release(savn_params, imported, ours, tmp_path, capsys
     capsys.readouterr()
     # Evaluation takes SAVN's test episodes (in their scenes, one of them numbered val here).
     out = tmp_path / "eval"
-    assert (
-        main(
-            [
-                "evaluate",
-                "--agent",
-                "oracle",
-                "--scenes",
-                str(d / "scenes"),
-                "--out",
-                str(out),
-                *prof,
-            ]
-        )
-        == 0
-    )
+    oracle = ["evaluate", "--agent", "oracle", "--scenes", str(d / "scenes"), "--out", str(out)]
+    assert main([*oracle, "--timing", str(tmp_path / "oracle_timing.json"), *prof]) == 0
     records = [json.loads(line) for line in (out / "episodes.jsonl").read_text().splitlines()]
     want = savn_episodes(ours, "test", cfg)
     assert [(r["scene"], r["target"]) for r in records] == [(e.scene_id, e.target) for e in want]
@@ -502,7 +489,7 @@ def test_stages_import_the_release(savn_params, imported, ours, tmp_path, capsys
     assert main(["train", "--variant", "baseline", *prof]) == 0
     policy = tmp_path / "eval_policy"
     args = ["evaluate", "--agent", "policy", "--variant", "baseline", "--out", str(policy)]
-    assert main([*args, *prof]) == 0
+    assert main([*args, "--timing", str(tmp_path / "policy_timing.json"), *prof]) == 0
     records = [json.loads(line) for line in (policy / "episodes.jsonl").read_text().splitlines()]
     assert [(r["scene"], r["start_key"]) for r in records] == [
         (e.scene_id, e.start_key) for e in want
