@@ -184,9 +184,10 @@ profiles:
     # Pretrained offline RGB (EfficientNet-Lite0) and the simulator's own channels for the rest:
     # depth at the render size (the training side resizes it to 384x512; 32 KB a state instead
     # of 393 KB), regions RoIAligned from the rgb cache (backbone: cache).
-    # RGB in bfloat16 (autocast on channels_last; AMX here): `python -m pipeline bench featurize`
-    # measured it against float32 side by side (README, Featurize): cosine 0.9995 and relative
-    # error ~3 % on the stored features, for about twice the frames/s.
+    # RGB in bfloat16 (autocast on channels_last; AMX here), measured against float32 side by
+    # side (README, Featurize): stored features at cosine 0.994, relative error 10 % on rendered
+    # frames; bare forward 1.3-1.85x float32's in alternated runs on a loaded machine (one
+    # `bench featurize` run under load: 0.86x). `precision: float32` is the exact path.
     featurize:
       rgb: {source: model, encoder: efficientnet_lite0, weights: pretrained, precision: bfloat16}
       segmentation: {source: sensor}
