@@ -216,4 +216,5 @@ profiles:
     scenes: {source: savn, savn_dir: data/savn}
     featurize:
       rgb: {source: model, encoder: savn_resnet18, weights: savn_release}
-    train: {variants: [baseline]}
+    # The release's 300-d GloVe (thor_glove) when it was imported, else GloVe 50-d.
+    train: {variants: [baseline], target_embedding: auto}

@@ -64,7 +64,7 @@ class PolicyAgent:
         return cls(load_policy(path), cfg, path)
 
     def _data(self, scenes, split: str):
-        from train.driver import load_split, target_table
+        from train.driver import load_split
         from train.features import array_shapes, check_same_encoders
 
         if self._split is None:
@@ -77,7 +77,7 @@ class PolicyAgent:
                     f"the {split} feature caches have shapes {shapes} but {self.checkpoint} was trained on "
                     f"{self.policy.shapes}: re-run featurize with the checkpoint's encoders, or retrain"
                 )
-            data.targets = target_table(tc.device)
+            data.targets = self.policy.target_table(tc.device)
             self._split = data
         return self._split
 

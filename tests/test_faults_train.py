@@ -263,3 +263,29 @@ def test_pretraining_point_has_no_made_up_train_figures(setup, tmp_path):
     assert curves[0]["train_reward"] is None and curves[0]["train_success"] is None
     assert all(c["train_reward"] is not None for c in curves[1:])
     assert (tmp_path / "m/curves.png").stat().st_size > 1000
+
+
+def test_a_300d_target_table_is_trained_with_and_kept_in_the_checkpoint(setup, tmp_path):
+    from pipeline.constants import TARGET_CLASSES
+    from pipeline.sim.episodes import sample_episodes
+    from train.policy import load_policy, run_policy
+
+    cfg, root, scenes = setup
+    rng = np.random.default_rng(0)
+    table = {t: rng.normal(size=300).round(4).tolist() for t in TARGET_CLASSES}
+    path = tmp_path / "glove_300d.json"
+    path.write_text(json.dumps(table))
+    cfg300 = with_train(cfg, target_embedding=str(path))
+    train(cfg300, tmp_path / "m", scenes)
+    policy = load_policy(tmp_path / "m/checkpoints/best.pt")
+    assert policy.model.target.in_features == 300
+    assert torch.equal(policy.targets[TARGET_CLASSES.index("Sink")], torch.tensor(table["Sink"]))
+    # Evaluation rebuilds it from the checkpoint alone, whatever the config says now.
+    episodes = sample_episodes(scenes["val"], 2, seed=1)
+    assert len(run_policy(policy, episodes, cfg, split="val", scenes=scenes["val"])) == 2
+    del table["Sink"]
+    path.write_text(json.dumps(table))
+    with pytest.raises(UserError, match=r"no vector for \['Sink'\]"):
+        train(cfg300, tmp_path / "n", scenes)
+    with pytest.raises(UserError, match=r"cannot read .*import-savn"):
+        train(with_train(cfg, target_embedding=str(tmp_path / "none.json")), tmp_path / "o", scenes)

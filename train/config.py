@@ -74,6 +74,11 @@ class TrainConfig:
     """Validation episodes per room type (SAVN's protocol on the val scenes)."""
     features: str = "datasets/features"
     """Root of the feature caches (``<root>/<split>/<modality>/``)."""
+    target_embedding: str = "glove50"
+    """Word vectors of the target classes: ``glove50`` (GloVe 6B 50-d, shipped), the path of
+    a JSON table ``{class: vector}`` (e.g. the 300-d GloVe table ``import-savn`` writes), or
+    ``auto``: that imported table (``datasets/scenes/savn_glove_300d.json``) when it exists,
+    else ``glove50``. The table used is kept in the checkpoint."""
     rollouts: str = "datasets/rollouts"
     """Root of the rollout datasets the caches were made from: each cache must carry their
     fingerprint and the encoder settings ``featurize`` asks for now, or it is refused."""

@@ -39,18 +39,42 @@ from train.config import INPUT_CACHE, TrainConfig, VariantConfig, train_config, 
 from train.env import TARGET_INDEX, GraphTables, NavEnv
 from train.features import FeatureStore, array_shapes, fingerprints, open_split_caches
 from train.learners import LEARNERS, a3c_loss, autocast, expert_nll, imitation_loss, rollout
-from train.model import MVVIN, InteractionLoss, feature_stats
+from train.model import MVVIN, TARGET_DIM, InteractionLoss, feature_stats
 
 
 class TrainingDiverged(UserError):
     """The loss became NaN or infinite; no step was taken with it."""
 
 
-def target_table(device="cpu") -> torch.Tensor:
-    """(C, 50) GloVe embedding of every target class, in TARGET_CLASSES order."""
+def target_table(device="cpu", source: str = "glove50") -> torch.Tensor:
+    """(C, D) word vectors of every target class, in TARGET_CLASSES order (see
+    ``TrainConfig.target_embedding``: GloVe 50-d, or a JSON table such as SAVN's 300-d)."""
     from pipeline.speech.embedding import target_embedding
 
-    return torch.tensor(np.stack([target_embedding(t) for t in TARGET_CLASSES]), device=device)
+    if source == "auto":
+        from pipeline.savn_import.importer import GLOVE_TABLE
+        from pipeline.sim.store import DEFAULT_STORE
+
+        table = Path(DEFAULT_STORE) / GLOVE_TABLE
+        source = str(table) if table.exists() else "glove50"
+    if source == "glove50":
+        rows = [target_embedding(t) for t in TARGET_CLASSES]
+    else:
+        path = Path(source)
+        try:
+            table = json.loads(path.read_text())
+        except (OSError, ValueError) as e:
+            raise UserError(
+                f"train.target_embedding: cannot read {path} ({e}); run `python -m pipeline "
+                f"import-savn` with a release that has thor_glove, or set it to glove50"
+            ) from None
+        missing = [t for t in TARGET_CLASSES if t not in table]
+        if missing:
+            raise UserError(f"{path} has no vector for {missing}; it needs every target class")
+        rows = [np.asarray(table[t], np.float32) for t in TARGET_CLASSES]
+        if len({len(r) for r in rows}) != 1:
+            raise UserError(f"{path}: the vectors differ in length")
+    return torch.tensor(np.stack(rows), dtype=torch.float32, device=device)
 
 
 @dataclass
@@ -77,8 +101,11 @@ def load_split(cfg, tc: TrainConfig, vc: VariantConfig, split: str, device, scen
     return Split(scenes, NavEnv(tables), store, caches)
 
 
-def build_model(vc: VariantConfig, tc: TrainConfig, shapes: dict) -> tuple[MVVIN, InteractionLoss]:
-    model = MVVIN(vc.inputs, shapes, INPUT_CACHE, tc.hidden_size, tc.dropout, tc.normalize_features)
+def build_model(
+    vc: VariantConfig, tc: TrainConfig, shapes: dict, target_dim: int = TARGET_DIM
+) -> tuple[MVVIN, InteractionLoss]:
+    model = MVVIN(vc.inputs, shapes, INPUT_CACHE, tc.hidden_size, tc.dropout,
+                  tc.normalize_features, target_dim)  # fmt: skip
     return model, InteractionLoss(tc.inner_every)
 
 
@@ -305,7 +332,7 @@ def _train(cfg, tc, vc, variant, out, fresh, stop_after, scenes, progress) -> di
     ckdir.mkdir(parents=True, exist_ok=True)
     train_split = load_split(cfg, tc, vc, "train", device, (scenes or {}).get("train"))
     val_split = load_split(cfg, tc, vc, "val", device, (scenes or {}).get("val"))
-    targets = target_table(device)
+    targets = target_table(device, tc.target_embedding)
     train_split.targets = val_split.targets = targets
     shapes = array_shapes(train_split.caches)
     if shapes != array_shapes(val_split.caches):
@@ -321,7 +348,7 @@ def _train(cfg, tc, vc, variant, out, fresh, stop_after, scenes, progress) -> di
     }
     inputs = {"train": fingerprints(train_split.caches), "val": fingerprints(val_split.caches)}
     torch.manual_seed(tc.seed)
-    model, loss_net = build_model(vc, tc, shapes)
+    model, loss_net = build_model(vc, tc, shapes, targets.shape[1])
     if tc.normalize_features:
         model.set_feature_stats(feature_stats(train_split.store.arrays))
     model.to(device)
@@ -357,6 +384,7 @@ def _train(cfg, tc, vc, variant, out, fresh, stop_after, scenes, progress) -> di
     def checkpoint(path: Path) -> None:
         _save(path, {
             "config": resolved, "shapes": shapes, "inputs": inputs, "state": state,
+            "targets": targets.cpu(),
             "model": model.state_dict(), "interaction_loss": loss_net.state_dict(),
             "optimizer": opt.state_dict(),
             "provenance": provenance(cfg, stage="train", inputs={"caches": dumps(inputs)}),

@@ -25,7 +25,7 @@ from pipeline.constants import NUM_ACTIONS
 GRID = 7  # the A-tensors' spatial size (ResNet-18's conv5 map at 224x224)
 RELU_GAIN = math.sqrt(2.0)  # paper Sec. III.C: conv weights scaled for ReLU
 A_CHANNELS = 64  # Table I: Dim (Out) of the visual, segmentation, depth and target processors
-TARGET_DIM = 50  # GloVe 6B 50-d (the paper's 300-d is not available offline; see speech)
+TARGET_DIM = 50  # GloVe 6B 50-d by default (the paper's 300-d: train.target_embedding)
 DEPTH_STACK = ((3, 3), (2, 3), (2, 3), (2, 1), (2, 2))  # Table I strides of the 3x3 convs
 DEPTH_INPUT = (384, 512)  # the paper's MonoDepth map: unpadded convs above make it 7x7
 DEPTH_CHANNELS = (16, 32, 64, 64, 64)  # paper silent on the inner widths: chosen, last is 64
@@ -350,6 +350,7 @@ class MVVIN(nn.Module):
         hidden_size: int = 512,
         dropout: float = 0.0,
         normalize: bool = False,
+        target_dim: int = TARGET_DIM,
     ):
         super().__init__()
         self.inputs, self.input_cache = tuple(inputs), dict(input_cache)
@@ -364,7 +365,7 @@ class MVVIN(nn.Module):
                 if isinstance(proc, Standardised):
                     shape = shapes[input_cache[name]]["features"]
                     proc.standardise(shape[0] if len(shape) == 3 else shape[-1])
-        self.target = nn.Linear(TARGET_DIM, A_CHANNELS)  # Table I: target FC -> 64
+        self.target = nn.Linear(target_dim, A_CHANNELS)  # Table I: target FC -> 64
         self.action = nn.Linear(NUM_ACTIONS, 10)  # Table I: action FC 6 -> 10
         channels = sum(p.out_channels for p in self.processors.values()) + A_CHANNELS + 10
         self.fuse = nn.Conv2d(channels, A_CHANNELS, 1)  # Sec. III.C: pointwise aggregation

@@ -16,6 +16,7 @@ from pipeline.config import build
 from train.config import TrainConfig, VariantConfig
 from train.driver import Split, build_model, load_split, run_episodes, target_table
 from train.features import array_shapes, check_same_encoders
+from train.model import TARGET_DIM
 
 
 @dataclass
@@ -28,6 +29,11 @@ class Policy:
     shapes: dict
     inputs: dict
     """Fingerprints of the caches it was trained on."""
+    targets: torch.Tensor | None = None
+    """(C, D) target-class vectors it was trained with (None: GloVe 50-d)."""
+
+    def target_table(self, device) -> torch.Tensor:
+        return target_table(device) if self.targets is None else self.targets.to(device)
 
 
 @dataclass(frozen=True)
@@ -53,10 +59,13 @@ def load_policy(checkpoint: Path | str, device: str = "cpu") -> Policy:
     tc = build(TrainConfig, {**cfg["train"], "device": device}, "train")
     name = cfg["variant"]
     vc = build(VariantConfig, cfg["variants"][name], f"variants.{name}")
-    model, loss_net = build_model(vc, tc, ck["shapes"])
+    targets = ck.get("targets")
+    dim = TARGET_DIM if targets is None else int(targets.shape[1])
+    model, loss_net = build_model(vc, tc, ck["shapes"], dim)
     model.load_state_dict(ck["model"])
     loss_net.load_state_dict(ck["interaction_loss"])
-    return Policy(model.to(device), loss_net.to(device), tc, vc, name, ck["shapes"], ck["inputs"])
+    return Policy(model.to(device), loss_net.to(device), tc, vc, name, ck["shapes"], ck["inputs"],
+                  targets)  # fmt: skip
 
 
 def run_policy(
@@ -89,7 +98,7 @@ def run_policy(
             f"the {split} caches have shapes {shapes}, the checkpoint was trained on "
             f"{policy.shapes}: re-run featurize with the checkpoint's encoders or retrain"
         )
-    data.targets = target_table(tc.device)
+    data.targets = policy.target_table(tc.device)
     env, ro = run_episodes(
         policy.model, policy.interaction_loss, data, episodes, tc, tc.learner, seed, greedy
     )
