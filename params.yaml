@@ -52,8 +52,13 @@ speech:
   pocketsphinx_grammar: true
   threads: 1
   rescore: true
+  # Chosen on held-out development phrasings (`python -m pipeline bench speech`: grammar from
+  # dev half A, measured on half B, 336 target clips): every Whisper variant is within 3 points
+  # of accuracy (0.69-0.72); the pocketsphinx veto with denoising keeps 0.71 and cuts wrong
+  # targets from 0.9 % to 0.3 % (the 1 % cap with a margin), so both stay on.
   denoise: true
   second_opinion: pocketsphinx
+  grammar_phrasings: dev
   min_confidence: 0.72
   eval_splits: [test]
   max_eval_per_split: 0

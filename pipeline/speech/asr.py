@@ -17,7 +17,7 @@ from typing import Protocol
 import numpy as np
 
 from pipeline.speech.config import SpeechConfig
-from pipeline.speech.vocabulary import DEV_TEMPLATES, TARGET_NAMES
+from pipeline.speech.vocabulary import GRAMMAR_PHRASINGS, TARGET_NAMES
 
 
 class Recognizer(Protocol):
@@ -185,7 +185,9 @@ class PocketsphinxRecognizer:
 
             for word, phones in compound_pronunciations(cmudict()).items():
                 self.decoder.add_word(word, " ".join(phones), True)
-            self.decoder.add_jsgf_string("commands", command_grammar())
+            self.decoder.add_jsgf_string(
+                "commands", command_grammar(GRAMMAR_PHRASINGS[cfg.grammar_phrasings])
+            )
             self.decoder.activate_search("commands")
 
     def transcribe(self, audio: np.ndarray) -> str:
@@ -203,13 +205,13 @@ class PocketsphinxRecognizer:
         return hyp.hypstr if hyp is not None else ""
 
 
-def command_grammar() -> str:
+def command_grammar(templates: tuple[str, ...]) -> str:
     """JSGF: a command prefix, an object name, an optional ``please``.
 
-    Prefixes are cut from the development templates only, so held-out phrasings test how the
-    grammar copes with words it does not know.
+    Prefixes are cut from ``templates`` (development phrasings only), so held-out phrasings
+    test how the grammar copes with words it does not know.
     """
-    prefixes = sorted({t.split("{}")[0].strip().lower() for t in DEV_TEMPLATES})
+    prefixes = sorted({p for t in templates if (p := t.split("{}")[0].strip().lower())})
     names = sorted({n for names in TARGET_NAMES.values() for n in names})
     return (
         "#JSGF V1.0;\ngrammar commands;\n"

@@ -1,17 +1,22 @@
 """``python -m pipeline bench speech``: accuracy, refusals, wrong targets and latency on
-development commands.
+held-out development commands, with each lever of the recogniser on and off side by side.
 
-The commands are synthesised on the fly from the development side only (``DEV_TEMPLATES``,
-``speech.dev_voices``, the development babble talkers, :data:`DEV_NON_TARGETS`), so nothing is
-tuned on the test split. Every command is heard clean and under every noise condition of the
-profile (``speech.noises`` x ``speech.snrs_db``, reverberation); commands naming a thing that is
-not a target of the room type must be refused. ``--quick``: one command per target, the lowest
-SNR only.
+Honest development figures need phrasings that nothing was built from: the development
+phrasings are split in two halves (:data:`DEV_TEMPLATES_A`, :data:`DEV_TEMPLATES_B`). The
+pocketsphinx grammar is cut from half A here (``speech.grammar_phrasings: dev_a``) and every
+command is phrased from half B, in the development voices and babble talkers, plus
+:data:`DEV_NON_TARGETS`, which must be refused. The test split is never touched. Every command
+is heard clean and under every noise condition of the profile (``speech.noises`` x
+``speech.snrs_db``, reverberation); each variant (Whisper with ``speech.denoise`` on / off and
+``speech.second_opinion`` pocketsphinx / none, and pocketsphinx alone) hears the same noisy
+audio, so the differences are the levers', not the noise draws'. ``--quick``: one command per
+target, the lowest SNR only.
 """
 
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import sys
 import time
 from collections import defaultdict
@@ -26,14 +31,17 @@ from pipeline.speech.audio import to_mono_16k
 from pipeline.speech.config import SpeechConfig, speech_config
 from pipeline.speech.corpus import babble_talkers, condition_name, conditions, degrade
 from pipeline.speech.synth import synthesize
-from pipeline.speech.vocabulary import DEV_NON_TARGETS, DEV_TEMPLATES, TARGET_NAMES
+from pipeline.speech.vocabulary import DEV_NON_TARGETS, DEV_TEMPLATES_B, TARGET_NAMES
 
 NON_TARGET = "none"
 BENCH_SEED = 20240
 
 
-def dev_commands(cfg: SpeechConfig, per_target: int) -> list[dict]:
-    """(room type, target or ``none``, text, voice, speed, pitch) of the development commands."""
+def dev_commands(
+    cfg: SpeechConfig, per_target: int, templates: tuple[str, ...] = DEV_TEMPLATES_B
+) -> list[dict]:
+    """(room type, target or ``none``, text, voice, speed, pitch) of development commands
+    phrased from ``templates``."""
     rng = np.random.default_rng(BENCH_SEED)
     out = []
     for room_type in cfg.room_types:
@@ -44,7 +52,7 @@ def dev_commands(cfg: SpeechConfig, per_target: int) -> list[dict]:
         ]
         picks += [(NON_TARGET, n) for n in DEV_NON_TARGETS[room_type]]
         for target, name in picks:
-            template = DEV_TEMPLATES[int(rng.integers(len(DEV_TEMPLATES)))]
+            template = templates[int(rng.integers(len(templates)))]
             out.append(
                 {
                     "room_type": room_type,
@@ -71,9 +79,27 @@ def score(results: list[tuple[str, str]]) -> dict:
     }
 
 
+def lever_variants(cfg: SpeechConfig) -> dict[str, tuple[str, SpeechConfig]]:
+    """Name -> (backend, config) of every variant the bench compares; grammars from half A."""
+    base = dataclasses.replace(cfg, grammar_phrasings="dev_a")
+    out = {}
+    for denoise in (True, False):
+        for second in ("pocketsphinx", ""):
+            name = f"whisper denoise={'on' if denoise else 'off'} second={second or 'none'}"
+            out[name] = (
+                "whisper",
+                dataclasses.replace(base, denoise=denoise, second_opinion=second),
+            )
+    for denoise in (True, False):
+        name = f"pocketsphinx denoise={'on' if denoise else 'off'}"
+        out[name] = ("pocketsphinx", dataclasses.replace(base, denoise=denoise, second_opinion=""))
+    return out
+
+
 @benchmark("speech")
 def bench_speech(args) -> dict:
-    """Development accuracy / refusal / wrong-target rate per noise condition, and latency."""
+    """Held-out (half B) accuracy / refusal / wrong-target rate per noise condition and
+    latency, for every lever variant."""
     from pipeline.speech.understand import understand_audio
 
     cfg = speech_config(load_config(args.profile, args.params))
@@ -82,57 +108,79 @@ def bench_speech(args) -> dict:
         low = min(cfg.snrs_db) if cfg.snrs_db else None
         conds = [c for c in conds if c[1] in (None, low)]
     commands = dev_commands(cfg, 1 if args.quick else 2)
+    variants = lever_variants(cfg)
     talkers = babble_talkers("dev")
     rng = np.random.default_rng(BENCH_SEED + 1)
-    figures: dict = {"threads": cfg.threads, "commands": len(commands), "data": "dev (synthesised)"}
-    for backend in cfg.backends:
-        warm = to_mono_16k(*_frames(synthesize("go to the fridge")))
-        with contextlib.suppress(ValueError):  # load the model, WordNet and the CMU dictionary
-            understand_audio(warm, cfg, None, backend)
-        by: dict[str, list] = defaultdict(list)
-        # Wall time depends on what else runs on the machine; CPU time of this one-thread
-        # process is what a command costs on one free core.
-        seconds, cpu_seconds = [], []
-        jobs = [
-            (c, k) for c in commands for k in (conds if c["target"] != NON_TARGET else conds[:2])
-        ]
-        clean_cache: dict[int, tuple] = {}
-        for c, (kind, snr) in tqdm(jobs, desc=f"bench speech {backend}", file=sys.stderr):
-            key = id(c)
-            if key not in clean_cache:
-                clean_cache[key] = synthesize(c["text"], c["voice"], c["speed"], c["pitch"])
-            clean, rate = clean_cache[key]
-            x = to_mono_16k(degrade(clean, rate, kind, snr, rng, talkers)[:, None], rate)
-            t0, c0 = time.perf_counter(), time.process_time()
+    figures: dict = {
+        "threads": cfg.threads,
+        "commands": len(commands),
+        "data": "dev half B (synthesised); grammar from dev half A",
+        "variants": {},
+    }
+    warm = to_mono_16k(*_frames(synthesize("go to the fridge")))
+    for backend, vcfg in variants.values():
+        with contextlib.suppress(ValueError):  # load the models, WordNet and the CMU dictionary
+            understand_audio(warm, vcfg, None, backend)
+    by: dict[str, dict[str, list]] = {v: defaultdict(list) for v in variants}
+    # Wall time depends on what else runs on the machine; CPU time of this one-thread
+    # process is what a command costs on one free core.
+    cpu_seconds: dict[str, list[float]] = {v: [] for v in variants}
+    jobs = [(c, k) for c in commands for k in (conds if c["target"] != NON_TARGET else conds[:2])]
+    clean_cache: dict[int, tuple] = {}
+    for c, (kind, snr) in tqdm(jobs, desc="bench speech", file=sys.stderr):
+        key = id(c)
+        if key not in clean_cache:
+            clean_cache[key] = synthesize(c["text"], c["voice"], c["speed"], c["pitch"])
+        clean, rate = clean_cache[key]
+        x = to_mono_16k(degrade(clean, rate, kind, snr, rng, talkers)[:, None], rate)
+        group = "non_target" if c["target"] == NON_TARGET else condition_name(kind, snr)
+        for name, (backend, vcfg) in variants.items():
+            c0 = time.process_time()
             try:
-                predicted = understand_audio(x, cfg, c["room_type"], backend)[1].target
+                predicted = understand_audio(x, vcfg, c["room_type"], backend)[1].target
             except ValueError:
                 predicted = NON_TARGET
-            seconds.append(time.perf_counter() - t0)
-            cpu_seconds.append(time.process_time() - c0)
-            group = "non_target" if c["target"] == NON_TARGET else condition_name(kind, snr)
-            by[group].append((c["target"], predicted))
-        figures[backend] = {
-            "by_condition": {k: score(v) for k, v in by.items() if k != "non_target"},
-            "targets": score([r for k, v in by.items() if k != "non_target" for r in v]),
-            "non_target_refused": score(by["non_target"])["refusal_rate"],
-            "seconds_per_command_mean": round(float(np.mean(seconds)), 4),
-            "seconds_per_command_p95": round(float(np.percentile(seconds, 95)), 4),
-            "cpu_seconds_per_command_mean": round(float(np.mean(cpu_seconds)), 4),
-            "cpu_seconds_per_command_p95": round(float(np.percentile(cpu_seconds, 95)), 4),
+            cpu_seconds[name].append(time.process_time() - c0)
+            by[name][group].append((c["target"], predicted))
+    for name in variants:
+        groups = by[name]
+        figures["variants"][name] = {
+            "by_condition": {k: score(v) for k, v in groups.items() if k != "non_target"},
+            "targets": score([r for k, v in groups.items() if k != "non_target" for r in v]),
+            "non_target_refused": score(groups["non_target"])["refusal_rate"],
+            "cpu_seconds_per_command_mean": round(float(np.mean(cpu_seconds[name])), 4),
+            "cpu_seconds_per_command_p95": round(float(np.percentile(cpu_seconds[name], 95)), 4),
         }
-        for k, v in figures[backend]["by_condition"].items():
-            print(
-                f"{backend} {k}: accuracy {v['accuracy']:.3f}, refused {v['refusal_rate']:.3f}, "
-                f"wrong {v['wrong_rate']:.3f} ({v['clips']} clips)",
-                flush=True,
-            )
-        print(
-            f"{backend}: non-targets refused {figures[backend]['non_target_refused']:.3f}; "
-            f"{np.mean(seconds):.3f} s per command ({np.mean(cpu_seconds):.3f} s of CPU)",
-            flush=True,
-        )
+    _print_table(figures["variants"])
     return figures
+
+
+def _print_table(variants: dict) -> None:
+    """accuracy/refused/wrong per condition (rows) and variant (columns)."""
+    names = list(variants)
+    conds = list(next(iter(variants.values()))["by_condition"])
+    print("held-out half B: accuracy / refused / wrong per condition")
+    for i, name in enumerate(names):
+        print(f"  [{i}] {name}")
+    print(f"{'condition':<14}" + "".join(f"{f'[{i}]':>18}" for i in range(len(names))))
+    rows = [(k, [variants[n]["by_condition"][k] for n in names]) for k in conds]
+    rows.append(("all targets", [variants[n]["targets"] for n in names]))
+    for k, cells in rows:
+        text = "".join(
+            f"{v['accuracy']:>6.2f}/{v['refusal_rate']:.2f}/{v['wrong_rate']:.2f}" for v in cells
+        )
+        print(f"{k:<14}{text}", flush=True)
+    print(
+        f"{'non-targets':<14}"
+        + "".join(
+            f"{'refused ' + format(variants[n]['non_target_refused'], '.2f'):>18}" for n in names
+        )
+    )
+    print(
+        f"{'cpu s/command':<14}"
+        + "".join(f"{variants[n]['cpu_seconds_per_command_mean']:>18.3f}" for n in names),
+        flush=True,
+    )
 
 
 def _frames(pair):

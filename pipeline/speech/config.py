@@ -48,6 +48,9 @@ class SpeechConfig:
     """Prompt Whisper with the object names, biasing it toward them."""
     pocketsphinx_grammar: bool = True
     """Constrain pocketsphinx to a JSGF grammar of the command vocabulary."""
+    grammar_phrasings: str = "dev"
+    """Phrasings the pocketsphinx grammar's prefixes are cut from: ``dev`` (every development
+    template) or ``dev_a`` (half A; ``bench speech`` uses it and measures on half B)."""
     threads: int = 1
     """CPU threads of the recogniser (latency is reported for this many)."""
     rescore: bool = True
@@ -99,6 +102,13 @@ class SpeechConfig:
         ):
             if b not in RECOGNIZERS:
                 raise ConfigError(f"speech: unknown backend {b!r}; valid: {sorted(RECOGNIZERS)}")
+        from pipeline.speech.vocabulary import GRAMMAR_PHRASINGS
+
+        if self.grammar_phrasings not in GRAMMAR_PHRASINGS:
+            raise ConfigError(
+                f"speech.grammar_phrasings: unknown {self.grammar_phrasings!r}; "
+                f"valid: {sorted(GRAMMAR_PHRASINGS)}"
+            )
         if not 0.0 < self.min_confidence <= 1.0:
             raise ConfigError(f"speech.min_confidence must be in (0, 1], got {self.min_confidence}")
         if self.threads < 1 or self.whisper_beam_size < 1:

@@ -70,6 +70,15 @@ TEST_TEMPLATES: tuple[str, ...] = (
 )
 TEMPLATES: dict[str, tuple[str, ...]] = {"dev": DEV_TEMPLATES, "test": TEST_TEMPLATES}
 
+# The development phrasings in two disjoint halves, so development figures are honest too:
+# whatever is built from phrasings (the pocketsphinx grammar) uses half A, and
+# ``bench speech`` measures on half B, phrasings nothing was built from (the test split's
+# phrasings are never used for either).
+DEV_TEMPLATES_A: tuple[str, ...] = DEV_TEMPLATES[0::2]
+DEV_TEMPLATES_B: tuple[str, ...] = DEV_TEMPLATES[1::2]
+# Phrasings the pocketsphinx grammar may be cut from (``speech.grammar_phrasings``).
+GRAMMAR_PHRASINGS: dict[str, tuple[str, ...]] = {"dev": DEV_TEMPLATES, "dev_a": DEV_TEMPLATES_A}
+
 # Things a room has that are not among its targets: a command naming one must be refused with
 # the room type's targets, never matched to the nearest sound-alike ("toilet" is no toilet roll).
 # Used by the development benchmark only; the extractor has no list of them.
