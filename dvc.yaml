@@ -65,8 +65,8 @@ stages:
         - datasets/features/val/${key}
         - datasets/features/test/${key}
   speech:
-    # Spoken-command corpus (espeak-ng) -> recognition -> target extraction; the figures of
-    # issue 5. Needs nothing from the other stages.
+    # Spoken-command corpus (espeak-ng) -> recognition -> target extraction: accuracy, refusal
+    # and wrong-target rates per noise condition. Needs nothing from the other stages.
     cmd: python -m pipeline speech --corpus datasets/speech --metrics reports/speech/metrics.json
       --plot reports/speech/confusion.png --results reports/speech/results.jsonl
     deps:
