@@ -98,6 +98,21 @@ CLASSES: tuple[str, ...] = (
 )
 CLASS_INDEX: dict[str, int] = {name: i for i, name in enumerate(CLASSES)}
 
+
+def category_of(cls: str) -> str:
+    """``structure``, ``furniture``, ``target`` or ``distractor``: the group ``cls`` is in (the
+    groups are disjoint)."""
+    for category, group in (
+        ("structure", STRUCTURE_CLASSES),
+        ("furniture", FURNITURE_CLASSES),
+        ("target", TARGET_CLASSES),
+        ("distractor", DISTRACTOR_CLASSES),
+    ):
+        if cls in group:
+            return category
+    raise ValueError(f"unknown class {cls!r}; valid: {list(CLASSES[1:])}")
+
+
 # --- LeRobot feature keys ---------------------------------------------------------------------
 OBS_RGB = "observation.images.rgb"
 OBS_DEPTH = "observation.depth"

@@ -112,10 +112,15 @@ def replace(tmp: Path | str, out: Path | str) -> Path:
     return out
 
 
-def write_text(path: Path | str, text: str) -> Path:
-    """Write a text file atomically (unique temporary, then rename)."""
+def write_bytes(path: Path | str, data: bytes) -> Path:
+    """Write a file atomically (unique temporary, then rename)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = temporary_path(path)
-    tmp.write_text(text)
+    tmp.write_bytes(data)
     return replace(tmp, path)
+
+
+def write_text(path: Path | str, text: str) -> Path:
+    """Write a text file atomically (unique temporary, then rename)."""
+    return write_bytes(path, text.encode())

@@ -173,18 +173,26 @@ class ArrayStore:
         return {m: {k: v[states] for k, v in a.items()} for m, a in self.arrays.items()}
 
 
-def test_meta_gradient_matches_finite_differences():
-    """d L_nav(theta - lr * d L_int(theta, phi)/d theta) / d(theta, phi), eq. (5), through two
-    inner steps with create_graph, against central differences (float64, forced actions)."""
+FORCED_ACTIONS = torch.tensor([[4, 1], [1, 0], [0, 3], [3, 0], [0, 5], [5, 5]])
+"""(T, N) actions of the float64 gradient tests: both episodes end with Done."""
+
+
+def float64_line_setup():
+    """Seeded float64 corridor world, random 2x7x7 features, a tiny model and learned loss."""
     torch.manual_seed(0)
     tables = line_world()
     shapes = {"rgb": {"features": [2, 7, 7]}}
     store = ArrayStore({"rgb": {"features": torch.rand(3, 2, 7, 7, dtype=torch.float64)}})
     model = MVVIN(("rgb",), shapes, INPUT_CACHE, hidden_size=4).double()
-    loss_net = InteractionLoss(2).double()
+    return tables, store, model, InteractionLoss(2).double()
+
+
+def test_meta_gradient_matches_finite_differences():
+    """d L_nav(theta - lr * d L_int(theta, phi)/d theta) / d(theta, phi), eq. (5), through two
+    inner steps with create_graph, against central differences (float64, forced actions)."""
+    tables, store, model, loss_net = float64_line_setup()
     cfg = TrainConfig(inner_every=2, inner_max=2, inner_lr=0.5)
-    targets = torch.rand(C, 50, dtype=torch.float64)
-    actions = torch.tensor([[4, 1], [1, 0], [0, 3], [3, 0], [0, 5], [5, 5]])
+    targets, actions = torch.rand(C, 50, dtype=torch.float64), FORCED_ACTIONS
     w = torch.rand(3, 6, 2, dtype=torch.float64)
 
     def outer_loss():
@@ -464,16 +472,10 @@ def test_time_batched_gates_give_the_plain_gradients(learner, monkeypatch):
     all other gradients (float64, forced actions, through savn's inner steps)."""
     import train.learners as learners
 
-    torch.manual_seed(0)
-    tables = line_world()
-    shapes = {"rgb": {"features": [2, 7, 7]}}
-    store = ArrayStore({"rgb": {"features": torch.rand(3, 2, 7, 7, dtype=torch.float64)}})
-    model = MVVIN(("rgb",), shapes, INPUT_CACHE, hidden_size=4).double()
-    loss_net = InteractionLoss(2).double()
+    tables, store, model, loss_net = float64_line_setup()
     cfg = TrainConfig(learner=learner, inner_every=2, inner_max=2, inner_lr=0.5,
                       adapt=("processors", "target", "action", "fuse", "actor", "critic"))  # fmt: skip
-    targets = torch.rand(C, 50, dtype=torch.float64)
-    actions = torch.tensor([[4, 1], [1, 0], [0, 3], [3, 0], [0, 5], [5, 5]])
+    targets, actions = torch.rand(C, 50, dtype=torch.float64), FORCED_ACTIONS
     params = list(model.parameters()) + list(loss_net.parameters())
 
     def gradients():

@@ -28,7 +28,13 @@ from tqdm import tqdm
 from pipeline.cli import UserError
 from pipeline.config import dumps
 from pipeline.constants import TARGET_CLASSES
-from pipeline.outputs import clean_stale_temporaries, output_lock, temporary_path, write_text
+from pipeline.outputs import (
+    clean_stale_temporaries,
+    output_lock,
+    temporary_path,
+    write_bytes,
+    write_text,
+)
 from pipeline.protocol import max_steps
 from pipeline.provenance import provenance
 from pipeline.seeds import derive_seed
@@ -253,9 +259,7 @@ def _save(path: Path, obj: dict) -> None:
     # temporary's name holds the process id, which would change the bytes from run to run.
     buf = io.BytesIO()
     torch.save(obj, buf)
-    tmp = temporary_path(path)
-    tmp.write_bytes(buf.getvalue())
-    os.replace(tmp, path)
+    write_bytes(path, buf.getvalue())
 
 
 def load_checkpoint(path: Path, device, mend: str) -> dict:

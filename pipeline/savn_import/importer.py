@@ -39,6 +39,7 @@ from pipeline.constants import (
     TARGET_CLASSES,
     TARGETS,
 )
+from pipeline.outputs import replace, write_text
 from pipeline.protocol import is_hard
 from pipeline.provenance import file_fingerprint, provenance
 from pipeline.savn_import.release import (
@@ -323,9 +324,7 @@ def write_rollouts(
                 "provenance": provenance(cfg, stage="rollouts", inputs=release_inputs_of(scenes)),
             }  # fmt: skip
             _write_json(tmp / ROLLOUTS_META, meta)
-            if final.exists():
-                shutil.rmtree(final)
-            tmp.rename(final)
+            replace(tmp, final)
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
             raise
@@ -421,9 +420,7 @@ def write_episodes(release: Release, store: Path) -> dict:
     out = {}
     for split, episodes in release.episodes.items():
         path = episodes_file(store, split)
-        tmp = path.with_suffix(".tmp")
-        tmp.write_text("".join(json.dumps(e.to_dict()) + "\n" for e in episodes))
-        tmp.replace(path)
+        write_text(path, "".join(json.dumps(e.to_dict()) + "\n" for e in episodes))
         out[split] = {"path": str(path), "episodes": len(episodes),
                       "hard": sum(e.hard for e in episodes),
                       "dropped_outside_profile": release.dropped_episodes.get(split, 0),
@@ -546,7 +543,4 @@ def rgb_stage(cfg: PipelineConfig, rollouts: Path, features: Path) -> list[Path]
 
 
 def _write_json(path: Path, data) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(data, indent=1))
-    tmp.replace(path)
+    write_text(path, json.dumps(data, indent=1))

@@ -16,7 +16,6 @@ import numpy as np
 from pipeline.config import PipelineConfig
 from pipeline.constants import (
     CLASSES,
-    FURNITURE_CLASSES,
     GRID_SIZE,
     LOOK_DOWN,
     LOOK_UP,
@@ -24,9 +23,8 @@ from pipeline.constants import (
     ROTATE_LEFT,
     ROTATE_RIGHT,
     ROTATIONS,
-    STRUCTURE_CLASSES,
-    TARGET_CLASSES,
     TARGETS,
+    category_of,
 )
 from pipeline.savn_import.release import (
     FEATURES_FILE,
@@ -137,16 +135,6 @@ def build_graph(
         nxt[s, action] = t
     xz = np.array(positions, np.float64).reshape(-1, 2) / 100.0
     return StateGraph(positions=xz + 0.0, next_state=nxt), lookup
-
-
-def category_of(cls: str) -> str:
-    if cls in TARGET_CLASSES:
-        return "target"
-    if cls in STRUCTURE_CLASSES:
-        return "structure"
-    if cls in FURNITURE_CLASSES:
-        return "furniture"
-    return "distractor"
 
 
 def import_scene(

@@ -13,11 +13,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from pipeline.constants import (
-    DISTRACTOR_CLASSES,
-    FURNITURE_CLASSES,
     GRID_SIZE,
-    STRUCTURE_CLASSES,
     TARGETS,
+    category_of,
 )
 from pipeline.sim import assets as A
 from pipeline.sim.geometry import IDENTITY, Material, Part, part_aabb, yaw_matrix
@@ -86,16 +84,6 @@ class Placed:
     run: WallRun | None = None
     offset: float = 0.0
     occupied: dict[int, list[tuple[float, float, float, float]]] = field(default_factory=dict)
-
-
-def category_of(cls: str) -> str:
-    if cls in STRUCTURE_CLASSES:
-        return "structure"
-    if cls in FURNITURE_CLASSES:
-        return "furniture"
-    if cls in DISTRACTOR_CLASSES:
-        return "distractor"
-    return "target"
 
 
 class RoomBuilder:

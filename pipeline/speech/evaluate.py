@@ -14,6 +14,7 @@ import numpy as np
 from tqdm import tqdm
 
 from pipeline.constants import TARGET_CLASSES
+from pipeline.outputs import write_text
 from pipeline.speech.asr import get_recognizer
 from pipeline.speech.audio import load_for_asr
 from pipeline.speech.config import SpeechConfig
@@ -241,7 +242,4 @@ def evaluate(cfg: SpeechConfig, corpus_dir: Path, rows: list[ClipRow]) -> tuple[
 
 
 def write_json(path: Path, obj) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=2, default=lambda o: asdict(o)) + "\n")
-    tmp.replace(path)
+    write_text(path, json.dumps(obj, indent=2, default=lambda o: asdict(o)) + "\n")
