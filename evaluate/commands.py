@@ -9,8 +9,9 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.cli import UserError, add_profile_args
+from pipeline.cli import add_profile_args
 from pipeline.config import load_config
+from pipeline.errors import UserError
 from pipeline.jsonl import read_jsonl
 from pipeline.outputs import (
     clean_stale_temporaries,

@@ -12,8 +12,8 @@ import dataclasses
 from pathlib import Path
 
 from evaluate.runner import episode_record
-from pipeline.cli import UserError
 from pipeline.constants import ACTIONS, DONE
+from pipeline.errors import UserError
 
 MODELS_ROOT = Path("datasets/models")
 

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.cli import UserError
+from pipeline.errors import UserError
 from pipeline.outputs import replace, temporary_path, write_text
 from pipeline.provenance import provenance
 

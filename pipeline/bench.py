@@ -9,7 +9,8 @@ import importlib
 import json
 from collections.abc import Callable
 
-from pipeline.cli import UserError, add_profile_args
+from pipeline.cli import add_profile_args
+from pipeline.errors import UserError
 
 BENCHMARKS: dict[str, Callable] = {}
 BENCH_MODULES = [

@@ -10,6 +10,10 @@ import argparse
 import importlib
 import sys
 
+from pipeline.errors import UserError
+
+__all__ = ["UserError", "add_profile_args", "build_parser", "main"]
+
 COMMAND_MODULES = [
     "pipeline.sim.commands",
     "pipeline.speech.commands",
@@ -20,10 +24,6 @@ COMMAND_MODULES = [
     "pipeline.savn_import.commands",
     "pipeline.bench",
 ]
-
-
-class UserError(Exception):
-    """Bad input: printed without a traceback."""
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -6,7 +6,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from pipeline.cli import UserError
+from pipeline.errors import UserError
 
 
 def read_jsonl(path: Path | str, mend: str) -> list[dict[str, Any]]:

@@ -24,7 +24,7 @@ from pathlib import Path
 
 from filelock import FileLock, Timeout
 
-from pipeline.cli import UserError
+from pipeline.errors import UserError
 
 _TMP = re.compile(r"^(?P<name>.+)\.(?P<pid>\d+)\.tmp$")
 

@@ -17,7 +17,8 @@ import pytest
 import torch
 import yaml
 
-from pipeline.cli import UserError, main
+from pipeline.cli import main
+from pipeline.errors import UserError
 
 REPO = Path(__file__).resolve().parents[1]
 VARIANTS = ("baseline", "region_attention")

@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 import torch
 
-from pipeline.cli import UserError
+from pipeline.errors import UserError
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 import torch
 
-from pipeline.cli import UserError
 from pipeline.constants import DONE, LOOK_DOWN, MOVE_AHEAD, ROTATE_LEFT, TARGET_CLASSES
+from pipeline.errors import UserError
 from train.config import INPUT_CACHE, TrainConfig
 from train.env import STEP_PENALTY, SUCCESS_REWARD, GraphTables, NavEnv
 from train.learners import rollout

@@ -6,7 +6,8 @@ import json
 import os
 from pathlib import Path
 
-from pipeline.cli import UserError, add_profile_args
+from pipeline.cli import add_profile_args
+from pipeline.errors import UserError
 
 
 def register(sub) -> None:

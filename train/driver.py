@@ -25,9 +25,9 @@ import torch
 import torch.distributed as dist
 from tqdm import tqdm
 
-from pipeline.cli import UserError
 from pipeline.config import dumps
 from pipeline.constants import TARGET_CLASSES
+from pipeline.errors import UserError
 from pipeline.outputs import (
     clean_stale_temporaries,
     output_lock,

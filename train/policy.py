@@ -11,8 +11,8 @@ from pathlib import Path
 
 import torch
 
-from pipeline.cli import UserError
 from pipeline.config import build
+from pipeline.errors import UserError
 from train.config import TrainConfig, VariantConfig
 from train.driver import Split, build_model, load_split, run_episodes, target_table
 from train.features import array_shapes, check_same_encoders
