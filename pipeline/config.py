@@ -1,13 +1,17 @@
 """Typed configuration read from ``params.yaml``.
 
-``params.yaml`` holds one section per stage (``scenes``, ``render``, ...) with the values of the
-paper's scale, and ``profiles.NAME`` that override single keys of those sections. That is the
-only level of composition: a setting is found either in its section or in the active profile.
-The active profile is ``profile:`` in ``params.yaml`` unless a command names another.
+``params.yaml`` holds the resolved sections of one profile (``scenes``, ``render``, ...), what
+the stages read key by key, and ``profile:``, the profile they were composed for. It is written
+from ``conf/``: ``conf/config.yaml`` holds the paper's scale and ``conf/profile/NAME.yaml`` a
+profile's overrides of single keys, composed by Hydra exactly as DVC composes them
+(``dvc exp run -S profile=NAME``) or by ``python -m pipeline profile NAME``. A command run with
+``--profile NAME`` for another profile than the file's composes that profile from the ``conf/``
+beside the file, the same composition.
 """
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import difflib
 import json
@@ -147,14 +151,14 @@ def did_you_mean(name: str, valid: typing.Iterable[str]) -> str:
 
 
 class Section(dict):
-    """A resolved section's values, remembering where in ``params.yaml`` each key was set."""
+    """A resolved section's values, remembering the file and section they were read from."""
 
     def __init__(self, values: Mapping[str, Any], origin: Mapping[str, str], source: str):
         super().__init__(values)
         self.origin = dict(origin)
-        """Key -> the mapping it was set in (``render`` or ``profiles.tiny.render``)."""
+        """Key -> the section it belongs to (``render``), for error messages."""
         self.source = source
-        """The params file."""
+        """The params file (or the profile's conf/ files) it was read from."""
 
 
 def build(cls: type, values: Mapping[str, Any] | None, section: str) -> Any:
@@ -189,9 +193,9 @@ class PipelineConfig:
     sections: Mapping[str, Any] = field(default_factory=dict)
     """All resolved sections as plain dicts, for stages that parse their own."""
     origins: Mapping[str, Mapping[str, str]] = field(default_factory=dict)
-    """Section -> key -> where in ``params.yaml`` it was set (for error messages)."""
+    """Section -> key -> the section it belongs to (for error messages)."""
     source: str = str(DEFAULT_PARAMS)
-    """The params file this was read from."""
+    """The params file this was read from, or the profile's conf/ files it was composed from."""
 
     def to_dict(self) -> dict[str, Any]:
         return {"profile": self.profile, **{k: v for k, v in self.sections.items()}}
@@ -227,8 +231,15 @@ typo'd section is refused instead of silently leaving a stage on its defaults. `
 refuses a name missing here, and a test checks this table against every ``section("...")`` call
 in the code, so the two cannot drift apart."""
 
-TOP_LEVEL_KEYS = ("profile", "profiles")
-"""Keys of ``params.yaml`` that are not sections."""
+PROFILE_KEY = "profile"
+"""The one key of ``params.yaml`` that is not a section: the profile it was composed for."""
+
+CONF_DIR = "conf"
+"""Where the profiles are, beside ``params.yaml`` (Hydra's config folder, DVC's default)."""
+CONFIG_NAME = "config"
+"""``conf/config.yaml``: the paper's scale and the defaults list (DVC's ``hydra.config_name``)."""
+PROFILE_GROUP = "profile"
+"""The config group of the profiles: ``conf/profile/NAME.yaml``, chosen by ``profile=NAME``."""
 
 
 def known_sections() -> list[str]:
@@ -251,68 +262,161 @@ def read_params(path: Path | str = DEFAULT_PARAMS) -> dict[str, Any]:
     return data
 
 
-def _check_section_name(name: Any, where: str, source: str) -> None:
+def _check_section_name(name: Any, source: str) -> None:
     valid = known_sections()
     if name not in valid:
         raise ConfigError(
-            f"{source}: unknown section '{where}{name}'{did_you_mean(name, valid)}; "
+            f"{source}: unknown section '{name}'{did_you_mean(name, valid)}; "
             f"valid sections: {sorted(valid)}"
         )
 
 
-def resolve(
-    params: Mapping[str, Any], profile: str | None = None, source: str = str(DEFAULT_PARAMS)
+def _display(path: Path) -> str:
+    try:
+        return str(path.relative_to(Path.cwd()))
+    except ValueError:
+        return str(path)
+
+
+def conf_dir_of(params_path: Path | str) -> Path:
+    """The ``conf/`` folder the profiles of ``params_path`` are composed from (beside it)."""
+    return Path(params_path).resolve().parent / CONF_DIR
+
+
+def profile_names(conf: Path | str = CONF_DIR) -> list[str]:
+    return sorted(p.stem for p in (Path(conf) / PROFILE_GROUP).glob("*.yaml"))
+
+
+def _conf_signature(conf: Path) -> tuple:
+    return tuple(sorted((str(p), p.stat().st_mtime_ns) for p in conf.rglob("*.yaml")))
+
+
+def compose(
+    profile: str, conf: Path | str = CONF_DIR, overrides: typing.Sequence[str] = ()
 ) -> dict[str, Any]:
-    """Merge ``profiles[profile]`` over the base sections (one level, key by key).
+    """The ``params.yaml`` of ``profile``: ``conf/config.yaml`` with ``conf/profile/NAME.yaml``
+    over it, then ``overrides`` (Hydra's syntax, ``train.episodes=64``), as plain data.
 
-    Every section name, at the top level and in every profile, must be a known section."""
-    profile, resolved, _ = _resolve(params, profile, source)
-    return {"profile": profile, **resolved}
+    These are the calls DVC makes for ``dvc exp run -S profile=NAME -S ...`` (Hydra's compose
+    API on ``conf/config.yaml``), so the CLI's ``--profile NAME`` and DVC agree."""
+    conf = Path(conf).resolve()
+    if not (conf / f"{CONFIG_NAME}.yaml").is_file():
+        raise ConfigError(
+            f"{_display(conf / CONFIG_NAME)}.yaml not found: the profiles are composed from "
+            f"{CONF_DIR}/ beside params.yaml"
+        )
+    names = profile_names(conf)
+    if profile not in names:
+        raise ConfigError(
+            f"unknown profile {profile!r}{did_you_mean(profile, names)}; valid: {names} "
+            f"({_display(conf / PROFILE_GROUP)}/NAME.yaml)"
+        )
+    key = (str(conf), profile, tuple(overrides), _conf_signature(conf))
+    if key not in _COMPOSED:
+        _COMPOSED[key] = _hydra_compose(conf, [f"{PROFILE_GROUP}={profile}", *overrides])
+    data = copy.deepcopy(_COMPOSED[key])
+    if data.get(PROFILE_KEY) != profile:
+        raise ConfigError(
+            f"{_display(conf / PROFILE_GROUP / profile)}.yaml must set `{PROFILE_KEY}: {profile}` "
+            f"(it composes to {data.get(PROFILE_KEY)!r})"
+        )
+    return data
 
 
-def _resolve(
-    params: Mapping[str, Any], profile: str | None, source: str
-) -> tuple[str, dict[str, dict[str, Any]], dict[str, dict[str, str]]]:
-    """The active profile, its resolved sections, and where each key of them was set."""
-    profiles = params.get("profiles") or {}
-    if not isinstance(profiles, dict):
-        raise ConfigError(f"{source}: profiles: expected a mapping of profile names")
-    for name, value in params.items():
-        if name in TOP_LEVEL_KEYS:
+_COMPOSED: dict[tuple, dict[str, Any]] = {}
+
+
+def _hydra_compose(conf: Path, overrides: list[str]) -> dict[str, Any]:
+    from hydra import compose as hydra_compose
+    from hydra import initialize_config_dir
+    from hydra.errors import HydraException
+    from omegaconf import OmegaConf
+    from omegaconf.errors import OmegaConfBaseException
+
+    try:
+        with initialize_config_dir(str(conf), version_base=None):
+            cfg = hydra_compose(config_name=CONFIG_NAME, overrides=overrides)
+        OmegaConf.resolve(cfg)
+        return OmegaConf.to_container(cfg)
+    except (HydraException, OmegaConfBaseException) as e:
+        raise ConfigError(
+            f"{_display(conf)}: cannot compose {overrides}: {' '.join(str(e).split())}"
+        ) from None
+
+
+def dump_params(data: Mapping[str, Any]) -> str:
+    """``params.yaml``'s text for composed ``data``, byte for byte what DVC's composition
+    writes (OmegaConf's YAML)."""
+    from omegaconf import OmegaConf
+
+    return OmegaConf.to_yaml(OmegaConf.create(dict(data)))
+
+
+def write_params(
+    profile: str,
+    params_path: Path | str = DEFAULT_PARAMS,
+    overrides: typing.Sequence[str] = (),
+) -> dict[str, Any]:
+    """Compose ``profile`` from the ``conf/`` beside ``params_path`` and write it there
+    atomically (a reader never sees half a file); the composed data is returned."""
+    from pipeline.outputs import write_text
+
+    data = compose(profile, conf_dir_of(params_path), overrides)
+    _check_sections(data, str(params_path))
+    write_text(Path(params_path), dump_params(data))
+    return data
+
+
+def _check_sections(data: Mapping[str, Any], source: str) -> None:
+    if "profiles" in data:
+        raise ConfigError(
+            f"{source}: `profiles:` is not a section: profiles are conf/profile/NAME.yaml, "
+            "and params.yaml holds one profile composed (`python -m pipeline profile NAME`)"
+        )
+    for name, value in data.items():
+        if name == PROFILE_KEY:
             continue
-        _check_section_name(name, "", source)
+        _check_section_name(name, source)
         if value is not None and not isinstance(value, dict):
             raise ConfigError(f"{source}: {name}: expected a mapping of settings, got {value!r}")
-    for name, sections in profiles.items():
-        if sections is not None and not isinstance(sections, dict):
-            raise ConfigError(f"{source}: profiles.{name}: expected a mapping of sections")
-        for section, overrides in (sections or {}).items():
-            _check_section_name(section, f"profiles.{name}.", source)
-            if overrides is not None and not isinstance(overrides, dict):
-                raise ConfigError(f"{source}: profiles.{name}.{section}: expected a mapping")
-    profile = profile or params.get("profile") or "default"
-    if profile not in profiles:
+
+
+def resolved_params(
+    profile: str | None = None, params_path: Path | str = DEFAULT_PARAMS
+) -> tuple[str, dict[str, Any], str]:
+    """The active profile, its sections and where they were read from.
+
+    Without ``profile`` (or naming the file's own) that is ``params_path`` as it is, with any
+    ``dvc exp run -S`` overrides in it; another profile is composed from ``conf/``."""
+    path = Path(params_path)
+    data = read_params(path)
+    source = str(path)
+    have = data.get(PROFILE_KEY)
+    if profile is not None and profile != have:
+        conf = conf_dir_of(path)
+        if not (conf / f"{CONFIG_NAME}.yaml").is_file():
+            raise ConfigError(
+                f"{path} holds profile {have!r}, not {profile!r}, and there is no {CONF_DIR}/ "
+                f"beside it to compose {profile!r} from: pass a params file composed for it "
+                f"(pipeline.config.compose, `python -m pipeline profile {profile}`) or drop --profile"
+            )
+        data = compose(profile, conf)
+        source = f"{_display(conf / PROFILE_GROUP / profile)}.yaml over {_display(conf / CONFIG_NAME)}.yaml"
+    _check_sections(data, source)
+    if not isinstance(data.get(PROFILE_KEY), str):
         raise ConfigError(
-            f"{source}: unknown profile {profile!r}{did_you_mean(profile, profiles)}; "
-            f"valid: {sorted(profiles)}"
+            f"{source}: no `{PROFILE_KEY}:` naming the profile it was composed for; compose it "
+            "with `python -m pipeline profile NAME`"
         )
-    resolved: dict[str, Any] = {
-        k: dict(v or {}) for k, v in params.items() if k not in TOP_LEVEL_KEYS
-    }
-    origins = {k: dict.fromkeys(v, k) for k, v in resolved.items()}
-    for section, overrides in (profiles[profile] or {}).items():
-        resolved[section] = {**resolved.get(section, {}), **(overrides or {})}
-        origins.setdefault(section, {}).update(
-            dict.fromkeys(overrides or {}, f"profiles.{profile}.{section}")
-        )
-    return profile, resolved, origins
+    sections = {k: dict(v or {}) for k, v in data.items() if k != PROFILE_KEY}
+    return data[PROFILE_KEY], sections, source
 
 
 def load_config(
     profile: str | None = None, params_path: Path | str = DEFAULT_PARAMS
 ) -> PipelineConfig:
-    source = str(params_path)
-    profile, sections, origins = _resolve(read_params(params_path), profile, source)
+    profile, sections, source = resolved_params(profile, params_path)
+    origins = {k: dict.fromkeys(v, k) for k, v in sections.items()}
     typed = {}
     for name, cls in TYPED_SECTIONS.items():
         values = Section(sections.get(name, {}), origins.get(name, {}), source)

@@ -1,20 +1,32 @@
-"""What produced an output: config, package versions, code revision, input fingerprints.
+"""What produced an output: the settings its stage reads, package versions, input fingerprints.
 
-Nothing here changes from run to run (no times, no host names): outputs that DVC hashes embed
-it, and the same inputs must give the same bytes.
+Nothing here changes from run to run or machine to machine (no times, no host, no code
+revision): outputs that DVC hashes embed it, and the same inputs must give the same bytes.
+Which settings a stage reads is :func:`stage_params`, the table dvc.yaml's ``params:`` are
+generated from (``python -m pipeline dvc-yaml``), so a setting that changes an output's bytes
+is one DVC reruns the stage for, and a setting that does not is one it does not.
 """
 
 from __future__ import annotations
 
 import hashlib
-import platform
-import subprocess
 import sys
+from collections.abc import Mapping
 from importlib import metadata
 from pathlib import Path
 from typing import Any
 
 PACKAGES = ("numpy", "torch", "embreex", "lerobot", "dvc", "mcap", "nltk", "opencv-python-headless")
+
+SCENE_SECTIONS = ("scenes", "render", "visibility")
+"""What a stored scene is checked against when a stage loads it (``get_scene``)."""
+
+FEATURIZE_SHARED_EXCLUDED = ("modalities",)
+"""Shared featurize keys no single cache depends on (which caches exist is dvc.yaml's matter)."""
+
+CACHE_CHECK_KEYS = ("featurize.max_frames", "featurize.dtype")
+"""Shared featurize keys a cache is checked against by the stages that read it, besides the
+modality's own mapping."""
 
 
 def package_versions() -> dict[str, str | None]:
@@ -27,22 +39,6 @@ def package_versions() -> dict[str, str | None]:
     return out
 
 
-def git_revision() -> str | None:
-    try:
-        rev = subprocess.run(
-            ["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True, timeout=5
-        ).stdout.strip()
-        dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no"],
-            capture_output=True,
-            text=True,
-            timeout=5,
-        ).stdout.strip()
-        return rev + ("-dirty" if dirty else "")
-    except (OSError, subprocess.SubprocessError):
-        return None
-
-
 def file_fingerprint(path: Path) -> str:
     h = hashlib.sha256()
     with Path(path).open("rb") as f:
@@ -51,13 +47,119 @@ def file_fingerprint(path: Path) -> str:
     return h.hexdigest()[:16]
 
 
-def provenance(cfg: Any, stage: str, inputs: dict[str, str] | None = None) -> dict[str, Any]:
+def _sections(cfg: Any) -> dict[str, Any]:
+    if hasattr(cfg, "to_dict"):
+        cfg = cfg.to_dict()
+    return {k: v for k, v in dict(cfg).items() if k != "profile"}
+
+
+def trained_variants(params: Mapping[str, Any]) -> list[str]:
+    """The variants a profile trains: ``train.variants``, or every one when it is empty."""
+    every = list((params.get("variants") or {}).keys())
+    return list((params.get("train") or {}).get("variants") or every)
+
+
+def variant_caches(params: Mapping[str, Any], variant: str) -> list[str]:
+    """The feature caches variant ``variant``'s inputs read."""
+    from pipeline.caches import input_cache
+
+    inputs = ((params.get("variants") or {}).get(variant) or {}).get("inputs") or []
+    return list(dict.fromkeys(input_cache(i) for i in inputs))
+
+
+def featurize_keys(params: Mapping[str, Any], modality: str) -> list[str]:
+    """What ``featurize@modality`` reads: its own mapping, the mappings of the caches it reads,
+    and the shared keys (not the other modalities' mappings)."""
+    from pipeline.caches import cache_inputs
+
+    section = params.get("featurize") or {}
+    own = [modality, *cache_inputs(modality, params)]
+    shared = [
+        k
+        for k, v in section.items()
+        if not isinstance(v, Mapping) and k not in FEATURIZE_SHARED_EXCLUDED
+    ]
+    return [f"featurize.{m}" for m in dict.fromkeys(own) if m in section] + [
+        f"featurize.{k}" for k in shared
+    ]
+
+
+def cache_check_keys(params: Mapping[str, Any], caches: list[str]) -> list[str]:
+    """What a stage that opens ``caches`` checks them against (their modalities' mappings,
+    those of the caches they were made from, and the numeric storage)."""
+    from pipeline.caches import cache_inputs
+
+    section = params.get("featurize") or {}
+    names: list[str] = []
+    for c in caches:
+        names += [c, *cache_inputs(c, params)]
+    own = [f"featurize.{m}" for m in dict.fromkeys(names) if m in section]
+    return own + [k for k in CACHE_CHECK_KEYS if k.split(".")[1] in section]
+
+
+def stage_params(stage: str, params: Mapping[str, Any]) -> list[str]:
+    """The params keys (``section`` or ``section.key``) stage ``stage`` reads, ``NAME@ITEM``
+    for a matrix stage (``featurize@rgb``, ``train@baseline``); a bare ``train``,
+    ``evaluate`` or ``featurize`` reads the sections of every item whole."""
+    params = _sections(params)
+    name, _, item = stage.partition("@")
+    if not item and name == "featurize":
+        return ["featurize", "render"]
+    if not item and name in ("train", "evaluate"):
+        # Every variant's: the sections whole, which imports no modality module.
+        extra = ["episodes"] if name == "evaluate" else []
+        return [*SCENE_SECTIONS, *extra, "train", "variants", "featurize"]
+    if name == "scenes":
+        return list(SCENE_SECTIONS)
+    if name == "rollouts":
+        return [*SCENE_SECTIONS, "rollouts"]
+    if name == "featurize":
+        return [*featurize_keys(params, item), "render"]
+    if name == "speech":
+        return ["speech"]
+    if name == "commands":
+        return [*SCENE_SECTIONS, "episodes", "speech"]
+    if name == "train":
+        caches = variant_caches(params, item)
+        return [*SCENE_SECTIONS, "train", f"variants.{item}", *cache_check_keys(params, caches)]
+    if name == "evaluate":
+        caches = variant_caches(params, item)
+        return [
+            *SCENE_SECTIONS,
+            "episodes",
+            "train",
+            f"variants.{item}",
+            *cache_check_keys(params, caches),
+        ]
+    if name == "reference":
+        return [*SCENE_SECTIONS, "episodes"]
+    if name == "report":
+        return ["train.variants", *(f"variants.{v}" for v in trained_variants(params))]
+    raise KeyError(f"no stage {stage!r} in pipeline.provenance.stage_params")
+
+
+def select(params: Mapping[str, Any], keys: list[str]) -> dict[str, Any]:
+    """The values of ``keys`` (``section`` or ``section.key``), nested as in params.yaml."""
+    out: dict[str, Any] = {}
+    for key in keys:
+        section, _, sub = key.partition(".")
+        if section not in params:
+            continue
+        if not sub:
+            out[section] = params[section]
+        elif sub in (params[section] or {}):
+            out.setdefault(section, {})[sub] = params[section][sub]
+    return out
+
+
+def provenance(cfg: Any, stage: str, inputs: dict[str, Any] | None = None) -> dict[str, Any]:
+    """What an output of ``stage`` (``train@baseline``, or ``train`` for every item) embeds:
+    the settings it reads, package versions and its inputs' fingerprints."""
+    params = _sections(cfg)
     return {
         "stage": stage,
-        "config": cfg.to_dict() if hasattr(cfg, "to_dict") else cfg,
+        "config": select(params, stage_params(stage, params)),
         "python": sys.version.split()[0],
-        "platform": platform.platform(),
         "packages": package_versions(),
-        "git": git_revision(),
         "inputs": inputs or {},
     }

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import os
 import re
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -14,20 +15,30 @@ import pytest
 import yaml
 
 from pipeline.cli import main
-from pipeline.config import STAGE_SECTIONS, ConfigError, load_config
+from pipeline.config import STAGE_SECTIONS, ConfigError, compose, load_config
 from pipeline.sim.store import DamagedSceneError, get_scene, save_scene
 
 REPO = Path(__file__).resolve().parents[1]
 PARAMS = REPO / "params.yaml"
 
 
-def params_copy(tmp_path: Path, edit) -> Path:
-    """A copy of params.yaml changed by ``edit(data)``."""
-    data = yaml.safe_load(PARAMS.read_text())
+def params_copy(tmp_path: Path, edit, profile: str = "tiny") -> Path:
+    """A params.yaml of ``profile`` composed from conf/ and changed by ``edit(data)``."""
+    data = compose(profile, REPO / "conf")
     edit(data)
     path = tmp_path / "params.yaml"
     path.write_text(yaml.safe_dump(data, sort_keys=False))
     return path
+
+
+def conf_copy(tmp_path: Path, name: str, edit) -> Path:
+    """A copy of conf/ whose file ``name`` is changed by ``edit(text)``, with the params.yaml
+    beside it; returns that params.yaml's path."""
+    shutil.copytree(REPO / "conf", tmp_path / "conf")
+    f = tmp_path / "conf" / name
+    f.write_text(edit(f.read_text()))
+    (tmp_path / "params.yaml").write_text(PARAMS.read_text())
+    return tmp_path / "params.yaml"
 
 
 def run(capsys, *argv) -> tuple[int, str, str]:
@@ -40,7 +51,7 @@ def two_scene_params(tmp_path: Path) -> Path:
     """The tiny profile cut to two bathrooms (train and val), to keep `generate` fast."""
 
     def edit(d):
-        d["profiles"]["tiny"]["scenes"].update(room_types=["bathroom"], test_per_room_type=0)
+        d["scenes"].update(room_types=["bathroom"], test_per_room_type=0)
 
     return params_copy(tmp_path, edit)
 
@@ -50,32 +61,42 @@ def two_scene_params(tmp_path: Path) -> Path:
 
 @pytest.mark.parametrize("profile", ["paper", "tiny", "default"])
 def test_typo_in_a_top_level_section_is_refused_in_every_profile(tmp_path, capsys, profile):
-    path = params_copy(tmp_path, lambda d: d.update(rendr=d.pop("render")))
+    path = params_copy(tmp_path, lambda d: d.update(rendr=d.pop("render")), profile)
     with pytest.raises(ConfigError) as e:
         load_config(profile, path)
     msg = str(e.value)
     assert str(path) in msg and "'rendr'" in msg and "did you mean 'render'" in msg
-    assert "profiles." not in msg.split(";")[0]  # the typo is blamed, not the profile
     code, _, err = run(capsys, "scenes", "--profile", profile, "--params", path)
     assert code == 2 and "did you mean 'render'" in err and len(err.strip().splitlines()) == 1
 
 
 def test_unknown_section_in_a_profile_is_refused(tmp_path):
-    path = params_copy(
-        tmp_path, lambda d: d["profiles"]["tiny"].update(rendr=d["profiles"]["tiny"].pop("render"))
-    )
-    with pytest.raises(ConfigError, match=r"'profiles\.tiny\.rendr' \(did you mean 'render'\?\)"):
+    path = conf_copy(tmp_path, "profile/tiny.yaml", lambda t: t.replace("\nrender:", "\nrendr:"))
+    with pytest.raises(ConfigError, match=r"'rendr' \(did you mean 'render'\?\)") as e:
         load_config("tiny", path)
-    # A typo in a profile other than the active one is refused too: the file is wrong.
-    with pytest.raises(ConfigError, match="profiles.tiny.rendr"):
-        load_config("paper", path)
+    assert "profile/tiny.yaml" in str(e.value)
 
 
 def test_unknown_key_in_a_profile_section_names_the_profile(tmp_path):
-    path = params_copy(tmp_path, lambda d: d["profiles"]["tiny"]["render"].update(widht=32))
-    with pytest.raises(
-        ConfigError, match=r"profiles\.tiny\.render\.widht \(did you mean 'width'\?\)"
-    ):
+    path = conf_copy(tmp_path, "profile/tiny.yaml", lambda t: t.replace("{width: 64", "{widht: 64"))
+    with pytest.raises(ConfigError, match=r"render\.widht \(did you mean 'width'\?\)") as e:
+        load_config("tiny", path)
+    assert "profile/tiny.yaml" in str(e.value)
+
+
+def test_unknown_profile_is_refused_with_the_valid_ones(tmp_path):
+    with pytest.raises(ConfigError, match=r"unknown profile 'tinny' \(did you mean 'tiny'\?\)"):
+        load_config("tinny", PARAMS)
+    # A params file without conf/ beside it cannot be asked for another profile.
+    path = params_copy(tmp_path, lambda d: None, "tiny")
+    with pytest.raises(ConfigError, match="holds profile 'tiny', not 'paper'"):
+        load_config("paper", path)
+    assert load_config(None, path).profile == "tiny"
+
+
+def test_params_with_profiles_inside_is_refused_by_name(tmp_path):
+    path = params_copy(tmp_path, lambda d: d.update(profiles={"tiny": {}}))
+    with pytest.raises(ConfigError, match="conf/profile/NAME.yaml"):
         load_config("tiny", path)
 
 
@@ -83,7 +104,7 @@ def test_unknown_key_in_a_typed_section_suggests_the_nearest(tmp_path):
     def edit(d):
         d["scenes"]["agent_radus"] = d["scenes"].pop("agent_radius")
 
-    path = params_copy(tmp_path, edit)
+    path = params_copy(tmp_path, edit, "paper")
     with pytest.raises(ConfigError) as e:
         load_config("paper", path)
     assert "scenes.agent_radus (did you mean 'agent_radius'?)" in str(e.value)
@@ -93,11 +114,10 @@ def test_unknown_key_in_a_typed_section_suggests_the_nearest(tmp_path):
 def test_unknown_key_in_a_stage_section_names_where_it_was_set(tmp_path):
     from pipeline.rollouts.config import rollouts_config
 
-    path = params_copy(tmp_path, lambda d: d["profiles"]["tiny"]["rollouts"].update(polcy="random"))
-    with pytest.raises(
-        ConfigError, match=r"profiles\.tiny\.rollouts\.polcy \(did you mean 'policy'\?\)"
-    ):
+    path = params_copy(tmp_path, lambda d: d["rollouts"].update(polcy="random"))
+    with pytest.raises(ConfigError, match=r"rollouts\.polcy \(did you mean 'policy'\?\)") as e:
         rollouts_config(load_config("tiny", path))
+    assert str(path) in str(e.value)
 
 
 def test_a_section_that_is_not_a_mapping_is_refused(tmp_path):

@@ -56,3 +56,18 @@ def test_get_scene_prefers_the_store(tmp_path, tiny_scene, tiny_cfg):
         == json.loads((tmp_path / "FloorPlan1" / "scene.json").read_text())["generation"]
     )
     assert np.array_equal(got.cells, scene.cells)
+
+
+def test_get_scene_refuses_a_stale_scene(tmp_path, tiny_scene, tiny_cfg):
+    """A scene stored under other scene settings is an error naming the stage, never silently
+    regenerated (that would be an output DVC does not know of)."""
+    from pipeline.sim.store import StaleSceneError
+
+    save_scene(tiny_scene("FloorPlan1"), tmp_path, tiny_cfg)
+    other = dataclasses.replace(
+        tiny_cfg, scenes=dataclasses.replace(tiny_cfg.scenes, agent_radius=0.25)
+    )
+    with pytest.raises(StaleSceneError, match=r"dvc repro scenes"):
+        get_scene("FloorPlan1", other, tmp_path)
+    with pytest.raises(StaleSceneError, match=r"not in the scene store.*dvc repro scenes"):
+        get_scene("FloorPlan2", tiny_cfg, tmp_path)

@@ -168,6 +168,17 @@ def test_speech_stage_tiny(tmp_path):
     assert set(by["noise"]) == {"clean", "white_snr10"}
     assert set(by["noise"]["clean"]) == {"clips", "accuracy", "refusal_rate", "wrong_rate"}
     assert plot.stat().st_size > 1000
+    # DVC's metrics: numbers only; what made them and the latency lie beside them.
+    leaves = []
+    todo = [m]
+    while todo:
+        for v in todo.pop().values():
+            (todo if isinstance(v, dict) else leaves).append(v)
+    assert all(isinstance(v, int | float) and not isinstance(v, bool) for v in leaves)
+    assert "latency_s" not in m and "provenance" not in m
+    prov = json.loads((tmp_path / "provenance.json").read_text())
+    assert prov["backend"] == "whisper" and prov["config"] == {"speech": prov["config"]["speech"]}
+    assert "latency_s" in json.loads((tmp_path / "timing.json").read_text())["whisper"]
     rows = [
         json.loads(x) for x in (tmp_path / "corpus" / "manifest.jsonl").read_text().splitlines()
     ]

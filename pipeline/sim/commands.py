@@ -13,9 +13,10 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.cli import UserError, add_profile_args
+from pipeline.cli import add_profile_args
 from pipeline.config import ConfigError, RenderConfig, load_config
 from pipeline.constants import CLASSES, SPLITS
+from pipeline.errors import UserError
 from pipeline.outputs import (
     clean_stale_temporaries,
     output_lock,
@@ -43,6 +44,12 @@ def positive_int(text: str) -> int:
 
 
 def register(sub) -> None:
+    from pipeline import cli
+
+    if "pipeline.dvcgen" not in cli.COMMAND_MODULES:  # `dvc-yaml` and `profile`
+        from pipeline import dvcgen
+
+        dvcgen.register(sub)
     p = sub.add_parser("generate", help="generate the profile's scenes into a folder")
     add_profile_args(p)
     p.add_argument("--out", type=Path, default=DEFAULT_STORE)

@@ -17,8 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.cli import UserError
 from pipeline.config import PipelineConfig
+from pipeline.errors import UserError
 from pipeline.outputs import clean_stale_temporaries, replace, temporary_path
 from pipeline.provenance import provenance
 from pipeline.sim.geometry import Material, Part
@@ -196,19 +196,23 @@ def _scene_from(meta: dict, t: dict[str, np.ndarray]) -> Scene:
 
 
 def get_scene(scene_id: str, cfg: PipelineConfig, store: Path | None = DEFAULT_STORE) -> Scene:
-    """The stored scene when it is there and matches ``cfg``, else a freshly generated one.
+    """The stored scene, checked against ``cfg``; where there is no store at all (``None``, or
+    no such folder: a test or a bench) a freshly generated one.
 
-    A stored scene that is there but damaged or incomplete is refused, not regenerated: the
-    store is a stage's output, and a damaged output is a fault to mend, not to work around."""
+    A stored scene that is stale (made under other scene settings), damaged or incomplete, or
+    missing from a store that exists, is refused, not regenerated: the store is a stage's
+    output, and a stand-in generated behind DVC's back would be an output no stage declares."""
     parse_scene_id(scene_id)
-    if store is not None and (Path(store) / scene_id).is_dir():
-        try:
-            return load_scene(Path(store) / scene_id, cfg)
-        except StaleSceneError:
-            pass
-    if cfg.scenes.source == "savn":
+    if cfg.scenes.source == "savn" and (store is None or not (Path(store) / scene_id).is_dir()):
         raise StaleSceneError(
             f"{scene_id} is not in the scene store {store} under these settings: scenes.source is "
             f"savn, so scenes are imported, not generated; re-run `dvc repro scenes`"
         )
-    return generate_scene(scene_id, cfg)
+    if store is None or not Path(store).is_dir():
+        return generate_scene(scene_id, cfg)
+    path = Path(store) / scene_id
+    if not path.is_dir():
+        raise StaleSceneError(
+            f"{scene_id} is not in the scene store {store} (profile {cfg.profile!r}): {_mend(cfg)}"
+        )
+    return load_scene(path, cfg)

@@ -60,6 +60,24 @@ def cmd_speech(args) -> int:
         return _run_speech(args)
 
 
+def speech_metrics(metrics: dict, primary: str) -> dict:
+    """DVC's metrics file, numbers only: the first backend's figures at the top level and every
+    backend's (with its breakdown ``by`` room type, voice and noise) under ``backends``; the
+    latency is a measurement and goes to ``timing.json``."""
+
+    def numbers(m: dict) -> dict:
+        out = {}
+        for k, v in m.items():
+            if isinstance(v, dict) and k != "latency_s":
+                out[k] = numbers(v)
+            elif isinstance(v, int | float) and not isinstance(v, bool):
+                out[k] = v
+        return out
+
+    top = {k: v for k, v in numbers(metrics[primary]).items() if k != "by"}
+    return {**top, "backends": {b: numbers(m) for b, m in metrics.items()}}
+
+
 def _run_speech(args) -> int:
     from pipeline.speech.corpus import build_corpus, read_manifest
     from pipeline.speech.evaluate import evaluate, evaluation_rows, plot_confusion, write_json
@@ -71,15 +89,22 @@ def _run_speech(args) -> int:
         write_json(args.corpus / "provenance.json", provenance(cfg_all, stage="speech"))
     metrics, per_clip = evaluate(cfg, args.corpus, rows)
     primary = cfg.backends[0]
-    report = {
-        "backend": primary,
-        "threads": cfg.threads,
-        "eval_splits": list(cfg.eval_splits),
-        **{k: v for k, v in metrics[primary].items() if k != "by"},
-        "backends": metrics,
-        "provenance": provenance(cfg_all, stage="speech", inputs={"corpus": str(args.corpus)}),
-    }
-    write_json(args.metrics, report)
+    write_json(args.metrics, speech_metrics(metrics, primary))
+    # Beside the metrics: what made them (DVC tracks it as an output; metrics hold numbers
+    # only) and the wall-clock latency (a measurement, not a result: another DVC metric).
+    write_json(
+        args.metrics.with_name("provenance.json"),
+        {
+            "backend": primary,
+            "threads": cfg.threads,
+            "eval_splits": list(cfg.eval_splits),
+            **provenance(cfg_all, stage="speech", inputs={"corpus": str(args.corpus)}),
+        },
+    )
+    write_json(
+        args.metrics.with_name("timing.json"),
+        {b: {"latency_s": m["latency_s"]} for b, m in metrics.items()},
+    )
     args.results.parent.mkdir(parents=True, exist_ok=True)
     tmp = args.results.with_name(args.results.name + ".tmp")
     with tmp.open("w") as f:

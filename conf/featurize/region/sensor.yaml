@@ -1,0 +1,2 @@
+# Regions from the simulator's instance channel (profiles choose the backbone).
+{source: sensor}

@@ -1,0 +1,2 @@
+# The simulator's own instance channel.
+{source: sensor}

@@ -1,0 +1,45 @@
+# @package _global_
+# `dvc repro` end to end on a 2-core machine within an hour.
+defaults:
+  # Pretrained offline RGB (EfficientNet-Lite0) and the simulator's own channels for the rest:
+  # depth at the render size (the training side resizes it to 384x512; 32 KB a state instead
+  # of 393 KB), regions RoIAligned from the rgb cache (backbone: cache).
+  - override /featurize/rgb: efficientnet_lite0
+  - override /featurize/segmentation: sensor
+  - override /featurize/depth: sensor
+  - override /featurize/region: sensor
+
+profile: default
+# 16 small rooms (about 19,700 states in all).
+scenes: {train_per_room_type: 2, val_per_room_type: 1, test_per_room_type: 1, size_scale: 0.6}
+render: {width: 128, height: 128}
+episodes: {per_room_type: 50}
+speech: {dev_per_target: 3, test_per_target: 6, max_eval_per_split: 144}
+# Coverage: every state of every scene is recorded (25,941 frames, 19,728 distinct states)
+# and featurized (max_frames 0), so training reads no zero rows for unvisited states.
+# That fits the hour on 2 cores because EfficientNet-Lite0 runs once per state (rgb, ~45-55
+# frames/s here when the cores are free: ~7 min), region pools from the rgb cache (~1 min)
+# and each stage decodes only the video stream it needs (segmentation, depth ~2 min each).
+# Rollouts: workers 1 (rendering in the writing process), as 2 render workers were slower
+# (38-40 against 43-45 frames/s in `python -m pipeline bench rollouts`), and so was one
+# separate render process (30.6 against 49.9) on the shared 2-core machine.
+rollouts: {policy: coverage, workers: 1}
+featurize:
+  # RGB in bfloat16 (autocast on channels_last; AMX here), measured against float32 side by
+  # side (README, Featurize): stored features at cosine 0.994, relative error 10 % on rendered
+  # frames; bare forward 1.3-1.85x float32's in alternated runs on a loaded machine (one
+  # `bench featurize` run under load: 0.86x). `precision: float32` is the exact path.
+  rgb: {precision: bfloat16}
+  depth: {map_size: [128, 128]}
+  region: {backbone: cache}
+  workers: 1
+  max_frames: 0
+# The baseline and the paper's best row, warm-started from the shortest-path expert (not in
+# the paper): behaviour cloning on single states, DAgger, then a3c. Why this recipe and what
+# was measured: train/README.md, "Training recipe of the default profile". The caches cover
+# every state, so a missing row is an error.
+train: {variants: [baseline, segmentation_region], learner: a3c, lr: 0.0005, episodes: 14000,
+  num_envs: 32, eval_every: 1000, val_per_room_type: 25, hidden_size: 128, threads: 2,
+  missing_features: error, pretrain_updates: 1500, pretrain_batch: 256,
+  imitation_episodes: 8000, imitation_lr: 0.002, normalize_features: true,
+  adapt: [processors, target, action, fuse, actor, critic]}

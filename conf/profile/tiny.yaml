@@ -1,0 +1,31 @@
+# @package _global_
+# Seconds: what the tests run.
+defaults:
+  # Region appearance features pooled from the rgb cache (backbone: cache: no second
+  # EfficientNet pass, no video decoded); depth stored at the render size (the training side
+  # resizes it to 384x512).
+  - override /featurize/rgb: efficientnet_lite0
+  - override /featurize/segmentation: sensor
+  - override /featurize/depth: sensor
+  - override /featurize/region: sensor
+
+profile: tiny
+scenes: {train_per_room_type: 1, val_per_room_type: 1, test_per_room_type: 1, size_scale: 0.7}
+render: {width: 64, height: 64}
+episodes: {per_room_type: 8}
+speech: {room_types: [bathroom], dev_per_target: 1, test_per_target: 1, snrs_db: [10.0], noises: [white], reverb: false}
+# workers 1: on 2 cores the encoder threads need the second core (rendering is not the
+# bottleneck; `python -m pipeline bench rollouts`).
+rollouts: {policy: random, random_steps: 40, workers: 1}
+featurize:
+  depth: {map_size: [64, 64]}
+  region: {backbone: cache}
+  workers: 1
+  max_frames: 48
+# Seconds per variant; the caches cover only the visited states (zero rows elsewhere);
+# savn adapts all but the LSTM (per-episode copies of its 6.4M weights do not fit 2 cores).
+train: {variants: [baseline, segmentation_region], episodes: 32, num_envs: 8, eval_every: 16,
+  val_per_room_type: 2, hidden_size: 64, threads: 1,
+  missing_features: zero, pretrain_updates: 2,
+  pretrain_batch: 16, imitation_episodes: 16, normalize_features: true,
+  adapt: [processors, target, action, fuse, actor, critic]}

@@ -1,0 +1,47 @@
+"""Which feature caches a stage reads, from the modality registry and the resolved params.
+
+Shared by dvc.yaml's generator and provenance, so that the deps DVC tracks and the settings an
+output embeds are the same. Each function imports only the modality modules it asks about.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+
+def input_cache(input_name: str) -> str:
+    """The cache training input ``input_name`` reads (``region_feature`` -> ``region``)."""
+    from featurize import registry
+
+    return registry.input_cache(input_name)
+
+
+def cache_inputs(modality: str, params: Mapping[str, Any]) -> tuple[str, ...]:
+    """The other caches ``featurize@modality`` reads under ``params``' featurize settings."""
+    from featurize import registry
+    from featurize.config import featurize_config
+
+    return registry.cache_inputs(modality, featurize_config(dict(params.get("featurize") or {})))
+
+
+def caches_read(modalities: list[str], params: Mapping[str, Any]) -> list[str]:
+    """``modalities`` and, transitively, the caches they were made from."""
+    out: list[str] = []
+    todo = list(modalities)
+    while todo:
+        m = todo.pop(0)
+        if m not in out:
+            out.append(m)
+            todo += list(cache_inputs(m, params))
+    return out
+
+
+def featurized_modalities(params: Mapping[str, Any]) -> list[str]:
+    """The caches a profile makes: ``featurize.modalities`` and those its trained variants
+    read (with the caches they are made from)."""
+    from pipeline.provenance import trained_variants, variant_caches
+
+    listed = list((params.get("featurize") or {}).get("modalities") or [])
+    needed = [c for v in trained_variants(params) for c in variant_caches(params, v)]
+    return caches_read(list(dict.fromkeys([*listed, *needed])), params)
