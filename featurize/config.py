@@ -1,105 +1,112 @@
-"""The ``featurize`` section of ``params.yaml``: which encoder makes each modality, and how."""
+"""The ``featurize`` section of ``params.yaml``: which encoder makes each modality, and how.
+
+The section holds the stage's own keys (``FeaturizeConfig``'s fields) and one mapping per
+modality, ``featurize.<name>``, built into that modality's settings class (``ModalityConfig``
+or a subclass its module declares, ``featurize.registry``). A mapping is typed when that
+modality is used (``FeaturizeConfig.settings``), so a stage imports only the modules of the
+modalities it touches; its name is checked at once against the registered ones.
+"""
 
 from __future__ import annotations
 
 import dataclasses
+import json
+from collections.abc import Mapping
 from dataclasses import dataclass, field
+from typing import Any
 
-from pipeline.config import ConfigError, PipelineConfig, build
-from pipeline.constants import CLASSES, SPLITS
+from featurize import registry
+from pipeline.config import ConfigError, PipelineConfig, Section, build, did_you_mean, dumps
+from pipeline.constants import SPLITS
 
-MODALITIES: tuple[str, ...] = ("rgb", "segmentation", "depth", "region")
 SOURCES: tuple[str, ...] = ("model", "sensor")
 PRECISIONS: tuple[str, ...] = ("float32", "bfloat16")
 """Numeric paths of a network encoder (``ModalityConfig.precision``; ``featurize.stage``
 documents each one)."""
-BACKBONE_CACHE = "cache"
-"""``region.backbone`` value: pool from the rgb modality's feature cache (see ``backbone``)."""
-CACHE_PREFIX = "cache:"
-"""Prefix of a resolved cache backbone, ``cache:<rgb encoder>`` (``FeaturizeConfig.modality``)."""
+
+
+def check_size(name: str, v: tuple[int, ...]) -> None:
+    if len(v) != 2 or not all(isinstance(x, int) and 8 <= x <= 4096 for x in v):
+        raise ConfigError(f"featurize {name} must be [height, width] in 8..4096, got {v}")
 
 
 @dataclass(frozen=True)
 class ModalityConfig:
-    """One modality's encoder. Keys an encoder does not use are ignored by it."""
+    """The settings every modality has (a modality's module may add its own in a subclass).
+    Keys an encoder does not use are ignored by it."""
 
     source: str = "model"
     """`model` (a network run on the RGB frame) or `sensor` (the simulator's own channel)."""
     encoder: str = ""
-    """Encoder name in the registry (empty: the registry's default for modality and source)."""
+    """Encoder name in the registry (empty: the modality's default for its source)."""
     weights: str = "pretrained"
     """`pretrained` (local file or torch hub cache, else an error), `random`, or a file path."""
     input_size: tuple[int, ...] = (224, 224)
     """(height, width) the RGB frame is resized to before a network sees it."""
-    map_size: tuple[int, ...] = (384, 512)
-    """(height, width) of a depth map output (paper: 384x512). The training side resizes any
-    map to 384x512 itself, so a smaller map (e.g. the render size) stores the same depth in
-    fewer bytes."""
-    grid: int = 7
-    """Cells per side of the semantic occupancy grid."""
-    regions: int = 7
-    """Region slots per frame (paper: 7); fewer detections are padded and masked."""
-    order: str = "nearest"
-    """Which ground-truth instances fill the region slots first: `nearest` or `largest`."""
-    backbone: str = "efficientnet_lite0"
-    """RGB encoder whose feature map the sensor region features are RoIAligned from, run on the
-    frames by this stage (``resnet18``, ``efficientnet_lite0``); or ``cache``: pool from the rgb
-    modality's own feature cache (``FEATURES/SPLIT/rgb``, made by ``featurize@rgb``), so no
-    network runs and no video is decoded (the region stage reads parquet object columns only).
-    With ``cache`` the backbone, its weights and input size are ``featurize.rgb``'s (this
-    mapping's ``backbone_weights`` and ``input_size`` are ignored), the stage refuses an rgb
-    cache made from another dataset, subset or encoder than ``featurize.rgb`` asks for, and the
-    region cache records the rgb cache's fingerprint (``rgb_cache`` in its meta.json)."""
-    backbone_weights: str = "pretrained"
-    """Weights of a backbone this stage runs (same meaning as ``weights``)."""
     precision: str = "float32"
     """What the network computes in: ``float32`` (true float32: no autocast, no TF32) or
     ``bfloat16`` (``torch.autocast`` bfloat16 on channels_last tensors: AMX/AVX-512 BF16 on
     Xeons, tensor cores on GPUs; features within ~3 % of float32, README). Recorded in the
     cache as ``compute_precision``, so training refuses a cache of another precision. Only
-    encoders that run a network take ``bfloat16``; a region sensor with ``backbone: cache``
-    takes the rgb modality's (what its map was computed in)."""
-    exclude_classes: tuple[str, ...] = ("Floor", "Wall", "Ceiling")
-    """Ground-truth classes never taken as regions."""
+    encoders that run a network take ``bfloat16``."""
+    extra: Mapping[str, Any] = field(default_factory=dict)
+    """Keys the settings class lacks, for a modality that allows them (``Modality.extra_keys``);
+    recorded in the cache's ``spec`` like every other key."""
 
     def __post_init__(self) -> None:
         if self.source not in SOURCES:
             raise ConfigError(
                 f"featurize source must be one of {list(SOURCES)}, got {self.source!r}"
             )
-        for name in ("input_size", "map_size"):
-            v = getattr(self, name)
-            if len(v) != 2 or not all(isinstance(x, int) and 8 <= x <= 4096 for x in v):
-                raise ConfigError(f"featurize {name} must be [height, width] in 8..4096, got {v}")
-        if not 1 <= self.grid <= 64:
-            raise ConfigError(f"featurize grid must be in 1..64, got {self.grid}")
-        if not 1 <= self.regions <= 100:
-            raise ConfigError(f"featurize regions must be in 1..100, got {self.regions}")
-        if self.order not in ("nearest", "largest"):
-            raise ConfigError(f"featurize order must be nearest or largest, got {self.order!r}")
+        check_size("input_size", self.input_size)
         if self.precision not in PRECISIONS:
             raise ConfigError(
                 f"featurize precision must be one of {list(PRECISIONS)}, got {self.precision!r}"
             )
-        bad = [c for c in self.exclude_classes if c not in CLASSES]
-        if bad:
-            raise ConfigError(f"featurize exclude_classes: unknown classes {bad}")
+
+
+def settings_record(spec: ModalityConfig) -> dict:
+    """A modality's resolved settings as a cache's meta.json holds them (``spec``): every key
+    the encoder takes, extra keys included."""
+    values = {f.name: getattr(spec, f.name) for f in dataclasses.fields(spec) if f.name != "extra"}
+    return json.loads(dumps({**values, **dict(spec.extra)}))
+
+
+def build_settings(modality: registry.Modality, values: Mapping[str, Any]) -> ModalityConfig:
+    """``featurize.<name>`` as ``modality.settings``: unknown keys refused by name, unless the
+    modality allows extra keys (then kept in ``extra``)."""
+    where = f"featurize.{modality.name}"
+    if isinstance(values, modality.settings):
+        return values
+    if not isinstance(values, Mapping):
+        raise ConfigError(f"{where}: expected a mapping, got {values!r}")
+    known = {f.name for f in dataclasses.fields(modality.settings) if f.init} - {"extra"}
+    values = dict(values)
+    extra = {k: values.pop(k) for k in list(values) if k not in known and modality.extra_keys}
+    unknown = sorted(set(values) - known, key=str)
+    if unknown:
+        bad = ", ".join(f"{where}.{k}{did_you_mean(k, known)}" for k in unknown)
+        raise ConfigError(f"unknown setting(s) {bad}; valid keys of {where}: {sorted(known)}")
+    spec = build(modality.settings, values, where)
+    return dataclasses.replace(spec, extra=extra) if extra else spec
+
+
+def _check_names(names, where: str) -> None:
+    known = registry.modality_names()
+    for n in names:
+        if n not in known:
+            raise ConfigError(
+                f"{where}: unknown modality {n!r}{did_you_mean(n, known)}; registered: "
+                f"{list(known)}"
+            )
 
 
 @dataclass(frozen=True)
 class FeaturizeConfig:
     """How frames of the rollout datasets become cached per-modality tensors."""
 
-    modalities: tuple[str, ...] = MODALITIES
-    """Modalities the stage knows (the DVC stage runs one per entry)."""
-    rgb: ModalityConfig = field(default_factory=ModalityConfig)
-    """The RGB encoder (paper: ResNet-18's last conv block)."""
-    segmentation: ModalityConfig = field(default_factory=ModalityConfig)
-    """The segmentation encoder (paper: DeepLab-v3's last conv layer, averaged)."""
-    depth: ModalityConfig = field(default_factory=ModalityConfig)
-    """The depth encoder (paper: a MonoDepth depth map)."""
-    region: ModalityConfig = field(default_factory=ModalityConfig)
-    """The region encoder (paper: Faster R-CNN's 7 most confident boxes and features)."""
+    modalities: tuple[str, ...] = field(default_factory=registry.modality_names)
+    """Modalities the stage knows (the DVC stage runs one per entry); default: all registered."""
     splits: tuple[str, ...] = SPLITS
     """Rollout splits to featurize, one cache each."""
     batch_size: int = 16
@@ -116,11 +123,13 @@ class FeaturizeConfig:
     """Storage type of float features (float16 or float32)."""
     max_frames: int = 0
     """Distinct states featurized per split, evenly spread over the state index (0: all)."""
+    modality_settings: Mapping[str, Any] = field(default_factory=dict)
+    """``featurize.<name>`` of each modality that has one (a mapping, or its settings object);
+    a modality without one takes its settings class's defaults."""
 
     def __post_init__(self) -> None:
-        bad = [m for m in self.modalities if m not in MODALITIES]
-        if bad:
-            raise ConfigError(f"featurize.modalities: unknown {bad}; valid: {list(MODALITIES)}")
+        _check_names(self.modalities, "featurize.modalities")
+        _check_names(self.modality_settings, "featurize")
         bad = [s for s in self.splits if s not in SPLITS]
         if bad or not self.splits:
             raise ConfigError(f"featurize.splits: bad {bad or self.splits}; valid: {list(SPLITS)}")
@@ -131,33 +140,53 @@ class FeaturizeConfig:
         if self.dtype not in ("float16", "float32"):
             raise ConfigError(f"featurize.dtype must be float16 or float32, got {self.dtype!r}")
 
-    def modality(self, name: str) -> ModalityConfig:
-        """The spec of one modality as the encoders take it. A region sensor with
-        ``backbone: cache`` comes back with ``backbone: cache:<rgb encoder>`` and the rgb
-        modality's weights, input size and precision: what its features were pooled from."""
-        if name not in MODALITIES:
-            raise ConfigError(f"unknown modality {name!r}; valid: {list(MODALITIES)}")
-        spec = getattr(self, name)
-        if name == "region" and spec.source == "sensor" and spec.backbone == BACKBONE_CACHE:
-            from featurize.encoders import encoder_name
+    def settings(self, name: str) -> ModalityConfig:
+        """``featurize.<name>`` typed by the modality's settings class (its module imported)."""
+        try:
+            modality = registry.load(name)
+        except registry.UnknownModalityError as e:
+            raise ConfigError(str(e)) from None
+        return build_settings(modality, self.modality_settings.get(name, {}))
 
-            rgb = self.rgb
-            spec = dataclasses.replace(
-                spec,
-                backbone=CACHE_PREFIX + encoder_name("rgb", rgb),
-                backbone_weights=rgb.weights,
-                input_size=rgb.input_size,
-                precision=rgb.precision,
-            )
-        return spec
+    def modality(self, name: str) -> ModalityConfig:
+        """The settings of one modality as its encoders take them: ``settings(name)``, resolved
+        by the modality where they depend on another's (a region sensor pooling from the rgb
+        cache takes the rgb encoder's name, weights, input size and precision)."""
+        spec = self.settings(name)
+        resolve = registry.load(name).resolve
+        return resolve(spec, self) if resolve is not None else spec
+
+    def with_settings(self, **specs: Any) -> FeaturizeConfig:
+        """A copy with ``featurize.<name>`` replaced for each keyword."""
+        return dataclasses.replace(self, modality_settings={**self.modality_settings, **specs})
+
+    def check(self) -> None:
+        """Type every listed modality's settings (imports all their modules)."""
+        for name in dict.fromkeys([*self.modalities, *self.modality_settings]):
+            self.modality(name)
 
 
 def featurize_config(cfg: PipelineConfig | dict) -> FeaturizeConfig:
-    values = dict(cfg.section("featurize") if isinstance(cfg, PipelineConfig) else cfg)
-    for m in MODALITIES:
-        if m in values:
-            v = values[m]
-            if not isinstance(v, dict):
-                raise ConfigError(f"featurize.{m}: expected a mapping, got {v!r}")
-            values[m] = build(ModalityConfig, v, f"featurize.{m}")
-    return build(FeaturizeConfig, values, "featurize")
+    """The ``featurize`` section: its own keys, and one mapping per registered modality."""
+    section = cfg.section("featurize") if isinstance(cfg, PipelineConfig) else cfg
+    origin = getattr(section, "origin", {})
+    own = {f.name for f in dataclasses.fields(FeaturizeConfig)} - {"modality_settings"}
+    names = registry.modality_names()
+    values, per = {}, {}
+    for k, v in dict(section).items():
+        if k in own:
+            values[k] = v
+        elif k in names:
+            if not isinstance(v, Mapping):
+                raise ConfigError(f"featurize.{k}: expected a mapping, got {v!r}")
+            per[k] = dict(v)
+        elif isinstance(v, Mapping):
+            where = origin.get(k, "featurize")
+            raise ConfigError(
+                f"{where}.{k}: unknown modality {k!r}{did_you_mean(k, names)}; registered: "
+                f"{list(names)}"
+            )
+        else:
+            values[k] = v  # refused by ``build``, naming the valid keys
+    values = Section(values, origin, getattr(section, "source", ""))
+    return dataclasses.replace(build(FeaturizeConfig, values, "featurize"), modality_settings=per)

@@ -17,6 +17,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import hashlib
+import io
 import json
 import os
 import shutil
@@ -28,12 +29,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from featurize import registry
 from featurize.cache import CacheError, write_cache
-from featurize.config import FeaturizeConfig, ModalityConfig
+from featurize.config import FeaturizeConfig, ModalityConfig, settings_record
 from featurize.encoders import Encoder, storage_dtype
 from featurize.frames import FrameSource
 from pipeline.config import dumps
-from pipeline.outputs import clean_stale_temporaries, output_lock, temporary_path
+from pipeline.outputs import clean_stale_temporaries, output_lock, write_bytes, write_text
 
 DEFAULT_ROLLOUTS = Path("datasets/rollouts")
 DEFAULT_OUT = Path("datasets/features")
@@ -56,7 +58,7 @@ def cache_path(out: Path, split: str, modality: str) -> Path:
 
 def spec_record(spec: ModalityConfig) -> dict:
     """A modality's resolved settings as meta.json holds them (every key the encoder takes)."""
-    return json.loads(dumps(dataclasses.asdict(spec)))
+    return settings_record(spec)
 
 
 def numeric_meta(fcfg: FeaturizeConfig, precision: str) -> dict:
@@ -139,10 +141,9 @@ def save_shard(path: Path, plan_id: str, rows: tuple[int, int], arrays: dict[str
         "arrays": {n: {"shape": list(a.shape), "dtype": str(a.dtype), "sha256": array_sha256(a)}
                    for n, a in arrays.items()},
     }  # fmt: skip
-    tmp = temporary_path(path)
-    with tmp.open("wb") as f:  # a file object: np.savez would append .npz to a name
-        np.savez(f, **arrays, **{SHARD_RECORD: np.array(json.dumps(record, sort_keys=True))})
-    os.replace(tmp, path)
+    buf = io.BytesIO()  # a file object: np.savez would append .npz to a name
+    np.savez(buf, **arrays, **{SHARD_RECORD: np.array(json.dumps(record, sort_keys=True))})
+    write_bytes(path, buf.getvalue())
 
 
 def read_shard(
@@ -194,7 +195,7 @@ def _prepare_partial(partial: Path, plan: dict) -> None:
     for p in partial.iterdir():
         if p.name.endswith((".tmp", ".tmp.npz")):
             p.unlink()
-    plan_file.write_text(json.dumps(plan, sort_keys=True))
+    write_text(plan_file, json.dumps(plan, sort_keys=True))
 
 
 def featurize_split(
@@ -436,9 +437,18 @@ def _run_splits(cfg, fcfg, modality, spec, rollouts, out, device, on_shard, prog
 
     roots = {s: Path(rollouts) / s for s in fcfg.splits}
     encoder = build_encoder(modality, spec, device)
+    reads = registry.cache_inputs(modality, fcfg)
+    if set(reads) - {"rgb"} or ("rgb" in reads) != ("rgb_map" in encoder.needs):
+        raise ValueError(
+            f"featurize.{modality}: reads the caches {list(reads)}, its encoder needs "
+            f"{list(encoder.needs)}; frame sources give only the rgb cache's map (rgb_map)"
+        )
     rgb_caches = {}
-    if "rgb_map" in encoder.needs:  # every split's rgb cache checked before any work
+    if reads:  # every split's rgb cache checked before any work
         rgb_caches = {s: open_rgb_cache(cfg, out, s, rollouts) for s in roots}
+    skip = ("workers", "modalities", "modality_settings")
+    own = {k: v for k, v in dataclasses.asdict(fcfg).items() if k not in skip}
+    settings = {m: settings_record(fcfg.settings(m)) for m in (modality, *reads)}
     paths = []
     for split, root in roots.items():
         frames = RolloutFrames(root, encoder.needs, fcfg.max_frames)
@@ -448,7 +458,9 @@ def _run_splits(cfg, fcfg, modality, spec, rollouts, out, device, on_shard, prog
         meta = {
             # Loader processes change how fast frames are decoded, not what: leaving their
             # number out keeps the bytes of a cache the same however many a run used.
-            "featurize": {k: v for k, v in dataclasses.asdict(fcfg).items() if k != "workers"},
+            # Only this modality's settings (and those of the caches it reads), so another
+            # modality's settings never change this cache's bytes.
+            "featurize": {**own, "settings": settings},
             "provenance": provenance(cfg, stage="featurize", inputs=inputs),
         }
         path = cache_path(out, split, modality)
@@ -478,14 +490,14 @@ def expected_for(cfg, modality: str, split: str, rollouts: Path = DEFAULT_ROLLOU
     setting (``spec``), dataset or subset of it, float storage type or compute precision than
     ``cfg`` asks for."""
     from featurize.config import featurize_config
-    from featurize.encoders import ENCODERS, encoder_name
+    from featurize.encoders import encoder_class
     from featurize.frames import dataset_fingerprint
     from pipeline.provenance import file_fingerprint
     from pipeline.rollouts.writer import ROLLOUTS_META
 
     fcfg = featurize_config(cfg)
     spec = fcfg.modality(modality)
-    cls = ENCODERS[(modality, spec.source, encoder_name(modality, spec))]
+    cls = encoder_class(modality, spec)
     ds = dataset_fingerprint(
         file_fingerprint(Path(rollouts) / split / ROLLOUTS_META), fcfg.max_frames
     )

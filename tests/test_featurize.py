@@ -15,15 +15,10 @@ import pytest
 import torch
 import yaml
 
+from featurize import registry
 from featurize.cache import CacheError, open_cache, write_cache
 from featurize.config import FeaturizeConfig, ModalityConfig, featurize_config
-from featurize.encoders import (
-    DEFAULT_ENCODER,
-    ENCODERS,
-    WeightsMissingError,
-    build_encoder,
-    storage_dtype,
-)
+from featurize.encoders import WeightsMissingError, build_encoder, storage_dtype
 from featurize.frames import SimFrames
 from featurize.stage import expected_for, featurize_split
 from pipeline.cli import main
@@ -35,10 +30,21 @@ SCENE = "FloorPlan401"
 K = 6  # object slots of the hand-made batches
 
 
+ENCODERS = {
+    (m, s, n): cls
+    for m in registry.modality_names()
+    for (s, n), cls in registry.load(m).encoders.items()
+}
+
+
 def tiny_spec(source: str, name: str, **kw) -> ModalityConfig:
+    """Small random-weight settings of the encoder (source, name), in its modality's class."""
+    (modality,) = [m for m, s, n in ENCODERS if (s, n) == (source, name)]
+    settings = registry.load(modality).settings
     base = dict(source=source, encoder=name, weights="random", input_size=(32, 32),
                 map_size=(24, 32), backbone="resnet18", backbone_weights="random")  # fmt: skip
-    return ModalityConfig(**{**base, **kw})
+    own = {f.name for f in dataclasses.fields(settings)}
+    return settings(**{**{k: v for k, v in base.items() if k in own}, **kw})
 
 
 def hand_batch(b: int = 2, h: int = 48, w: int = 64) -> dict[str, torch.Tensor]:
@@ -69,7 +75,7 @@ def hand_batch(b: int = 2, h: int = 48, w: int = 64) -> dict[str, torch.Tensor]:
 def test_registry_has_every_modality_and_source():
     for m in ("rgb", "segmentation", "depth", "region"):
         for s in ("model", "sensor") if m != "rgb" else ("model",):
-            assert (m, s) in DEFAULT_ENCODER
+            assert s in registry.load(m).defaults
     assert ("rgb", "model", "efficientnet_lite0") in ENCODERS
 
 
@@ -97,11 +103,10 @@ def test_paper_shapes_declared():
         ("segmentation", "sensor", "semantic_grid"): (len(CLASSES), 7, 7),
         ("depth", "sensor", "depth_map"): (1, 384, 512),
     }
-    spec = ModalityConfig(weights="random", input_size=(224, 224))
     for (m, s, n), shape in want.items():
-        enc = build_encoder(m, dataclasses.replace(spec, source=s, encoder=n))
+        enc = build_encoder(m, registry.load(m).settings(source=s, encoder=n, weights="random"))
         assert enc.outputs["features"][0] == shape
-    rgb = build_encoder("rgb", dataclasses.replace(spec, encoder="resnet18"))
+    rgb = build_encoder("rgb", ModalityConfig(encoder="resnet18", weights="random"))
     x = {"rgb": torch.zeros(1, 224, 224, 3, dtype=torch.uint8)}
     assert tuple(rgb(x)["features"].shape) == (1, 512, 7, 7)
 
@@ -138,10 +143,21 @@ def test_resnet18_weights(tmp_path, monkeypatch):
 def test_config_refuses_bad_values():
     from pipeline.config import ConfigError
 
-    with pytest.raises(ConfigError, match="unknown setting"):
-        featurize_config({"rgb": {"sorce": "model"}})
+    with pytest.raises(ConfigError, match=r"unknown setting.*featurize.rgb.sorce.*'source'"):
+        featurize_config({"rgb": {"sorce": "model"}}).settings("rgb")
     with pytest.raises(ConfigError, match="source"):
-        featurize_config({"depth": {"source": "camera"}})
+        featurize_config({"depth": {"source": "camera"}}).check()
+    # Each modality takes its own keys: map_size is depth's, not rgb's.
+    assert featurize_config({"depth": {"map_size": [64, 64]}}).settings("depth").map_size == (
+        64,
+        64,
+    )
+    with pytest.raises(ConfigError, match=r"featurize.rgb.map_size.*valid keys of featurize.rgb"):
+        featurize_config({"rgb": {"map_size": [64, 64]}}).check()
+    with pytest.raises(ConfigError, match=r"unknown modality 'regoin' \(did you mean 'region'\?\)"):
+        featurize_config({"regoin": {"source": "sensor"}})
+    with pytest.raises(ConfigError, match=r"featurize.modalities.*'rgbb'.*registered: \["):
+        featurize_config({"modalities": ["rgbb"]})
     with pytest.raises(ValueError, match="valid"):
         build_encoder("rgb", ModalityConfig(source="sensor"))
 
@@ -193,12 +209,12 @@ def test_precision_is_recorded_and_checked(sim_frames, tmp_path):
     from pipeline.config import ConfigError
 
     with pytest.raises(ConfigError, match="precision"):
-        featurize_config({"rgb": {"precision": "float16"}})
+        featurize_config({"rgb": {"precision": "float16"}}).check()
     with pytest.raises(ValueError, match="computes in.*float32"):  # no network to run in bf16
         build_encoder("segmentation", tiny_spec("sensor", "semantic_grid", precision="bfloat16"))
     spec = tiny_spec("model", "resnet18", precision="bfloat16")
-    fcfg = dataclasses.replace(small_cfg(), rgb=spec,
-                               region=tiny_spec("sensor", "gt_instances", backbone="cache"))  # fmt: skip
+    fcfg = small_cfg().with_settings(rgb=spec,
+                                     region=tiny_spec("sensor", "gt_instances", backbone="cache"))  # fmt: skip
     assert fcfg.modality("region").precision == "bfloat16"  # what the pooled map was made in
     path = featurize_split(sim_frames, build_encoder("rgb", spec), tmp_path / "train" / "rgb",
                            fcfg, progress=False)  # fmt: skip
@@ -366,8 +382,8 @@ def test_region_from_rgb_cache_equals_running_the_backbone(sim_frames, tmp_path)
     """``backbone: cache`` RoIAligns the rgb cache's (float16) map: the features running the
     backbone on the same frames gives, to float16 precision; boxes and masks exactly."""
     rgb_spec = tiny_spec("model", "resnet18", input_size=(32, 32))
-    fcfg = dataclasses.replace(small_cfg(), rgb=rgb_spec,
-                               region=tiny_spec("sensor", "gt_instances", backbone="cache"))  # fmt: skip
+    fcfg = small_cfg().with_settings(rgb=rgb_spec,
+                                     region=tiny_spec("sensor", "gt_instances", backbone="cache"))  # fmt: skip
     spec = fcfg.modality("region")
     assert (spec.backbone, spec.backbone_weights) == ("cache:resnet18", "random")
     assert spec.input_size == (32, 32)

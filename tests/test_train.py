@@ -9,12 +9,13 @@ import numpy as np
 import pytest
 import torch
 
+from featurize.modalities.region import RegionProcessor, masked_softmax
 from pipeline.constants import DONE, LOOK_DOWN, MOVE_AHEAD, ROTATE_LEFT, TARGET_CLASSES
 from pipeline.errors import UserError
 from train.config import INPUT_CACHE, TrainConfig
 from train.env import STEP_PENALTY, SUCCESS_REWARD, GraphTables, NavEnv
 from train.learners import rollout
-from train.model import MVVIN, InteractionLoss, RegionProcessor, masked_softmax
+from train.model import MVVIN, InteractionLoss
 
 C = len(TARGET_CLASSES)
 SINK = TARGET_CLASSES.index("Sink")
@@ -272,21 +273,32 @@ def test_resume_is_exact(tiny_setup, tmp_path, learner):
 def test_policy_api_and_bad_input(tiny_setup, tmp_path, monkeypatch):
     from pipeline.sim.episodes import sample_episodes
     from train import driver
-    from train.policy import load_policy, run_policy
+    from train.policy import load_policy, policy_split, run_episodes
 
     cfg, root, scenes = tiny_setup
     cfg = with_train(cfg, features=str(root), episodes=8, num_envs=4, eval_every=4)
     driver.train(cfg, "baseline", tmp_path / "m", scenes=scenes, progress=False)
     policy = load_policy(tmp_path / "m/checkpoints/best.pt")
     episodes = sample_episodes(scenes["val"], 3, seed=5)
-    results = run_policy(policy, episodes, cfg, split="val", scenes=scenes["val"])
+    data = policy_split(policy, cfg, "val", scenes["val"])
+    results = run_episodes(policy, data, episodes).results()
     assert len(results) == len(episodes)
     for r, e in zip(results, episodes, strict=True):
         assert r.episode_id == e.episode_id and len(r.actions) == r.length <= 100
         assert r.success == (r.actions[-1] == DONE and r.spl > 0)
+    # Told another target, an episode is still judged on its own (true) target.
+    others = [next(t for t in TARGET_CLASSES if t != e.target) for e in episodes]
+    told = run_episodes(policy, data, episodes, told=others)
+    for r, e, k in zip(told.results(), episodes, range(len(episodes)), strict=True):
+        scene = next(s for s in scenes["val"] if s.id == e.scene_id)
+        seen = bool(scene.target_visible(e.target)[r.final_state])
+        assert r.success == (r.actions[-1] == DONE and seen)
+        want = e.optimal_length / max(r.length, e.optimal_length) if r.success else 0.0
+        assert r.spl == pytest.approx(want, rel=1e-6)
+        assert told.final_state[k] == r.final_state
     # savn adapts at test time over a whole capped episode (Done made unlikely).
     policy.model.actor.bias.data[DONE] = -1e3
-    long = run_policy(policy, episodes[:2], cfg, split="val", scenes=scenes["val"])
+    long = run_episodes(policy, data, episodes[:2]).results()
     from pipeline.protocol import max_steps
 
     caps = [max_steps(e.room_type) for e in episodes[:2]]  # SAVN's evaluation caps
@@ -299,7 +311,7 @@ def test_policy_api_and_bad_input(tiny_setup, tmp_path, monkeypatch):
         other, "val", scenes["val"], ("rgb",), shapes={"rgb": {"features": (3, 7, 7)}}
     )
     with pytest.raises(UserError, match="checkpoint was trained on"):
-        run_policy(policy, episodes, cfg, split="val", scenes=scenes["val"], features=other)
+        policy_split(policy, cfg, "val", scenes["val"], features=other)
     # A variant whose modality has no cache: the error names the featurize stage.
     cfg_missing = with_train(cfg, features=str(tmp_path / "nowhere"))
     with pytest.raises(UserError, match=r"dvc repro featurize@rgb"):

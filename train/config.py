@@ -2,21 +2,33 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 
-from pipeline.config import ConfigError, build
+from featurize import registry
+from pipeline.config import ConfigError, build, did_you_mean
 
-# Inputs a variant may switch on; each has a processor in ``train.model.PROCESSORS`` and reads
-# the cache named here (``datasets/features/<split>/<cache>/``). The target embedding and the
-# previous action are always on (the paper: "aggregated with ... target word embedding").
-INPUT_CACHE: dict[str, str] = {
-    "rgb": "rgb",
-    "segmentation": "segmentation",
-    "depth": "depth",
-    "region_feature": "region",
-    "region_attention": "region",
-    "region_proposal": "region",
-}
+
+class InputCache(Mapping):
+    """Input a variant may switch on -> the cache it reads (``datasets/features/<split>/<cache>/``),
+    from the modality registry (``featurize.registry``): an input is a modality's name or
+    ``<modality>_<head>``, and that modality registers its processor. A lookup or ``in`` imports
+    only that modality's module; iterating imports them all. The target embedding and the
+    previous action are always on (the paper: "aggregated with ... target word embedding")."""
+
+    def __getitem__(self, name: str) -> str:
+        if not registry.has_input(name):
+            raise KeyError(name)
+        return registry.input_cache(name)
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(registry.input_names())
+
+    def __len__(self) -> int:
+        return len(registry.input_names())
+
+
+INPUT_CACHE = InputCache()
 LEARNERS = ("a3c", "savn")
 
 
@@ -151,9 +163,14 @@ class VariantConfig:
     """The Table II row this variant reproduces."""
 
     def __post_init__(self) -> None:
+        if not self.inputs:
+            raise ConfigError("variant inputs are empty; name at least one")
         bad = [i for i in self.inputs if i not in INPUT_CACHE]
-        if bad or not self.inputs:
-            raise ConfigError(f"variant inputs {bad or '[]'} unknown; valid: {list(INPUT_CACHE)}")
+        if bad:
+            valid = list(INPUT_CACHE)
+            raise ConfigError(
+                f"variant inputs {bad} unknown{did_you_mean(bad[0], valid)}; valid: {valid}"
+            )
         if len(set(self.inputs)) != len(self.inputs):
             raise ConfigError(f"variant inputs repeat: {list(self.inputs)}")
 

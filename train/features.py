@@ -8,7 +8,7 @@ import numpy as np
 import torch
 
 from featurize.cache import CacheError, FeatureCache, open_cache
-from pipeline.cli import UserError
+from pipeline.errors import UserError
 
 
 def expected_cache(cfg, modality: str, split: str, scenes: list, rollouts: Path | str) -> dict:

@@ -3,8 +3,9 @@
 Each input has a *processor* that turns its cached feature into an aggregatable tensor
 (A-tensor) of shape (C, 7, 7); the A-tensors are concatenated, a pointwise convolution makes
 64x7x7, which is flattened (3136) into an LSTMCell(512) whose hidden state feeds an actor
-(6 logits) and a critic (1). Processors are a registry keyed by input name and are built from
-the cache's per-row array shapes, so adding a modality is adding one entry.
+(6 logits) and a critic (1). Processors are registered by the modalities
+(``featurize.registry``; ``PROCESSORS`` looks one up by input name, importing only the module of
+that input's modality) and are built from the cache's per-row array shapes.
 
 Every op uses negative dimensions, so the network runs on a batch (N, ...) and, under
 ``torch.func.vmap`` with per-episode weights (``savn``), on one unbatched example.
@@ -13,241 +14,51 @@ Every op uses negative dimensions, so the network runs on a batch (N, ...) and, 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Iterator, Mapping
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
 
+from featurize import registry
 from pipeline.constants import NUM_ACTIONS
+from train.processors import A_CHANNELS, GRID, Standardised, pointwise, tile
 
-GRID = 7  # the A-tensors' spatial size (ResNet-18's conv5 map at 224x224)
 RELU_GAIN = math.sqrt(2.0)  # paper Sec. III.C: conv weights scaled for ReLU
-A_CHANNELS = 64  # Table I: Dim (Out) of the visual, segmentation, depth and target processors
 TARGET_DIM = 50  # GloVe 6B 50-d by default (the paper's 300-d: train.target_embedding)
-DEPTH_STACK = ((3, 3), (2, 3), (2, 3), (2, 1), (2, 2))  # Table I strides of the 3x3 convs
-DEPTH_INPUT = (384, 512)  # the paper's MonoDepth map: unpadded convs above make it 7x7
-DEPTH_CHANNELS = (16, 32, 64, 64, 64)  # paper silent on the inner widths: chosen, last is 64
-
-PROCESSORS: dict[str, Callable[[dict[str, list[int]]], nn.Module]] = {}
 
 
-def processor(name: str):
-    def wrap(factory):
-        PROCESSORS[name] = factory
-        return factory
+class Processors(Mapping):
+    """Input name -> processor factory ``(shapes, dropout) -> nn.Module``, from the registry.
+    A lookup imports only the module of that input's modality; iterating imports them all."""
 
-    return wrap
+    def __getitem__(self, name: str) -> Callable[..., nn.Module]:
+        try:
+            return registry.processor(name)
+        except registry.UnknownModalityError as e:
+            raise KeyError(str(e)) from None
 
+    def __iter__(self) -> Iterator[str]:
+        return iter(registry.input_names())
 
-def tile(v: torch.Tensor) -> torch.Tensor:
-    """(..., C) -> (..., C, 7, 7): a vector A-tensor is repeated over the grid (SAVN)."""
-    return v[..., None, None].expand(*v.shape, GRID, GRID)
-
-
-class Standardised(nn.Module):
-    """A processor whose input may be standardised per channel, (x - mean) / std, folded into
-    its first layer (``first``: a Linear or an unpadded Conv2d over the channels): W' = W / std,
-    b' = b - W' mean, so a step costs no extra pass over the features. Exact for the layers
-    here: what comes before them (average pooling, bilinear resizing) commutes with a
-    per-channel affine map, and padded region slots are masked out after the first layer."""
-
-    standardised = False
-
-    def standardise(self, channels: int) -> None:
-        self.standardised = True
-        self.register_buffer("in_mean", torch.zeros(channels))
-        self.register_buffer("in_std", torch.ones(channels))
-
-    def first(self) -> nn.Module:
-        raise NotImplementedError
-
-    def first_layer(self, x: torch.Tensor) -> torch.Tensor:
-        layer = self.first()
-        w, b = layer.weight, layer.bias
-        if self.standardised:
-            shape = (1, -1) + (1,) * (w.dim() - 2)
-            w = w / self.in_std.view(shape)
-            b = b - (w * self.in_mean.view(shape)).flatten(1).sum(1)
-        if isinstance(layer, nn.Conv2d):
-            if layer.kernel_size == (1, 1) and layer.stride == (1, 1):
-                return pointwise(x, w, b)
-            return F.conv2d(x, w, b, layer.stride)
-        return F.linear(x, w, b)
+    def __len__(self) -> int:
+        return len(registry.input_names())
 
 
-def pointwise(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor) -> torch.Tensor:
-    """A 1x1 convolution of (..., C, H, W) as one matrix product over the channels: the
-    same maths as ``F.conv2d``, but under vmap with per-episode weights (savn) it is a batched
-    matrix product rather than a grouped convolution (much slower on CPUs, also in bfloat16)."""
-    y = torch.matmul(weight.flatten(1), x.flatten(-2)) + bias[:, None]
-    return y.unflatten(-1, x.shape[-2:])
+PROCESSORS = Processors()
+
+_REGION_NAMES = ("RegionProcessor", "ProposalProcessor", "masked_softmax")
 
 
-class VectorProcessor(Standardised):
-    """Paper eq. (3): T = ReLU(F W + b), then tiled to 7x7."""
+def __getattr__(name: str):
+    """The region heads (``featurize.modalities.region``) by their names here too, imported
+    on first use so that a model without region inputs never imports that modality."""
+    if name in _REGION_NAMES:
+        from featurize.modalities import region
 
-    def __init__(self, dim_in: int, dim_out: int = A_CHANNELS):
-        super().__init__()
-        self.fc, self.out_channels = nn.Linear(dim_in, dim_out), dim_out
-
-    def first(self):
-        return self.fc
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return tile(F.relu(self.first_layer(x)))
-
-
-class MapProcessor(Standardised):
-    """Paper eq. (4): T = ReLU(conv(F)); Table I's RGB row: 1x1 conv, stride 1, to 64.
-    A map that is not 7x7 is average-pooled to 7x7 first (the paper's maps are 7x7)."""
-
-    def __init__(self, channels: int, dropout: float = 0.0, dim_out: int = A_CHANNELS):
-        super().__init__()
-        self.conv, self.out_channels = nn.Conv2d(channels, dim_out, 1), dim_out
-        self.dropout = nn.Dropout(dropout)  # SAVN: dropout 0.25 after the RGB 1x1 conv
-
-    def first(self):
-        return self.conv
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        if tuple(x.shape[-2:]) != (GRID, GRID):
-            x = _batched(lambda y: F.adaptive_avg_pool2d(y, GRID), x)
-        return self.dropout(F.relu(_batched(self.first_layer, x)))
-
-
-def _batched(fn, x: torch.Tensor) -> torch.Tensor:
-    """Apply a 4-D-only op to (C, H, W) or (N, C, H, W)."""
-    return fn(x.unsqueeze(0)).squeeze(0) if x.dim() == 3 else fn(x)
-
-
-class DepthProcessor(Standardised):
-    """Table I's depth row: five unpadded 3x3 convs with strides 3x3, 2x3, 2x3, 2x1, 2x2 take
-    the paper's 384x512 map to 7x7. A map of another size is resized to 384x512 first
-    (bilinear; our renders are smaller), so the stack is the paper's whatever the cache."""
-
-    def __init__(self, channels: int = 1):
-        super().__init__()
-        widths = (channels, *DEPTH_CHANNELS)
-        self.convs = nn.ModuleList(
-            nn.Conv2d(widths[i], widths[i + 1], 3, stride=s) for i, s in enumerate(DEPTH_STACK)
-        )
-        self.out_channels = DEPTH_CHANNELS[-1]
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        if x.dim() == 2 or (x.dim() == 3 and x.shape[-3] != self.convs[0].in_channels):
-            x = x.unsqueeze(-3)  # (H, W) or (N, H, W) depth without a channel axis
-        if tuple(x.shape[-2:]) != DEPTH_INPUT:
-            x = _batched(lambda y: F.interpolate(y, DEPTH_INPUT, mode="bilinear"), x)
-        x = F.relu(_batched(self.first_layer, x))
-        for conv in self.convs[1:]:
-            x = F.relu(conv(x))
-        return x
-
-    def first(self):
-        return self.convs[0]
-
-
-def masked_softmax(scores: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-    """Softmax over the last axis with masked-out entries at exactly 0; all masked -> all 0.
-
-    A finite fill, not -inf: with every region masked (a state with nothing in view) a softmax
-    over -inf is NaN, and although its value can be zeroed its gradient stays NaN and poisons
-    the weights. exp(-1e9 - max) is exactly 0 in float32, so partly masked rows are unchanged."""
-    scores = scores.masked_fill(~mask, -1e9)
-    return torch.softmax(scores, dim=-1) * mask
-
-
-class RegionProcessor(Standardised):
-    """Table I's region-feature row: FC per region (D -> 64, ReLU), then pooled over the 7
-    regions into one 64-d vector, tiled. With ``attention`` (Sec. III.D): a two-layer linear
-    scorer (64 -> 64, ReLU, -> 1; the paper does not give its width: chosen 64), softmax over the
-    regions with padded ones masked out, weighted sum. Without attention (Table II's plain
-    "Region (Feature)" row; the paper is silent on the pooling): the mean of the valid regions."""
-
-    def __init__(self, dim_in: int, attention: bool, dim_out: int = A_CHANNELS):
-        super().__init__()
-        self.fc, self.out_channels, self.attention = nn.Linear(dim_in, dim_out), dim_out, attention
-        if attention:
-            self.score = nn.Sequential(
-                nn.Linear(dim_out, dim_out), nn.ReLU(), nn.Linear(dim_out, 1)
-            )
-
-    def first(self):
-        return self.fc
-
-    def weights(self, values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-        if self.attention:
-            return masked_softmax(self.score(values).squeeze(-1), mask)
-        m = mask.float()
-        return m / m.sum(-1, keepdim=True).clamp(min=1)
-
-    def values_and_weights(self, x: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
-        """(..., 7, 64) region values (standardisation included) and (..., 7) their weights:
-        the self-attention the paper's Fig. 6 shows, computed as the policy computes it."""
-        values = F.relu(self.first_layer(x["features"]))
-        return values, self.weights(values, x["mask"])
-
-    def forward(self, x: dict[str, torch.Tensor]) -> torch.Tensor:
-        values, w = self.values_and_weights(x)
-        return tile((w.unsqueeze(-1) * values).sum(-2))
-
-
-class ProposalProcessor(nn.Module):
-    """Table I's region-proposal row: FC 4 -> 10 (ReLU) per box. The paper does not say how the
-    7 proposals are combined: the mean over the valid (unpadded) boxes, tiled to 7x7."""
-
-    def __init__(self, dim_out: int = 10):
-        super().__init__()
-        self.fc, self.out_channels = nn.Linear(4, dim_out), dim_out
-
-    def forward(self, x: dict[str, torch.Tensor]) -> torch.Tensor:
-        m = x["mask"].float()
-        v = F.relu(self.fc(x["boxes"])) * m.unsqueeze(-1)
-        return tile(v.sum(-2) / m.sum(-1, keepdim=True).clamp(min=1))
-
-
-def _spatial(shapes: dict[str, list[int]], name: str, dropout: float) -> nn.Module:
-    """A cache of vectors gets the vector processor, one of (C, H, W) maps the conv one."""
-    shape = shapes["features"]
-    if len(shape) == 1:
-        return VectorProcessor(shape[0])
-    if len(shape) == 3:
-        return MapProcessor(shape[0], dropout)
-    raise ValueError(f"{name}: cannot process features of shape {shape}")
-
-
-@processor("rgb")
-def _rgb(shapes, dropout=0.0):
-    return _spatial(shapes, "rgb", dropout)
-
-
-@processor("segmentation")
-def _segmentation(shapes, dropout=0.0):
-    # model source: 2048-d vector (Table I: FC -> 64); sensor source: a C x 7 x 7 occupancy map.
-    return _spatial(shapes, "segmentation", 0.0)
-
-
-@processor("depth")
-def _depth(shapes, dropout=0.0):
-    shape = shapes["features"]
-    return DepthProcessor(shape[0] if len(shape) == 3 else 1)
-
-
-@processor("region_feature")
-def _region_feature(shapes, dropout=0.0):
-    return RegionProcessor(shapes["features"][-1], attention=False)
-
-
-@processor("region_attention")
-def _region_attention(shapes, dropout=0.0):
-    return RegionProcessor(shapes["features"][-1], attention=True)
-
-
-@processor("region_proposal")
-def _region_proposal(shapes, dropout=0.0):
-    return ProposalProcessor()
+        return getattr(region, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 class LSTMCell(nn.Module):
@@ -353,7 +164,8 @@ class MVVIN(nn.Module):
         target_dim: int = TARGET_DIM,
     ):
         super().__init__()
-        self.inputs, self.input_cache = tuple(inputs), dict(input_cache)
+        self.inputs = tuple(inputs)
+        self.input_cache = {i: input_cache[i] for i in self.inputs}
         self.processors = nn.ModuleDict(
             {i: PROCESSORS[i](shapes[input_cache[i]], dropout) for i in self.inputs}
         )
@@ -400,9 +212,7 @@ class MVVIN(nn.Module):
         parts = []
         for name, proc in self.processors.items():
             x = obs[self.input_cache[name]]
-            parts.append(
-                proc(x if isinstance(proc, RegionProcessor | ProposalProcessor) else x["features"])
-            )
+            parts.append(proc(x if getattr(proc, "reads_arrays", False) else x["features"]))
         parts.append(tile(F.relu(self.target(target_emb))))
         parts.append(tile(F.relu(self.action(prev_probs))))
         fused = pointwise(torch.cat(parts, dim=-3), self.fuse.weight, self.fuse.bias)
