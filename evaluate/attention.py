@@ -41,7 +41,7 @@ def draw_attention(
     proc = processors["region_attention"] if "region_attention" in processors else None  # noqa: SIM401
     if proc is None or not proc.attention:
         return None
-    data = agent._data(scenes, split)
+    data = agent.data(scenes, split)
     cache = data.caches["region"]
     rows_of = cache.rows_for(scene.id)
     # Only states that have region features (a profile may featurize a subset of states).

@@ -13,13 +13,7 @@ from pipeline.cli import add_profile_args
 from pipeline.config import load_config
 from pipeline.errors import UserError
 from pipeline.jsonl import read_jsonl
-from pipeline.outputs import (
-    clean_stale_temporaries,
-    output_lock,
-    replace,
-    temporary_path,
-    write_text,
-)
+from pipeline.outputs import clean_stale_temporaries, output_lock, write_text, writing_folder
 from pipeline.provenance import provenance
 from pipeline.sim.store import DEFAULT_STORE
 
@@ -198,21 +192,11 @@ def cmd_evaluate(args) -> int:
 
 def _evaluate(args, cfg, out: Path) -> int:
     from evaluate.metrics import evaluate_metrics
-    from evaluate.policy import NotTrainedError
 
     split = args.split or cfg.episodes.split
     if out.exists() and not args.overwrite:
         raise UserError(f"{out} exists; pass --overwrite to replace it")
-    try:
-        agent, name = make_agent(args, cfg)
-    except NotTrainedError as e:
-        # The profile does not train this Table II row: say so, so the report does too.
-        write_evaluation(
-            out, {"agent": args.variant, "split": split, "not_trained": str(e)}, [], cfg, []
-        )
-        write_text(timing_path(args, out), json.dumps({"agent": args.variant, "not_trained": True}))
-        print(f"{out}: {e}")
-        return 0
+    agent, name = make_agent(args, cfg)
     scenes, episodes = _episodes(cfg, split, args.scenes)
     heard = None
     if args.voice_from:
@@ -291,19 +275,15 @@ def write_evaluation(
     out: Path, metrics: dict, records: list, cfg, scene_list: list, figures=None
 ) -> None:
     """Write an evaluation folder atomically (temporary folder, then rename)."""
-    tmp = temporary_path(out)
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    tmp.mkdir(parents=True)
-    for f in figures or []:
-        shutil.copy(f, tmp / Path(f).name)
-    (tmp / "episodes.jsonl").write_text("".join(json.dumps(r) + "\n" for r in records))
-    (tmp / "metrics.json").write_text(json.dumps(metrics, indent=1))
     prov = provenance(
         cfg, stage="evaluate", inputs={"agent": metrics.get("agent"), "scenes": scene_list}
     )
-    (tmp / "provenance.json").write_text(json.dumps(prov, indent=1))
-    replace(tmp, out)
+    with writing_folder(out) as tmp:
+        for f in figures or []:
+            shutil.copy(f, tmp / Path(f).name)
+        (tmp / "episodes.jsonl").write_text("".join(json.dumps(r) + "\n" for r in records))
+        (tmp / "metrics.json").write_text(json.dumps(metrics, indent=1))
+        (tmp / "provenance.json").write_text(json.dumps(prov, indent=1))
 
 
 def cmd_export_eval_mcap(args) -> int:

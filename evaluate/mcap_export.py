@@ -186,7 +186,7 @@ def policy_attention(agent, scene, split: str, scenes):
     procs = agent.policy.model.processors
     if "region_attention" not in procs or not procs["region_attention"].attention:
         return None
-    cache = agent._data(scenes, split).caches["region"]
+    cache = agent.data(scenes, split).caches["region"]
     rows_of = cache.rows_for(scene.id)
 
     def attention(states):

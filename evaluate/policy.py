@@ -1,18 +1,18 @@
 """A trained MVV-IN checkpoint as an evaluated agent.
 
-Each episode runs on its own (batch of one) and every step is timed on its own, so the
-latency per step and the cumulative inference time of the paper's Fig. 7 are measured, not
-estimated. Success is judged on the episode's true target by replaying the actions in the
-scene graph, so a policy told a misrecognised target is scored correctly.
+Each episode runs on its own (batch of one, seeded by its index) through
+``train.policy.run_episodes``, and every step is timed on its own, so the latency per step and
+the cumulative inference time of the paper's Fig. 7 are measured, not estimated. Success is
+judged on the episode's true target, so a policy told a misrecognised target is scored
+correctly.
 """
 
 from __future__ import annotations
 
-import dataclasses
 from pathlib import Path
 
 from evaluate.runner import episode_record
-from pipeline.constants import ACTIONS, DONE
+from pipeline.constants import ACTIONS
 from pipeline.errors import UserError
 
 MODELS_ROOT = Path("datasets/models")
@@ -20,7 +20,7 @@ MODELS_ROOT = Path("datasets/models")
 
 def checkpoint_for(variant: str, cfg=None, root: Path = MODELS_ROOT) -> Path:
     """``best.pt`` of a trained variant; a name ``cfg`` does not define is refused with the
-    valid ones, an untrained one names its stage."""
+    valid ones, a missing checkpoint names the stage that trains it."""
     if cfg is not None:
         variants = sorted(cfg.section("variants"))
         if variant not in variants:
@@ -29,32 +29,24 @@ def checkpoint_for(variant: str, cfg=None, root: Path = MODELS_ROOT) -> Path:
             near = difflib.get_close_matches(variant, variants, n=1)
             hint = f" (did you mean {near[0]!r}?)" if near else ""
             raise UserError(f"unknown variant {variant!r}{hint}; valid: {variants}")
-    folder = Path(root) / variant / "checkpoints"
-    best = folder / "best.pt"
+    best = Path(root) / variant / "checkpoints" / "best.pt"
     if best.exists():
         return best
-    if (folder / "NOT_TRAINED").exists():
-        raise NotTrainedError(
-            f"variant {variant!r} is not trained in this profile: {(folder / 'NOT_TRAINED').read_text().strip()}"
-        )
     raise UserError(
         f"{best} not found: run `dvc repro train@{variant}` (or `python -m pipeline train --variant {variant}`)"
     )
 
 
-class NotTrainedError(UserError):
-    pass
-
-
 class PolicyAgent:
-    """Runs a checkpoint's policy; ``run`` plays a list of episodes."""
+    """A checkpoint's policy with the caches of the split it is evaluated on (opened once, on
+    the first episode, and checked against the checkpoint)."""
 
     def __init__(self, policy, cfg, checkpoint: Path):
         self.policy = policy
         self.cfg = cfg
         self.checkpoint = checkpoint
         self.name = policy.variant_name
-        self._split = None
+        self._data = None
 
     @classmethod
     def load(cls, cfg, variant: str | None = None, checkpoint: Path | None = None) -> PolicyAgent:
@@ -63,53 +55,26 @@ class PolicyAgent:
         path = Path(checkpoint) if checkpoint else checkpoint_for(variant, cfg)
         return cls(load_policy(path), cfg, path)
 
-    def _data(self, scenes, split: str):
-        from train.driver import load_split
-        from train.features import array_shapes, check_same_encoders
+    def data(self, scenes, split: str):
+        """The ``train.policy.Split`` of ``split`` (``scenes``) this agent runs on."""
+        from train.policy import policy_split
 
-        if self._split is None:
-            tc = self.policy.train
-            data = load_split(self.cfg, tc, self.policy.variant, split, tc.device, scenes)
-            check_same_encoders(self.policy.inputs["train"], data.caches, self.checkpoint)
-            shapes = array_shapes(data.caches)
-            if shapes != self.policy.shapes:
-                raise UserError(
-                    f"the {split} feature caches have shapes {shapes} but {self.checkpoint} was trained on "
-                    f"{self.policy.shapes}: re-run featurize with the checkpoint's encoders, or retrain"
-                )
-            data.targets = self.policy.target_table(tc.device)
-            self._split = data
-        return self._split
+        if self._data is None:
+            self._data = policy_split(self.policy, self.cfg, split, scenes, name=self.checkpoint)
+        return self._data
 
     def play(
         self, scene, episode, split: str, scenes, seed: int, target: str | None = None
     ) -> tuple[dict, list[float]]:
-        """One episode; returns its record (judged on the true target) and the wall time of
-        each of its steps."""
-        from train.driver import run_episodes
+        """One episode, the agent told ``target`` (default: the true one); returns its record
+        (judged on the true target) and the wall time of each of its steps."""
+        from train.policy import run_episodes
 
-        data = self._data(scenes, split)
-        told = dataclasses.replace(episode, target=target) if target else episode
-        _, ro = run_episodes(
-            self.policy.model,
-            self.policy.interaction_loss,
-            data,
-            [told],
-            self.policy.train,
-            self.policy.train.learner,
-            seed,
-        )
-        mask = ro.mask.bool()[:, 0].cpu()
-        actions = [int(a) for a in ro.actions[:, 0].cpu()[mask]]
-        state = episode.start_state
-        success = False
-        for a in actions:
-            if a == DONE:
-                success = bool(scene.target_visible(episode.target)[state])
-                break
-            state = scene.graph.step(state, a)
-        told_name = target or episode.target
+        data = self.data(scenes, split)
+        batch = run_episodes(self.policy, data, [episode], seed, told=[target] if target else None)
+        r = batch.results()[0]
         record = episode_record(
-            scene, episode, told_name, [ACTIONS[a] for a in actions], state, success
-        )
-        return record, list(ro.step_seconds[: len(actions)])
+            scene, episode, target or episode.target, [ACTIONS[a] for a in r.actions],
+            r.final_state, r.success,
+        )  # fmt: skip
+        return record, list(batch.step_seconds[: r.length])

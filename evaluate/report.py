@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.errors import UserError
-from pipeline.outputs import replace, temporary_path, write_text
+from pipeline.outputs import write_text, writing_folder
 from pipeline.provenance import provenance
 
 # The MVV-IN paper's Table II and SAVN's paper (AI2-THOR, test, percent): SPL all, success all,
@@ -83,23 +83,16 @@ def timing_file(evals_root: Path, name: str, timing_root: Path | None) -> Path:
     return beside if beside.exists() else Path("reports/timing") / f"{name}.json"
 
 
-def load_evaluations(
-    root: Path, skipped: dict | None = None, timing_root: Path | None = None
-) -> dict[str, dict]:
+def load_evaluations(root: Path, timing_root: Path | None = None) -> dict[str, dict]:
     """Every finished evaluation under ``root`` with its timing file (``timing_root/NAME.json``),
-    each checked for agreement between its files; variants the profile does not train go to
-    ``skipped`` (name -> reason)."""
+    each checked for agreement between its files."""
     from pipeline.jsonl import read_jsonl
 
     out = {}
-    skipped = {} if skipped is None else skipped
     for d in sorted(Path(root).glob("*")):
         if not d.is_dir() or ".tmp" in d.name:
             continue
         metrics = _read_json(d / "metrics.json", d.name)
-        if "not_trained" in metrics:
-            skipped[d.name] = metrics["not_trained"]
-            continue
         episodes = read_jsonl(d / "episodes.jsonl", _rerun(d.name))
         tfile = timing_file(root, d.name, timing_root)
         timing = _read_json(tfile, d.name)
@@ -126,17 +119,15 @@ def trained_variants(cfg) -> list[str]:
     return chosen or variants
 
 
-def check_complete(cfg, root: Path, evals: dict, skipped: dict) -> None:
-    """Every variant the profile trains must have its evaluation: one missing, or a "not
-    trained" note left from another profile, is an error, not a row silently left out."""
+def check_complete(cfg, root: Path, evals: dict) -> None:
+    """Every variant the profile trains must have its evaluation: one missing is an error, not
+    a row silently left out."""
     for v in trained_variants(cfg):
-        if v in evals:
-            continue
-        why = "holds a 'not trained' note" if v in skipped else "is missing"
-        raise UserError(
-            f"{Path(root) / v} {why}, but profile {cfg.profile!r} trains {v}; run "
-            f"`dvc repro evaluate@{v}` (after `dvc repro train@{v}`)"
-        )
+        if v not in evals:
+            raise UserError(
+                f"{Path(root) / v} is missing, but profile {cfg.profile!r} trains {v}; run "
+                f"`dvc repro evaluate@{v}` (after `dvc repro train@{v}`)"
+            )
 
 
 def _cell(m: dict, key: str) -> str:
@@ -193,13 +184,17 @@ def write_report(
     import matplotlib
 
     matplotlib.use("Agg")
-    skipped: dict[str, str] = {}
-    evals = load_evaluations(evals_root, skipped, timing_root)
-    check_complete(cfg, evals_root, evals, skipped)
-    tmp = temporary_path(out)
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    tmp.mkdir(parents=True)
+    evals = load_evaluations(evals_root, timing_root)
+    check_complete(cfg, evals_root, evals)
+    with writing_folder(out) as tmp:
+        _write_report_files(cfg, evals, evals_root, tmp, scenes_store)
+    flat = json.dumps(flat_metrics(evals), indent=1)
+    if metrics_path is not None:  # DVC's metrics file, outside the report folder (an output)
+        write_text(metrics_path, flat)
+    return out / "report.md"
+
+
+def _write_report_files(cfg, evals: dict, evals_root: Path, tmp: Path, scenes_store: Path) -> None:
     plot_bars(evals, tmp / "bars.png")
     plot_success_by_length(evals, tmp / "success_by_length.png")
     plot_inference_time(evals, tmp / "inference_time.png")
@@ -210,22 +205,14 @@ def write_report(
         if src.exists():
             shutil.copy(src, tmp / f"attention_{name}.png")
             extra.append(f"![attention of {name}](attention_{name}.png)")
-    md = render_markdown(cfg, evals, samples, extra, skipped)
-    (tmp / "report.md").write_text(md)
-    flat = json.dumps(flat_metrics(evals), indent=1)
-    (tmp / "metrics.json").write_text(flat)
+    (tmp / "report.md").write_text(render_markdown(cfg, evals, samples, extra))
+    (tmp / "metrics.json").write_text(json.dumps(flat_metrics(evals), indent=1))
     (tmp / "provenance.json").write_text(
         json.dumps(provenance(cfg, stage="report", inputs={"evaluations": sorted(evals)}), indent=1)
     )
-    replace(tmp, out)
-    if metrics_path is not None:  # DVC's metrics file, outside the report folder (an output)
-        write_text(metrics_path, flat)
-    return out / "report.md"
 
 
-def render_markdown(
-    cfg, evals: dict[str, dict], samples: list[str], extra: list[str], skipped: dict | None = None
-) -> str:
+def render_markdown(cfg, evals: dict[str, dict], samples: list[str], extra: list[str]) -> str:
     lines = [
         "# MVV-IN evaluation report",
         "",
@@ -239,12 +226,6 @@ def render_markdown(
         *table_rows(evals, "true_target"),
         "",
     ]
-    if skipped:
-        lines += [
-            "Not trained in this profile (the `paper` profile trains every row): "
-            + ", ".join(f"`{k}`" for k in sorted(skipped)),
-            "",
-        ]
     if any("voice" in e["metrics"] for e in evals.values()):
         lines += [
             "## Vision and voice: the agent told the target recognised from speech",

@@ -9,6 +9,9 @@ folder, evaluation folders, the report) does so as::
         ...write into tmp...
         replace(tmp, out)             # atomic rename (a folder is swapped in)
 
+``write_text`` / ``write_bytes`` do the last three steps for one file, ``writing_folder`` for a
+folder.
+
 Locks are ``filelock`` files beside the output (``.NAME.lock``), so they work across processes
 on one machine and are released when the process dies.
 """
@@ -124,3 +127,20 @@ def write_bytes(path: Path | str, data: bytes) -> Path:
 def write_text(path: Path | str, text: str) -> Path:
     """Write a text file atomically (unique temporary, then rename)."""
     return write_bytes(path, text.encode())
+
+
+@contextlib.contextmanager
+def writing_folder(out: Path | str) -> Iterator[Path]:
+    """A fresh temporary folder to fill; it replaces ``out`` atomically when the block ends
+    (and is removed when the block raises)."""
+    out = Path(out)
+    tmp = temporary_path(out)
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir(parents=True)
+    try:
+        yield tmp
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    replace(tmp, out)

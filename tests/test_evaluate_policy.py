@@ -1,5 +1,5 @@
 """The production evaluation path on small trained checkpoints: ``evaluate --agent policy``,
-``PolicyAgent.play``, ``checkpoint_for``, Fig. 6 attention, the report and its cross-checks.
+``PolicyAgent.play`` (``train.policy.run_episodes``), ``checkpoint_for``, Fig. 6 attention, the report and its cross-checks.
 
 Two tiny variants (baseline, region self-attention) are trained once per module on generated
 caches (``train.synthetic``) of the tiny profile's scenes, through a params copy whose
@@ -152,7 +152,7 @@ def test_play_judges_success_on_the_true_target(trained):
 
 
 def test_checkpoint_for_names_the_valid_variants(trained, tmp_path):
-    from evaluate.policy import NotTrainedError, checkpoint_for
+    from evaluate.policy import checkpoint_for
 
     root, cfg, _, models, _ = trained
     with pytest.raises(UserError, match=r"unknown variant 'basline' \(did you mean 'baseline'"):
@@ -160,10 +160,6 @@ def test_checkpoint_for_names_the_valid_variants(trained, tmp_path):
     assert checkpoint_for("baseline", cfg, models) == models / "baseline/checkpoints/best.pt"
     with pytest.raises(UserError, match=r"dvc repro train@depth"):
         checkpoint_for("depth", cfg, models)
-    (tmp_path / "depth/checkpoints").mkdir(parents=True)
-    (tmp_path / "depth/checkpoints/NOT_TRAINED").write_text("not in this profile")
-    with pytest.raises(NotTrainedError, match="not in this profile"):
-        checkpoint_for("depth", cfg, tmp_path)
 
 
 def test_attention_goes_through_the_policys_standardisation(trained):
@@ -176,7 +172,7 @@ def test_attention_goes_through_the_policys_standardisation(trained):
     agent = PolicyAgent.load(cfg, checkpoint=models / "region_attention/checkpoints/best.pt")
     proc = agent.policy.model.processors["region_attention"]
     assert proc.standardised  # the tiny profile standardises features
-    cache = agent._data(scenes["test"], "test").caches["region"]
+    cache = agent.data(scenes["test"], "test").caches["region"]
     rows = cache.gather(scenes["test"][0].id, np.arange(12))
     w = attention_weights(proc, rows["features"], rows["mask"])
     # A plain processor with the same weights, fed the standardised features, agrees.

@@ -268,7 +268,7 @@ def test_pretraining_point_has_no_made_up_train_figures(setup, tmp_path):
 def test_a_300d_target_table_is_trained_with_and_kept_in_the_checkpoint(setup, tmp_path):
     from pipeline.constants import TARGET_CLASSES
     from pipeline.sim.episodes import sample_episodes
-    from train.policy import load_policy, run_policy
+    from train.policy import load_policy, policy_split, run_episodes
 
     cfg, root, scenes = setup
     rng = np.random.default_rng(0)
@@ -282,7 +282,8 @@ def test_a_300d_target_table_is_trained_with_and_kept_in_the_checkpoint(setup, t
     assert torch.equal(policy.targets[TARGET_CLASSES.index("Sink")], torch.tensor(table["Sink"]))
     # Evaluation rebuilds it from the checkpoint alone, whatever the config says now.
     episodes = sample_episodes(scenes["val"], 2, seed=1)
-    assert len(run_policy(policy, episodes, cfg, split="val", scenes=scenes["val"])) == 2
+    data = policy_split(policy, cfg, "val", scenes["val"])
+    assert len(run_episodes(policy, data, episodes).results()) == 2
     del table["Sink"]
     path.write_text(json.dumps(table))
     with pytest.raises(UserError, match=r"no vector for \['Sink'\]"):

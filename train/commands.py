@@ -28,17 +28,6 @@ def cmd_train(args) -> int:
     tc = train_config(cfg)
     variant_config(cfg, args.variant)  # unknown variant -> a clear error
     out = Path(args.out or f"datasets/models/{args.variant}")
-    if tc.variants and args.variant not in tc.variants:
-        # DVC runs every variant's stage; this profile does not train this one: say so.
-        (out / "checkpoints").mkdir(parents=True, exist_ok=True)
-        note = {"variant": args.variant, "trained": False,
-                "reason": f"profile {cfg.profile!r} trains {list(tc.variants)}"}  # fmt: skip
-        (out / "metrics.json").write_text(json.dumps(note, indent=1))
-        (out / "curves.json").write_text("[]")
-        (out / "checkpoints" / "NOT_TRAINED").write_text(note["reason"] + "\n")
-        _blank_png(out / "curves.png")
-        print(f"{args.variant}: not trained in profile {cfg.profile!r}")
-        return 0
     if "WORLD_SIZE" in os.environ and int(os.environ["WORLD_SIZE"]) > 1:
         import torch.distributed as dist
 
@@ -50,15 +39,3 @@ def cmd_train(args) -> int:
     end = state["curves"][-1] if state["curves"] else {}
     print(json.dumps({"variant": args.variant, "updates": state["update"], **end}))
     return 0
-
-
-def _blank_png(path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig = plt.figure(figsize=(2, 1))
-    fig.text(0.1, 0.4, "not trained")
-    fig.savefig(path)
-    plt.close(fig)

@@ -1,19 +1,25 @@
-"""The training driver: episodes -> loss -> step, validation, checkpoints, curves.
+"""The training driver: a loop of phases, each validated and checkpointed the same way.
+
+    pretrain        behaviour cloning on single states       (train.pretrain_updates)
+    imitation       DAgger on the policy's own episodes        (train.imitation_episodes)
+    a3c / savn      the configured learner                     (until train.episodes)
+
+Every ``eval_every`` episodes (and at the end of pretraining and of training) the model is
+validated on the seeded validation episodes (``train.policy.run_episodes``, the evaluation's
+own path), a curve point is added, ``best.pt`` is written when the validation success is the
+best so far (SAVN keeps the best checkpoint) and ``last.pt`` always.
 
 Every update ``u`` seeds its own generators from (seed, rank, u) through
 ``pipeline.seeds.derive_seed``, so two runs of one config give the same checkpoints bit for bit
-and a run resumed from a checkpoint continues exactly as if it had not stopped (CPU).
-``last.pt`` is written after every validation, ``best.pt`` when the validation success is the
-best so far (SAVN keeps the best checkpoint). A non-finite loss stops training before the step;
-``last.pt`` stays the last good. Wall-clock figures go to ``timing.json`` beside the outputs,
-never into the checkpoints, curves or metrics that DVC hashes (same inputs, same bytes).
+and a run resumed from a checkpoint continues exactly as if it had not stopped (CPU). A
+non-finite loss stops training before the step; ``last.pt`` stays the last good. Wall-clock
+figures go to ``timing.json`` beside the outputs, never into the checkpoints, curves or metrics
+that DVC hashes (same inputs, same bytes).
 """
 
 from __future__ import annotations
 
 import dataclasses
-import io
-import json
 import math
 import os
 import time
@@ -26,151 +32,32 @@ import torch.distributed as dist
 from tqdm import tqdm
 
 from pipeline.config import dumps
-from pipeline.constants import TARGET_CLASSES
 from pipeline.errors import UserError
-from pipeline.outputs import (
-    clean_stale_temporaries,
-    output_lock,
-    temporary_path,
-    write_bytes,
-    write_text,
-)
-from pipeline.protocol import max_steps
+from pipeline.outputs import clean_stale_temporaries, output_lock
 from pipeline.provenance import provenance
 from pipeline.seeds import derive_seed
 from pipeline.sim.episodes import sample_episodes
-from pipeline.sim.scene import scene_ids
-from pipeline.sim.store import get_scene
-from train.config import INPUT_CACHE, TrainConfig, VariantConfig, train_config, variant_config
-from train.env import TARGET_INDEX, GraphTables, NavEnv
-from train.features import FeatureStore, array_shapes, fingerprints, open_split_caches
+from train.checkpoint import check_resumable, load_checkpoint, save_checkpoint
+from train.config import TrainConfig, train_config, variant_config
+from train.curves import curve_point, read_timing, write_reports, write_timing
+from train.features import array_shapes, fingerprints
 from train.learners import LEARNERS, a3c_loss, autocast, expert_nll, imitation_loss, rollout
-from train.model import MVVIN, TARGET_DIM, InteractionLoss, feature_stats
+from train.model import feature_stats
+from train.policy import (
+    Policy,
+    Split,
+    build_model,
+    load_split,
+    reset_to,
+    run_episodes,
+    target_table,
+)
+
+__all__ = ["TrainingDiverged", "build_model", "load_split", "target_table", "train"]
 
 
 class TrainingDiverged(UserError):
     """The loss became NaN or infinite; no step was taken with it."""
-
-
-def target_table(device="cpu", source: str = "glove50") -> torch.Tensor:
-    """(C, D) word vectors of every target class, in TARGET_CLASSES order (see
-    ``TrainConfig.target_embedding``: GloVe 50-d, or a JSON table such as SAVN's 300-d)."""
-    from pipeline.speech.embedding import target_embedding
-
-    if source == "auto":
-        from pipeline.savn_import.importer import GLOVE_TABLE
-        from pipeline.sim.store import DEFAULT_STORE
-
-        table = Path(DEFAULT_STORE) / GLOVE_TABLE
-        source = str(table) if table.exists() else "glove50"
-    if source == "glove50":
-        rows = [target_embedding(t) for t in TARGET_CLASSES]
-    else:
-        path = Path(source)
-        try:
-            table = json.loads(path.read_text())
-        except (OSError, ValueError) as e:
-            raise UserError(
-                f"train.target_embedding: cannot read {path} ({e}); run `python -m pipeline "
-                f"import-savn` with a release that has thor_glove, or set it to glove50"
-            ) from None
-        missing = [t for t in TARGET_CLASSES if t not in table]
-        if missing:
-            raise UserError(f"{path} has no vector for {missing}; it needs every target class")
-        rows = [np.asarray(table[t], np.float32) for t in TARGET_CLASSES]
-        if len({len(r) for r in rows}) != 1:
-            raise UserError(f"{path}: the vectors differ in length")
-    return torch.tensor(np.stack(rows), dtype=torch.float32, device=device)
-
-
-@dataclass
-class Split:
-    """Scenes, graph tables and feature rows of one dataset split, on one device."""
-
-    scenes: list
-    env: NavEnv
-    store: FeatureStore
-    caches: dict
-    targets: torch.Tensor | None = None
-    """(C, 50) target-class embeddings."""
-
-
-def load_split(cfg, tc: TrainConfig, vc: VariantConfig, split: str, device, scenes=None) -> Split:
-    if scenes is None:
-        scenes = [get_scene(i.id, cfg) for i in scene_ids(cfg.scenes) if i.split == split]
-    if not scenes:
-        raise UserError(f"no {split} scenes in profile {cfg.profile!r}")
-    caches = open_split_caches(cfg, split, vc.caches, scenes, tc.features, tc.rollouts)
-    tables = GraphTables.from_scenes(scenes).to(device)
-    store = FeatureStore(caches, [s.id for s in scenes], device)
-    store.coverage = store.check_states(tables.num_states, tc.missing_features)
-    return Split(scenes, NavEnv(tables), store, caches)
-
-
-def build_model(
-    vc: VariantConfig, tc: TrainConfig, shapes: dict, target_dim: int = TARGET_DIM
-) -> tuple[MVVIN, InteractionLoss]:
-    model = MVVIN(vc.inputs, shapes, INPUT_CACHE, tc.hidden_size, tc.dropout,
-                  tc.normalize_features, target_dim)  # fmt: skip
-    return model, InteractionLoss(tc.inner_every)
-
-
-def eval_caps(room_types: list[str]) -> list[int]:
-    """SAVN's evaluation step caps (pipeline.protocol), the same as evaluation's."""
-    return [max_steps(r) for r in room_types]
-
-
-def reset_to(env: NavEnv, episodes, tc) -> NavEnv:
-    """Reset ``env`` to ``episodes`` (pipeline.sim.episodes.Episode) with the evaluation caps."""
-    ids = env.tables.scene_ids
-    scene = [ids.index(e.scene_id) for e in episodes]
-    start = [
-        int(env.tables.offset[k]) + e.start_state for k, e in zip(scene, episodes, strict=True)
-    ]
-    target = [TARGET_INDEX[e.target] for e in episodes]
-    env.reset(scene, target, start, eval_caps([e.room_type for e in episodes]))
-    return env
-
-
-def run_episodes(model, loss_net, split: Split, episodes, tc, learner, seed=0, greedy=False):
-    """Run ``episodes`` (pipeline.sim.episodes.Episode) in one batch with the evaluation caps;
-    ``savn`` adapts at test time with its learned loss (SAVN). Returns the env and rollout."""
-    env = reset_to(split.env, episodes, tc)
-    gen = torch.Generator(device=env.device).manual_seed(seed)
-    model.eval()
-    adaptive = LEARNERS[learner][1]
-    # savn adapts at test time, so its forward passes keep a (short) graph; a3c needs none.
-    with torch.set_grad_enabled(adaptive):
-        ro = rollout(
-            model, env, split.store, split.targets, tc, gen,
-            loss_net=loss_net, adapt=adaptive, create_graph=False, greedy=greedy,
-        )  # fmt: skip
-    model.train()
-    return env, ro
-
-
-def validate(model, loss_net, split: Split, episodes, tc, learner) -> dict[str, float]:
-    env, ro = run_episodes(model, loss_net, split, episodes, tc, learner, seed=tc.seed)
-    return {
-        "success": float(env.success.float().mean()),
-        "spl": float(env.spl().mean()),
-        "reward": float(ro.reward.sum(0).mean()),
-        "length": float(env.length.float().mean()),
-    }
-
-
-def random_reference(split: Split, episodes, tc, seed: int = 0, repeats: int = 8) -> dict:
-    """A uniformly random agent (Done included) on the validation episodes, with the same caps,
-    averaged over ``repeats`` seeds: the bar the learning goal is measured against."""
-    success = spl = 0.0
-    for r in range(repeats):
-        env = reset_to(split.env, episodes, tc)
-        gen = torch.Generator(device=env.device).manual_seed(seed + r)
-        while not bool(env.done.all()):
-            env.step(torch.randint(0, 6, (len(episodes),), generator=gen, device=env.device))
-        success += float(env.success.float().mean()) / repeats
-        spl += float(env.spl().mean()) / repeats
-    return {"success": success, "spl": spl}
 
 
 def _world() -> tuple[int, int]:
@@ -254,29 +141,18 @@ def pretrain(model, opt, split: Split, tc, rank: int, start: int, progress: bool
     return losses
 
 
-def _save(path: Path, obj: dict) -> None:
-    # Saved through a buffer: torch names the archive's records after the file, and the
-    # temporary's name holds the process id, which would change the bytes from run to run.
-    buf = io.BytesIO()
-    torch.save(obj, buf)
-    write_bytes(path, buf.getvalue())
-
-
-def load_checkpoint(path: Path, device, mend: str) -> dict:
-    """``torch.load`` of a checkpoint, with a clear error (naming ``mend``) for a file that is
-    truncated, empty or not a checkpoint."""
-    try:
-        ck = torch.load(path, map_location=device, weights_only=False)
-    except FileNotFoundError:
-        raise UserError(f"{path} not found; {mend}") from None
-    except Exception as e:  # torch raises several types for a damaged zip or pickle
-        raise UserError(
-            f"{path} is not a readable checkpoint ({type(e).__name__}: {e}); {mend}"
-        ) from None
-    missing = [k for k in ("config", "shapes", "inputs", "model", "state") if k not in ck]
-    if not isinstance(ck, dict) or missing:
-        raise UserError(f"{path} is not an MVV-IN checkpoint (lacks {missing}); {mend}")
-    return ck
+def random_reference(split: Split, episodes, seed: int = 0, repeats: int = 8) -> dict:
+    """A uniformly random agent (Done included) on the validation episodes, with the same caps,
+    averaged over ``repeats`` seeds: the bar the learning goal is measured against."""
+    success = spl = 0.0
+    for r in range(repeats):
+        env = reset_to(split.env, episodes)
+        gen = torch.Generator(device=env.device).manual_seed(seed + r)
+        while not bool(env.done.all()):
+            env.step(torch.randint(0, 6, (len(episodes),), generator=gen, device=env.device))
+        success += float(env.success.float().mean()) / repeats
+        spl += float(env.spl().mean()) / repeats
+    return {"success": success, "spl": spl}
 
 
 def update_step(
@@ -302,6 +178,44 @@ def update_step(
     }
 
 
+@dataclass
+class Run:
+    """One training run: its data, the policy being trained, the optimizer and the loop state
+    (``state`` goes into every checkpoint; ``timing`` into timing.json)."""
+
+    cfg: object
+    out: Path
+    rank: int
+    world: int
+    train: Split
+    val: Split
+    val_episodes: list
+    policy: Policy
+    opt: torch.optim.Optimizer
+    resolved: dict
+    state: dict
+    timing: dict
+
+    @property
+    def tc(self) -> TrainConfig:
+        return self.policy.train
+
+    @property
+    def last(self) -> Path:
+        return self.out / "checkpoints" / "last.pt"
+
+    def save(self, path: Path) -> None:
+        p = self.policy
+        save_checkpoint(path, {
+            "config": self.resolved, "shapes": p.shapes, "inputs": p.inputs, "state": self.state,
+            "targets": p.targets.cpu(),
+            "model": p.model.state_dict(), "interaction_loss": p.interaction_loss.state_dict(),
+            "optimizer": self.opt.state_dict(),
+            "provenance": provenance(self.cfg, stage="train",
+                                     inputs={"caches": dumps(p.inputs)}),
+        })  # fmt: skip
+
+
 def train(
     cfg,
     variant: str,
@@ -315,25 +229,26 @@ def train(
     metrics.json (DVC tracks the checkpoints folder as an output, the rest as metrics/plots).
     ``stop_after`` ends this run after that many updates (tests of resuming)."""
     tc, vc = train_config(cfg), variant_config(cfg, variant)
-    rank, world = _world()
+    rank, _ = _world()
     out = Path(out)
     if rank > 0:
-        return _train(cfg, tc, vc, variant, out, fresh, stop_after, scenes, progress)
+        return _train(start_run(cfg, tc, vc, variant, out, fresh, scenes), stop_after, progress)
     with output_lock(out, f"train {variant}"):
         clean_stale_temporaries(out / "checkpoints" / "last.pt")
         clean_stale_temporaries(out / "checkpoints" / "best.pt")
-        return _train(cfg, tc, vc, variant, out, fresh, stop_after, scenes, progress)
+        return _train(start_run(cfg, tc, vc, variant, out, fresh, scenes), stop_after, progress)
 
 
-def _train(cfg, tc, vc, variant, out, fresh, stop_after, scenes, progress) -> dict:
+def start_run(cfg, tc, vc, variant, out, fresh, scenes) -> Run:
+    """Load the splits, build the model and optimizer, and resume from ``last.pt`` unless
+    ``fresh`` (refusing one made with other settings or caches)."""
     rank, world = _world()
     device = torch.device(tc.device)
     if device.type == "cuda" and world > 1:
         device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", 0)))
     if tc.threads:
         torch.set_num_threads(tc.threads)
-    ckdir = out / "checkpoints"
-    ckdir.mkdir(parents=True, exist_ok=True)
+    (out / "checkpoints").mkdir(parents=True, exist_ok=True)
     train_split = load_split(cfg, tc, vc, "train", device, (scenes or {}).get("train"))
     val_split = load_split(cfg, tc, vc, "val", device, (scenes or {}).get("val"))
     targets = target_table(device, tc.target_embedding)
@@ -363,197 +278,107 @@ def _train(cfg, tc, vc, variant, out, fresh, stop_after, scenes, progress) -> di
         params, lr=tc.lr, betas=(0.9, 0.999), eps=tc.adam_eps, amsgrad=tc.amsgrad
     )
     val_episodes = sample_episodes(val_split.scenes, tc.val_per_room_type, tc.seed)
-    updates = math.ceil(tc.episodes / (tc.num_envs * world))
-    eval_every = max(1, round(tc.eval_every / (tc.num_envs * world)))
     state = {"update": 0, "env_steps": 0, "best_success": -1.0, "curves": []}
     timing = {"seconds": 0.0, "curve_seconds": []}
-    last = ckdir / "last.pt"
+    last = out / "checkpoints" / "last.pt"
     if last.exists() and not fresh:
         ck = load_checkpoint(last, device, "pass --fresh to start over")
-        if dumps(ck["config"]) != dumps(resolved) or ck["shapes"] != shapes:
-            raise UserError(f"{last} was made with other settings; pass --fresh to start over")
-        if dumps(ck["inputs"]) != dumps(inputs):
-            raise UserError(
-                f"{last} was trained on other feature caches ({_changed(ck['inputs'], inputs)}); "
-                f"pass --fresh to start over on the current ones"
-            )
+        check_resumable(ck, last, resolved, shapes, inputs)
         model.load_state_dict(ck["model"])
         loss_net.load_state_dict(ck["interaction_loss"])
         opt.load_state_dict(ck["optimizer"])
         state = ck["state"]
-        timing = _read_timing(out, state)
+        timing = read_timing(out, state)
     if "random_val" not in state:  # once per run, not again on resuming
-        state["random_val"] = random_reference(val_split, val_episodes, tc, tc.seed)
+        state["random_val"] = random_reference(val_split, val_episodes, tc.seed)
+    state.setdefault("pretrain", 0)
+    policy = Policy(model, loss_net, tc, vc, variant, shapes, inputs, targets)
+    return Run(cfg, out, rank, world, train_split, val_split, val_episodes, policy, opt,
+               resolved, state, timing)  # fmt: skip
 
-    def checkpoint(path: Path) -> None:
-        _save(path, {
-            "config": resolved, "shapes": shapes, "inputs": inputs, "state": state,
-            "targets": targets.cpu(),
-            "model": model.state_dict(), "interaction_loss": loss_net.state_dict(),
-            "optimizer": opt.state_dict(),
-            "provenance": provenance(cfg, stage="train", inputs={"caches": dumps(inputs)}),
-        })  # fmt: skip
 
-    def diverged(step, *args):
-        """``step(*args)``; a non-finite loss becomes an error that says what is kept."""
-        try:
-            return step(*args)
-        except TrainingDiverged as e:
-            kept = (
-                f"{last} (update {state['update']}) is the last good checkpoint"
-                if last.exists()
-                else "no checkpoint was written yet"
-            )
-            raise TrainingDiverged(
-                f"training of {variant} diverged: {e}, at update {state['update']} (pretraining "
-                f"step {state.get('pretrain', 0)}); {kept}. Check the feature caches "
-                f"(`dvc repro featurize@M`) and lower train.lr, then resume, or pass --fresh"
-            ) from None
-
-    bar = tqdm(total=updates, initial=state["update"], disable=not progress or rank > 0,
-               desc=f"train {variant}", unit="upd")  # fmt: skip
-    if state.setdefault("pretrain", 0) < tc.pretrain_updates:
-        t0 = time.perf_counter()
-        losses = diverged(pretrain, model, opt, train_split, tc, rank, state["pretrain"], progress)
+def _train(run: Run, stop_after: int | None, progress: bool) -> dict:
+    """The loop: pretraining, then updates (imitation, then the learner), each validated and
+    checkpointed by ``validate_and_checkpoint``."""
+    tc, state, timing, world = run.tc, run.state, run.timing, run.world
+    model, loss_net = run.policy.model, run.policy.interaction_loss
+    updates = math.ceil(tc.episodes / (tc.num_envs * world))
+    eval_every = max(1, round(tc.eval_every / (tc.num_envs * world)))
+    bar = tqdm(total=updates, initial=state["update"], disable=not progress or run.rank > 0,
+               desc=f"train {run.policy.variant_name}", unit="upd")  # fmt: skip
+    t0 = time.perf_counter()
+    if state["pretrain"] < tc.pretrain_updates:
+        losses = guarded(run, pretrain, model, run.opt, run.train, tc, run.rank,
+                         state["pretrain"], progress)  # fmt: skip
         state["pretrain"] = tc.pretrain_updates
-        timing["seconds"] += time.perf_counter() - t0
-        if rank == 0:
-            val = validate(model, loss_net, val_split, val_episodes, tc, tc.learner)
-            # No training episodes ran in this phase: their reward and success are not
-            # measured (null), not zero.
-            state["curves"].append({
-                "update": 0, "episodes": 0, "env_steps": 0, "train_reward": None,
-                "train_success": None, "loss": float(np.mean(losses[-50:])), "phase": "pretrain",
-                **{f"val_{k}": v for k, v in val.items()},
-            })  # fmt: skip
-            timing["curve_seconds"].append(round(timing["seconds"], 2))
-            state["best_success"] = val["success"]
-            checkpoint(ckdir / "best.pt")
-            checkpoint(last)
-    start_update, t0, window = state["update"], time.perf_counter(), []
+        t0 = validate_and_checkpoint(run, t0, "pretrain", losses[-50:], [], bar)
+    start_update, window = state["update"], []
     while state["update"] < updates:
         u = state["update"]
         if stop_after is not None and u - start_update >= stop_after:
             break
-        torch.manual_seed(derive_seed(tc.seed, rank, "update", u))
-        gen = torch.Generator(device=device).manual_seed(
-            derive_seed(tc.seed, rank, "update", u, "episodes")
+        torch.manual_seed(derive_seed(tc.seed, run.rank, "update", u))
+        gen = torch.Generator(device=run.train.env.device).manual_seed(
+            derive_seed(tc.seed, run.rank, "update", u, "episodes")
         )
         imitate = u * tc.num_envs * world < tc.imitation_episodes
-        for group in opt.param_groups:
+        for group in run.opt.param_groups:
             group["lr"] = (tc.imitation_lr or tc.lr) if imitate else tc.lr
-        info = diverged(
-            update_step, model, loss_net, opt, tc.learner, train_split, tc, gen, imitate
-        )
+        info = guarded(run, update_step, model, loss_net, run.opt, tc.learner, run.train, tc,
+                       gen, imitate)  # fmt: skip
         window.append(info)
         state["update"] = u + 1
         state["env_steps"] += info["env_steps"] * world
         bar.update(1)
         if state["update"] % eval_every == 0 or state["update"] == updates:
-            timing["seconds"] += time.perf_counter() - t0
-            t0 = time.perf_counter()
-            if rank == 0:
-                val = validate(model, loss_net, val_split, val_episodes, tc, tc.learner)
-                point = {
-                    "update": state["update"],
-                    "episodes": state["update"] * tc.num_envs * world,
-                    "env_steps": state["env_steps"],
-                    "train_reward": float(np.mean([w["reward"] for w in window])),
-                    "train_success": float(np.mean([w["success"] for w in window])),
-                    "loss": float(np.mean([w["loss"] for w in window])),
-                    "phase": "imitation" if imitate else tc.learner,
-                    **{f"val_{k}": v for k, v in val.items()},
-                }
-                state["curves"].append(point)
-                timing["curve_seconds"].append(round(timing["seconds"], 2))
-                bar.set_postfix(val_success=f"{val['success']:.2f}", loss=f"{point['loss']:.3f}")
-                if val["success"] > state["best_success"]:
-                    state["best_success"] = val["success"]
-                    checkpoint(ckdir / "best.pt")
-                checkpoint(last)
-                _write_timing(out, state, timing)
+            phase = "imitation" if imitate else tc.learner
+            t0 = validate_and_checkpoint(run, t0, phase, [w["loss"] for w in window], window, bar)
             window = []
     bar.close()
     timing["seconds"] += time.perf_counter() - t0
-    if rank == 0:
-        _write_timing(out, state, timing)
-    if rank == 0 and state["update"] == updates:
-        write_reports(out, variant, state, resolved)
+    if run.rank == 0:
+        write_timing(run.out, state, timing)
+        if state["update"] == updates:
+            write_reports(run.out, run.policy.variant_name, state, run.resolved)
     return {**state, "seconds": timing["seconds"]}
 
 
-def _changed(old: dict, new: dict) -> str:
-    """The first differing fingerprint between two ``inputs`` records, as ``split/m/key``."""
-    for split in sorted(set(old) | set(new)):
-        for m in sorted(set(old.get(split, {})) | set(new.get(split, {}))):
-            a, b = old.get(split, {}).get(m, {}), new.get(split, {}).get(m, {})
-            for k in sorted(set(a) | set(b)):
-                if a.get(k) != b.get(k):
-                    return f"{split}/{m} {k}: {a.get(k)!r} then, {b.get(k)!r} now"
-    return "?"
+def validate_and_checkpoint(run: Run, t0: float, phase: str, losses, window, bar) -> float:
+    """The end of a training interval (on rank 0): validate, add the curve point, write
+    ``best.pt`` when the validation success is the best so far and ``last.pt``. Returns the
+    clock of the next interval (validation counts towards it)."""
+    state, timing = run.state, run.timing
+    timing["seconds"] += time.perf_counter() - t0
+    t0 = time.perf_counter()
+    if run.rank > 0:
+        return t0
+    val = run_episodes(run.policy, run.val, run.val_episodes, seed=run.tc.seed).summary()
+    episodes = state["update"] * run.tc.num_envs * run.world
+    point = curve_point(state, episodes, phase, losses, window, val)
+    state["curves"].append(point)
+    timing["curve_seconds"].append(round(timing["seconds"], 2))
+    bar.set_postfix(val_success=f"{val['success']:.2f}", loss=f"{point['loss']:.3f}")
+    if val["success"] > state["best_success"]:
+        state["best_success"] = val["success"]
+        run.save(run.out / "checkpoints" / "best.pt")
+    run.save(run.last)
+    write_timing(run.out, state, timing)
+    return t0
 
 
-TIMING = "timing.json"
-"""Wall-clock seconds of a training run, beside (not inside) the outputs DVC hashes."""
-
-
-def _write_timing(out: Path, state: dict, timing: dict) -> None:
-    write_text(out / TIMING, json.dumps({**timing, "update": state["update"]}, indent=1))
-
-
-def _read_timing(out: Path, state: dict) -> dict:
-    """The timing of the run being resumed (zeros when it is missing or from another run)."""
+def guarded(run: Run, step, *args):
+    """``step(*args)``; a non-finite loss becomes an error that says what is kept."""
     try:
-        t = json.loads((out / TIMING).read_text())
-        if t.get("update") == state["update"] and len(t["curve_seconds"]) == len(state["curves"]):
-            return {"seconds": float(t["seconds"]), "curve_seconds": list(t["curve_seconds"])}
-    except (OSError, ValueError, KeyError, TypeError):
-        pass
-    return {"seconds": 0.0, "curve_seconds": [None] * len(state["curves"])}
-
-
-def write_reports(out: Path, variant: str, state: dict, resolved: dict) -> None:
-    curves, end = state["curves"], state["curves"][-1] if state["curves"] else {}
-    _atomic_text(out / "curves.json", json.dumps(curves, indent=1))
-    metrics = {
-        "variant": variant,
-        "trained": True,
-        "learner": resolved["train"]["learner"],
-        "world_size": resolved["world_size"],
-        "updates": state["update"],
-        "env_steps": state["env_steps"],
-        "best_val_success": state["best_success"],
-        "random_val_success": state.get("random_val", {}).get("success"),
-        "random_val_spl": state.get("random_val", {}).get("spl"),
-        "final": end,
-    }
-    _atomic_text(out / "metrics.json", json.dumps(metrics, indent=1))
-    plot_curves(curves, out / "curves.png", variant, state.get("random_val"))
-
-
-def _atomic_text(path: Path, text: str) -> None:
-    write_text(path, text)
-
-
-def plot_curves(curves: list[dict], path: Path, title: str, random: dict | None = None) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(1, 3, figsize=(11, 3))
-    x = [c["episodes"] for c in curves]
-    for ax, key in zip(axes, ("val_success", "val_spl", "train_reward"), strict=True):
-        ax.plot(x, [math.nan if c[key] is None else c[key] for c in curves], marker=".")
-        ref = (random or {}).get(key.removeprefix("val_")) if key.startswith("val_") else None
-        if ref is not None:
-            ax.axhline(ref, color="grey", linestyle="--", label="random agent")
-            ax.legend(loc="best", fontsize=7)
-        ax.set_title(key)
-        ax.set_xlabel("training episodes")
-    fig.suptitle(title)
-    fig.tight_layout()
-    tmp = temporary_path(path, ".png")
-    fig.savefig(tmp, dpi=80, metadata={"Software": None})
-    plt.close(fig)
-    os.replace(tmp, path)
+        return step(*args)
+    except TrainingDiverged as e:
+        state = run.state
+        kept = (
+            f"{run.last} (update {state['update']}) is the last good checkpoint"
+            if run.last.exists()
+            else "no checkpoint was written yet"
+        )
+        raise TrainingDiverged(
+            f"training of {run.policy.variant_name} diverged: {e}, at update {state['update']} "
+            f"(pretraining step {state.get('pretrain', 0)}); {kept}. Check the feature caches "
+            f"(`dvc repro featurize@M`) and lower train.lr, then resume, or pass --fresh"
+        ) from None
