@@ -28,15 +28,14 @@ VARIANTS = ("baseline", "region_attention")
 def trained(tmp_path_factory, tiny_scene):
     """(root, params, store, models): a params copy, the stored scenes, two trained variants
     and a copy of the evaluation folders (oracle, random, both variants)."""
-    from pipeline.config import load_config
+    from pipeline.config import compose, load_config
     from pipeline.sim.scene import scene_ids
     from pipeline.sim.store import save_scene
     from train.driver import train
     from train.synthetic import SMALL_SHAPES, write_synthetic_caches
 
     root = tmp_path_factory.mktemp("policy_eval")
-    params = yaml.safe_load((REPO / "params.yaml").read_text())
-    tiny = params["profiles"]["tiny"]
+    tiny = compose("tiny", REPO / "conf")
     tiny["featurize"] = {**tiny.get("featurize", {})}
     for m in SMALL_SHAPES:
         tiny["featurize"][m] = {"source": "synthetic"}
@@ -50,7 +49,7 @@ def trained(tmp_path_factory, tiny_scene):
         "pretrain_updates": 2,
         "imitation_episodes": 8,
     }
-    (root / "params.yaml").write_text(yaml.safe_dump(params))
+    (root / "params.yaml").write_text(yaml.safe_dump(tiny, sort_keys=False))
     cfg = load_config("tiny", root / "params.yaml")
     store = root / "scenes"
     scenes = {}
