@@ -11,7 +11,8 @@ from typing import Protocol
 
 import numpy as np
 
-from pipeline.constants import DONE, NUM_ACTIONS
+from pipeline.constants import NUM_ACTIONS
+from pipeline.sim.graph import shortest_path_action
 
 
 class Agent(Protocol):
@@ -44,15 +45,7 @@ class OracleAgent:
         self.next_state = scene.graph.next_state
 
     def act(self, state: int) -> int:
-        here = self.lengths[state]
-        if here == 1:
-            return DONE
-        for a in range(DONE):
-            if self.lengths[self.next_state[state, a]] == here - 1:
-                return a
-        raise RuntimeError(
-            f"no shortest-path step from state {state}: the optimal table is inconsistent"
-        )
+        return shortest_path_action(self.next_state, self.lengths, state)
 
 
 AGENTS = {"random": RandomAgent, "oracle": OracleAgent}

@@ -130,3 +130,22 @@ def test_bad_state_and_action_errors(tiny_scene):
         g.step(0, "Jump")
     with pytest.raises(ValueError, match="out of range"):
         g.step(0, len(ACTIONS))
+
+
+def test_one_shortest_path_walker_follows_the_optimal_lengths(tiny_scene):
+    from pipeline.sim.graph import shortest_path, shortest_path_action
+    from train.env import TARGET_INDEX, GraphTables, NavEnv
+
+    scene = tiny_scene("FloorPlan1")
+    target = scene.targets[0]
+    lengths, nxt = scene.optimal[target], scene.graph.next_state
+    starts = np.nonzero(lengths > 0)[0][::7][:40]
+    for s in starts:
+        path = shortest_path(nxt, lengths, s)
+        assert len(path) == lengths[s] and scene.target_visible(target)[path[-1]]
+    # Training's expert labels every shortest-path move; the walker takes one of them.
+    env = NavEnv(GraphTables.from_scenes([scene]))
+    env.reset([0] * len(starts), [TARGET_INDEX[target]] * len(starts), starts, 100)
+    labels = env.expert().numpy()
+    for k, s in enumerate(starts):
+        assert labels[k, shortest_path_action(nxt, lengths, s)]

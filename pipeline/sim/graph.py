@@ -217,3 +217,29 @@ def optimal_lengths(next_state: np.ndarray, goal: np.ndarray) -> np.ndarray:
                 dist[s] = dist[t] + 1
                 queue.append(s)
     return dist
+
+
+def shortest_path_action(next_state: np.ndarray, lengths: np.ndarray, state: int) -> int:
+    """The action of one shortest path from ``state`` towards the nearest goal of ``lengths``
+    (``optimal_lengths``): Done at a goal, else the first move (in action order) that lowers
+    the length by one. The one walker of the project: the oracle agent and the top-down path
+    follow it; training's expert (``train.env.NavEnv.expert``) labels every such move."""
+    here = lengths[state]
+    if here == UNREACHABLE:
+        raise ValueError(f"no goal is reachable from state {state}")
+    if here == 1:
+        return DONE
+    for a in range(DONE):
+        if lengths[next_state[state, a]] == here - 1:
+            return a
+    raise RuntimeError(
+        f"no shortest-path step from state {state}: the length table is inconsistent"
+    )
+
+
+def shortest_path(next_state: np.ndarray, lengths: np.ndarray, start: int) -> list[int]:
+    """States along the shortest path ``shortest_path_action`` walks from ``start`` to a goal."""
+    path = [int(start)]
+    while lengths[path[-1]] > 1:
+        path.append(int(next_state[path[-1], shortest_path_action(next_state, lengths, path[-1])]))
+    return path
