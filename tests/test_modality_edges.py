@@ -1,0 +1,171 @@
+"""The README's "Adding a modality" walkthrough, run: an ``edges`` modality (the fraction of
+Canny edge pixels per 7x7 cell of the RGB frame) registered by this module, featurized on
+frames rendered from tiny-profile scenes, trained a few episodes and evaluated.
+
+Everything the modality is lives in the block below (what a new ``featurize/modalities/edges.py``
+holds); the rest is the params entries and the stages. The rendered frames stand in for a
+recorded rollout split (they carry a stand-in ``meta/rollouts.json``), and the rgb input reads
+generated caches (``train.synthetic``), so the test needs no video and no network weights.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+import torch
+import torch.nn.functional as F
+import yaml
+
+from featurize import registry
+from featurize.config import ModalityConfig
+from featurize.encoders import Encoder
+from pipeline.config import ConfigError
+from train.processors import spatial
+
+# --- featurize/modalities/edges.py ---------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class EdgesConfig(ModalityConfig):
+    """``featurize.edges``: Canny's hysteresis thresholds and the grid of cells."""
+
+    source: str = "sensor"
+    low: float = 100.0
+    """Canny's lower threshold (on 0..255 grey levels)."""
+    high: float = 200.0
+    """Canny's upper threshold."""
+    grid: int = 7
+    """Cells per side."""
+
+
+EDGES = registry.register(registry.Modality("edges", settings=EdgesConfig))
+
+
+@EDGES.encoder("sensor", "canny", default=True)
+class CannyCells(Encoder):
+    """(1, grid, grid): the fraction of Canny edge pixels in each cell of the frame."""
+
+    needs = ("rgb",)
+    fingerprint = classmethod(lambda cls, spec: "none")  # no weights
+
+    def __init__(self, spec, device="cpu"):
+        super().__init__(spec, device)
+        self.outputs = {"features": ((1, spec.grid, spec.grid), "float")}
+
+    @classmethod
+    def input_size_of(cls, spec):
+        return [spec.grid, spec.grid]
+
+    def encode(self, batch):
+        import cv2
+
+        grey = [cv2.cvtColor(f, cv2.COLOR_RGB2GRAY) for f in batch["rgb"].cpu().numpy()]
+        edges = np.stack([cv2.Canny(g, self.spec.low, self.spec.high) > 0 for g in grey])
+        x = torch.from_numpy(edges).float().unsqueeze(1)
+        return {"features": F.adaptive_avg_pool2d(x, self.spec.grid)}
+
+
+@EDGES.processor("edges")
+def _edges(shapes, dropout=0.0):
+    return spatial(shapes, "edges", 0.0)  # (1, 7, 7) map: 1x1 conv to 64 channels
+
+
+# --- The walkthrough -----------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module", autouse=True)
+def registered():
+    yield
+    registry.unregister("edges")
+
+
+def with_edges(cfg, root):
+    """The tiny profile plus the params entries of the walkthrough."""
+    sections = {k: dict(v) if isinstance(v, dict) else v for k, v in cfg.sections.items()}
+    featurize = sections["featurize"]
+    featurize["modalities"] = [*featurize["modalities"], "edges"]
+    featurize["edges"] = {"low": 50, "high": 150}
+    featurize["rgb"] = {"source": "synthetic"}  # generated rgb caches (train.synthetic)
+    sections["variants"] = {
+        **sections["variants"],
+        "edges": {"inputs": ["rgb", "edges"], "description": "RGB + Canny edges"},
+    }
+    sections["train"] = {
+        **sections["train"],
+        "variants": ["edges"],
+        "features": str(root / "features"),
+        "rollouts": str(root / "rollouts"),
+        "episodes": 8,
+        "num_envs": 8,
+        "eval_every": 8,
+        "pretrain_updates": 2,
+        "imitation_episodes": 0,
+        "missing_features": "zero",
+    }
+    return dataclasses.replace(cfg, sections=sections)
+
+
+def test_edges_modality_featurized_trained_and_evaluated(tmp_path, tiny_scene, tiny_cfg):
+    from featurize.cache import open_cache
+    from featurize.config import featurize_config
+    from featurize.encoders import build_encoder
+    from featurize.frames import SimFrames, dataset_fingerprint
+    from featurize.stage import featurize_split
+    from pipeline.cli import main
+    from pipeline.config import RenderConfig
+    from pipeline.provenance import file_fingerprint
+    from pipeline.rollouts.writer import ROLLOUTS_META
+    from pipeline.sim.scene import scene_ids
+    from pipeline.sim.store import save_scene
+    from train.config import INPUT_CACHE
+    from train.driver import train
+    from train.synthetic import write_synthetic_caches
+
+    cfg = with_edges(tiny_cfg, tmp_path)
+    fcfg = dataclasses.replace(featurize_config(cfg), workers=0, batch_size=8, shard_size=64)
+    assert "edges" in registry.modality_names() and INPUT_CACHE["edges"] == "edges"
+    spec = fcfg.modality("edges")
+    assert (spec.low, spec.high, spec.grid) == (50.0, 150.0, 7)
+    with pytest.raises(ConfigError, match=r"featurize.edges.lo \(did you mean 'low'\?\)"):
+        featurize_config({"edges": {"lo": 10}}).settings("edges")
+
+    scenes, store = {}, tmp_path / "scenes"
+    for s in scene_ids(cfg.scenes):
+        scenes.setdefault(s.split, []).append(tiny_scene(s.id))
+        save_scene(scenes[s.split][-1], store, cfg)
+    encoder = build_encoder("edges", spec)
+    for split, ss in scenes.items():
+        write_synthetic_caches(tmp_path / "features", split, ss, modalities=("rgb",))
+        meta = tmp_path / "rollouts" / split / ROLLOUTS_META  # stands in for a recorded split
+        meta.parent.mkdir(parents=True)
+        meta.write_text(json.dumps(sorted(sc.id for sc in ss)))
+        frames = SimFrames(
+            {sc.id: sc for sc in ss},
+            RenderConfig(width=32, height=32),
+            {sc.id: range(0, sc.graph.num_states, 25) for sc in ss},
+            keys=encoder.needs,
+        )
+        frames.fingerprint = lambda meta=meta: dataset_fingerprint(
+            file_fingerprint(meta), fcfg.max_frames
+        )
+        path = featurize_split(frames, encoder, tmp_path / "features" / split / "edges", fcfg,
+                               progress=False)  # fmt: skip
+        cache = open_cache(path)
+        assert cache.meta["spec"]["low"] == 50.0 and cache.shape == (1, 7, 7)
+        f = np.asarray(cache.features, np.float32)
+        assert f.min() >= 0 and f.max() <= 1 and f.max() > 0  # some cells have edges
+
+    train(cfg, "edges", tmp_path / "models" / "edges", scenes=scenes, progress=False)
+    params = tmp_path / "params.yaml"
+    params.write_text(yaml.safe_dump(json.loads(json.dumps(cfg.to_dict()))))
+    out = tmp_path / "eval" / "edges"
+    ck = tmp_path / "models" / "edges" / "checkpoints" / "best.pt"
+    code = main(["evaluate", "--agent", "policy", "--checkpoint", str(ck), "--profile", "tiny",
+                 "--params", str(params), "--scenes", str(store), "--out", str(out),
+                 "--timing", str(tmp_path / "timing.json"), "--overwrite"])  # fmt: skip
+    assert code == 0
+    assert json.loads((tmp_path / "models" / "edges" / "metrics.json").read_text())
