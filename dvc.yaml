@@ -45,9 +45,12 @@ stages:
     - pipeline/sim/assets.py
     - pipeline/sim/commands.py
     - pipeline/sim/episodes.py
+    - pipeline/sim/floorplan.py
     - pipeline/sim/geometry.py
     - pipeline/sim/graph.py
     - pipeline/sim/layout.py
+    - pipeline/sim/placement.py
+    - pipeline/sim/recipes.py
     - pipeline/sim/render.py
     - pipeline/sim/scene.py
     - pipeline/sim/store.py
@@ -110,9 +113,12 @@ stages:
     - pipeline/sim/assets.py
     - pipeline/sim/commands.py
     - pipeline/sim/episodes.py
+    - pipeline/sim/floorplan.py
     - pipeline/sim/geometry.py
     - pipeline/sim/graph.py
     - pipeline/sim/layout.py
+    - pipeline/sim/placement.py
+    - pipeline/sim/recipes.py
     - pipeline/sim/render.py
     - pipeline/sim/scene.py
     - pipeline/sim/store.py
@@ -218,9 +224,12 @@ stages:
       - pipeline/sim/assets.py
       - pipeline/sim/commands.py
       - pipeline/sim/episodes.py
+      - pipeline/sim/floorplan.py
       - pipeline/sim/geometry.py
       - pipeline/sim/graph.py
       - pipeline/sim/layout.py
+      - pipeline/sim/placement.py
+      - pipeline/sim/recipes.py
       - pipeline/sim/render.py
       - pipeline/sim/scene.py
       - pipeline/sim/store.py
@@ -282,9 +291,12 @@ stages:
     - pipeline/sim/__init__.py
     - pipeline/sim/assets.py
     - pipeline/sim/commands.py
+    - pipeline/sim/floorplan.py
     - pipeline/sim/geometry.py
     - pipeline/sim/graph.py
     - pipeline/sim/layout.py
+    - pipeline/sim/placement.py
+    - pipeline/sim/recipes.py
     - pipeline/sim/render.py
     - pipeline/sim/scene.py
     - pipeline/sim/store.py
@@ -395,9 +407,12 @@ stages:
       - pipeline/sim/assets.py
       - pipeline/sim/commands.py
       - pipeline/sim/episodes.py
+      - pipeline/sim/floorplan.py
       - pipeline/sim/geometry.py
       - pipeline/sim/graph.py
       - pipeline/sim/layout.py
+      - pipeline/sim/placement.py
+      - pipeline/sim/recipes.py
       - pipeline/sim/render.py
       - pipeline/sim/scene.py
       - pipeline/sim/store.py
@@ -503,9 +518,12 @@ stages:
     - pipeline/sim/assets.py
     - pipeline/sim/commands.py
     - pipeline/sim/episodes.py
+    - pipeline/sim/floorplan.py
     - pipeline/sim/geometry.py
     - pipeline/sim/graph.py
     - pipeline/sim/layout.py
+    - pipeline/sim/placement.py
+    - pipeline/sim/recipes.py
     - pipeline/sim/render.py
     - pipeline/sim/scene.py
     - pipeline/sim/store.py
@@ -606,9 +624,12 @@ stages:
       - pipeline/sim/assets.py
       - pipeline/sim/commands.py
       - pipeline/sim/episodes.py
+      - pipeline/sim/floorplan.py
       - pipeline/sim/geometry.py
       - pipeline/sim/graph.py
       - pipeline/sim/layout.py
+      - pipeline/sim/placement.py
+      - pipeline/sim/recipes.py
       - pipeline/sim/render.py
       - pipeline/sim/scene.py
       - pipeline/sim/store.py
@@ -731,9 +752,12 @@ stages:
       - pipeline/sim/assets.py
       - pipeline/sim/commands.py
       - pipeline/sim/episodes.py
+      - pipeline/sim/floorplan.py
       - pipeline/sim/geometry.py
       - pipeline/sim/graph.py
       - pipeline/sim/layout.py
+      - pipeline/sim/placement.py
+      - pipeline/sim/recipes.py
       - pipeline/sim/render.py
       - pipeline/sim/scene.py
       - pipeline/sim/store.py
@@ -848,9 +872,12 @@ stages:
     - pipeline/sim/assets.py
     - pipeline/sim/commands.py
     - pipeline/sim/episodes.py
+    - pipeline/sim/floorplan.py
     - pipeline/sim/geometry.py
     - pipeline/sim/graph.py
     - pipeline/sim/layout.py
+    - pipeline/sim/placement.py
+    - pipeline/sim/recipes.py
     - pipeline/sim/render.py
     - pipeline/sim/scene.py
     - pipeline/sim/store.py

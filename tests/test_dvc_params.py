@@ -7,6 +7,7 @@ import os
 
 import pytest
 import yaml
+from conftest import PARAMS, REPO
 
 from pipeline.config import (
     compose,
@@ -15,8 +16,6 @@ from pipeline.config import (
     profile_names,
     resolved_params,
 )
-
-from conftest import PARAMS, REPO
 
 CONF = REPO / "conf"
 
