@@ -14,7 +14,7 @@ from pipeline.constants import DONE, LOOK_DOWN, MOVE_AHEAD, ROTATE_LEFT, TARGET_
 from pipeline.errors import UserError
 from train.config import INPUT_CACHE, TrainConfig
 from train.env import STEP_PENALTY, SUCCESS_REWARD, GraphTables, NavEnv
-from train.learners import rollout
+from train.learners import InnerLoop, forced, rollout
 from train.model import MVVIN, InteractionLoss
 
 C = len(TARGET_CLASSES)
@@ -199,8 +199,7 @@ def test_meta_gradient_matches_finite_differences():
     def outer_loss():
         env = NavEnv(tables)
         env.reset([0, 0], [SINK, SINK], [0, 1], 6)
-        ro = rollout(model, env, store, targets, cfg, None, loss_net=loss_net, adapt=True,
-                     actions=actions)  # fmt: skip
+        ro = rollout(model, env, store, targets, cfg, forced(actions), InnerLoop(loss_net))
         # A3C's loss detaches its advantages (so finite differences would not see the same
         # function); a fixed mix of the same per-step terms tests the path through the
         # inner steps all the same.
@@ -380,9 +379,8 @@ def test_imitation_loss_is_expert_nll():
     cfg = TrainConfig(learner="a3c")
     env.reset([0, 0], [SINK] * 2, [0, 4], 3)
     targets = torch.randn(C, 50)
-    ro = rollout(model, env, Store(), targets, cfg, torch.Generator(), expert=True,
-                 actions=torch.tensor([[MOVE_AHEAD, ROTATE_LEFT], [MOVE_AHEAD, MOVE_AHEAD],
-                                       [DONE, DONE]]))  # fmt: skip
+    actions = torch.tensor([[MOVE_AHEAD, ROTATE_LEFT], [MOVE_AHEAD, MOVE_AHEAD], [DONE, DONE]])
+    ro = rollout(model, env, Store(), targets, cfg, forced(actions), expert=True)
     # Episode 0: states 0, 1, 2 with expert sets {Ahead, Left}, {Ahead}, {Done}; episode 1
     # sits in the dead end (no label, so no imitation term) until its cap.
     assert ro.imitation[:, 1].tolist() == [0.0, 0.0, 0.0]
@@ -493,8 +491,8 @@ def test_time_batched_gates_give_the_plain_gradients(learner, monkeypatch):
     def gradients():
         env = NavEnv(tables)
         env.reset([0, 0], [SINK, SINK], [0, 1], 6)
-        ro = rollout(model, env, store, targets, cfg, None, loss_net=loss_net,
-                     adapt=learner == "savn", actions=actions)  # fmt: skip
+        inner = InnerLoop(loss_net) if learner == "savn" else None
+        ro = rollout(model, env, store, targets, cfg, forced(actions), inner)
         assert model.lstm.time_batched is None  # set for the rollout only
         for p in params:
             p.grad = None

@@ -41,7 +41,15 @@ from train.checkpoint import check_resumable, load_checkpoint, save_checkpoint
 from train.config import TrainConfig, train_config, variant_config
 from train.curves import curve_point, read_timing, write_reports, write_timing
 from train.features import array_shapes, fingerprints
-from train.learners import LEARNERS, a3c_loss, autocast, expert_nll, imitation_loss, rollout
+from train.learners import (
+    LEARNERS,
+    a3c_loss,
+    autocast,
+    expert_nll,
+    imitation_loss,
+    rollout,
+    sample_from,
+)
 from train.model import feature_stats
 from train.policy import (
     Policy,
@@ -162,7 +170,9 @@ def update_step(
     ``imitate``: the warm start's update instead (no adaptation, expert labels, imitation_loss)."""
     split.env.sample(tc.num_envs, tc.max_steps, gen)
     if imitate:
-        ro = rollout(model, split.env, split.store, split.targets, tc, gen, expert=True)
+        ro = rollout(
+            model, split.env, split.store, split.targets, tc, sample_from(gen), expert=True
+        )
         loss, info = imitation_loss(ro, tc)
     else:
         ro = LEARNERS[learner][0](model, loss_net, split.env, split.store, split.targets, tc, gen)

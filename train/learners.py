@@ -128,30 +128,58 @@ def inner_update(loss_net, params, history, active, lr: float, create_graph: boo
     return new
 
 
+ActionRule = Callable[[torch.Tensor, int], torch.Tensor]
+"""How a rollout picks the (N,) actions from the (N, 6) probabilities at step ``t``."""
+
+
+def sample_from(generator: torch.Generator) -> ActionRule:
+    """Actions sampled from the policy (SAVN samples in evaluation too)."""
+    return lambda probs, t: torch.multinomial(
+        probs.detach().float(), 1, generator=generator
+    ).squeeze(1)
+
+
+def argmax_action(probs: torch.Tensor, t: int) -> torch.Tensor:
+    """The policy's most likely action."""
+    return probs.argmax(-1)
+
+
+def forced(actions: torch.Tensor) -> ActionRule:
+    """The given (T, N) actions, whatever the policy says (tests)."""
+    return lambda probs, t: actions[t]
+
+
+@dataclass(frozen=True)
+class InnerLoop:
+    """savn's per-episode adaptation on the learned interaction loss ``loss_net``. In training
+    (``create_graph``) the outer gradient goes through the inner steps; at test time each
+    inner step's weights are fresh leaves and the graph is cut once per window."""
+
+    loss_net: torch.nn.Module
+    create_graph: bool = True
+
+
 def rollout(
     model,
     env,
     store,
     target_table: torch.Tensor,
     cfg,
-    generator: torch.Generator,
-    loss_net=None,
-    adapt: bool = False,
-    create_graph: bool = True,
-    actions: torch.Tensor | None = None,
-    greedy: bool = False,
+    act: ActionRule,
+    inner: InnerLoop | None = None,
     expert: bool = False,
 ) -> Rollout:
-    """Run the episodes ``env`` was reset to until all are done. ``actions`` (T, N) forces
-    the actions (tests); otherwise they are sampled from the policy (SAVN samples in
-    evaluation too) or, with ``greedy``, its argmax."""
+    """Run the episodes ``env`` was reset to until all are done, picking actions by ``act``;
+    ``inner`` adapts each episode's weights as it goes (savn); ``expert`` also records the
+    expert's -log-likelihood at every state visited (DAgger's labels)."""
     n, dev = len(env.state), env.device
     dtype = next(model.parameters()).dtype
     hx = torch.zeros(n, model.hidden_size, device=dev, dtype=dtype)
     cx = torch.zeros_like(hx)
     prev = torch.zeros(n, NUM_ACTIONS, device=dev, dtype=dtype)  # SAVN: no previous action
     emb = target_table[env.target].to(dtype)
-    params = None
+    params, adapt = None, inner is not None
+    create_graph = inner is None or inner.create_graph
     if adapt:
         # Per-episode views of theta from the first step on: the inner gradient of episode i
         # must be taken with respect to the weights episode i used.
@@ -196,12 +224,7 @@ def rollout(
                 hx, cx = hx.index_copy(0, rows, h.to(dtype)), cx.index_copy(0, rows, c.to(dtype))
             log_probs = F.log_softmax(logits, -1)
             probs = log_probs.exp()
-            if actions is not None:
-                a = actions[t]
-            elif greedy:
-                a = probs.argmax(-1)
-            else:
-                a = torch.multinomial(probs.detach().float(), 1, generator=generator).squeeze(1)
+            a = act(probs, t)
             if expert:  # labels of the state the action is taken in, before the step
                 rec["imitation"].append(expert_nll(log_probs, env.expert()))
             reward, done = env.step(a)
@@ -222,7 +245,7 @@ def rollout(
                 if t % cfg.inner_every == 0 and bool(running.any()):
                     with torch.enable_grad():
                         params = inner_update(
-                            loss_net,
+                            inner.loss_net,
                             params,
                             torch.stack(history, 1),
                             running,
@@ -304,12 +327,14 @@ def imitation_loss(ro: Rollout, cfg) -> tuple[torch.Tensor, dict[str, float]]:
     }
 
 
-def a3c_episodes(model, loss_net, env, store, targets, cfg, gen, **kw) -> Rollout:
-    return rollout(model, env, store, targets, cfg, gen, **kw)
+def a3c_episodes(model, loss_net, env, store, targets, cfg, gen) -> Rollout:
+    """A training batch of the non-adaptive learner: sampled actions, shared weights."""
+    return rollout(model, env, store, targets, cfg, sample_from(gen))
 
 
-def savn_episodes(model, loss_net, env, store, targets, cfg, gen, **kw) -> Rollout:
-    return rollout(model, env, store, targets, cfg, gen, loss_net=loss_net, adapt=True, **kw)
+def savn_episodes(model, loss_net, env, store, targets, cfg, gen) -> Rollout:
+    """A training batch of savn: sampled actions, each episode adapting with ``loss_net``."""
+    return rollout(model, env, store, targets, cfg, sample_from(gen), InnerLoop(loss_net))
 
 
 # name -> (run a batch of episodes, uses the learned interaction loss)

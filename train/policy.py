@@ -28,7 +28,7 @@ from pipeline.sim.store import get_scene
 from train.config import INPUT_CACHE, TrainConfig, VariantConfig
 from train.env import TARGET_INDEX, GraphTables, NavEnv
 from train.features import FeatureStore, array_shapes, check_same_encoders, open_split_caches
-from train.learners import LEARNERS, rollout
+from train.learners import LEARNERS, InnerLoop, argmax_action, rollout, sample_from
 from train.model import MVVIN, TARGET_DIM, InteractionLoss
 
 
@@ -252,10 +252,9 @@ def run_episodes(
     model.eval()
     # savn adapts at test time, so its forward passes keep a (short) graph; a3c needs none.
     with torch.set_grad_enabled(adaptive):
-        ro = rollout(
-            model, env, data.store, data.targets, policy.train, gen,
-            loss_net=policy.interaction_loss, adapt=adaptive, create_graph=False, greedy=greedy,
-        )  # fmt: skip
+        act = argmax_action if greedy else sample_from(gen)
+        inner = InnerLoop(policy.interaction_loss, create_graph=False) if adaptive else None
+        ro = rollout(model, env, data.store, data.targets, policy.train, act, inner)
     model.train(was_training)
     success, spl = env.success, env.spl()
     if told is not None:
