@@ -442,7 +442,36 @@ stages:
       - scenes
       - render
       - visibility
-      - train
+      - train.learner
+      - train.seed
+      - train.device
+      - train.episodes
+      - train.num_envs
+      - train.max_steps
+      - train.lr
+      - train.adam_eps
+      - train.amsgrad
+      - train.gamma
+      - train.gae_tau
+      - train.entropy_weight
+      - train.value_weight
+      - train.grad_clip
+      - train.inner_lr
+      - train.inner_every
+      - train.inner_max
+      - train.adapt
+      - train.threads
+      - train.hidden_size
+      - train.dropout
+      - train.eval_every
+      - train.val_per_room_type
+      - train.features
+      - train.missing_features
+      - train.pretrain_updates
+      - train.pretrain_batch
+      - train.imitation_episodes
+      - train.imitation_lr
+      - train.normalize_features
       - featurize.rgb
       - featurize.max_frames
       - featurize.dtype
@@ -563,8 +592,8 @@ stages:
     - datasets/commands/commands.jsonl
   reference:
     foreach:
-    - random
-    - oracle
+      random: {}
+      oracle: {}
     do:
       desc: The random agent and the shortest-path oracle (SPL 1.0).
       cmd: python -m pipeline evaluate --agent ${key} --overwrite --out datasets/eval/${key} --timing
@@ -795,7 +824,36 @@ stages:
       - render
       - visibility
       - episodes
-      - train
+      - train.learner
+      - train.seed
+      - train.device
+      - train.episodes
+      - train.num_envs
+      - train.max_steps
+      - train.lr
+      - train.adam_eps
+      - train.amsgrad
+      - train.gamma
+      - train.gae_tau
+      - train.entropy_weight
+      - train.value_weight
+      - train.grad_clip
+      - train.inner_lr
+      - train.inner_every
+      - train.inner_max
+      - train.adapt
+      - train.threads
+      - train.hidden_size
+      - train.dropout
+      - train.eval_every
+      - train.val_per_room_type
+      - train.features
+      - train.missing_features
+      - train.pretrain_updates
+      - train.pretrain_batch
+      - train.imitation_episodes
+      - train.imitation_lr
+      - train.normalize_features
       - featurize.rgb
       - featurize.max_frames
       - featurize.dtype

@@ -332,9 +332,7 @@ def _foreach(items: dict[str, dict[str, list]], template: dict[str, Any]) -> dic
         foreach[k] = {f: v for f, v in foreach[k].items() if v}
     ordered = {key: do[key] for key in ("desc", "cmd", "deps", "params", "outs") if key in do}
     ordered.update({key: v for key, v in do.items() if key not in ordered})
-    if not any(foreach.values()):
-        return {"foreach": list(foreach), "do": ordered}
-    return {"foreach": foreach, "do": ordered}
+    return {"foreach": foreach, "do": ordered}  # a mapping, so that ${key} names the item
 
 
 def render(params: Mapping[str, Any]) -> str:

@@ -119,15 +119,17 @@ def stage_params(stage: str, params: Mapping[str, Any]) -> list[str]:
         return ["speech"]
     if name == "commands":
         return [*SCENE_SECTIONS, "episodes", "speech"]
+    # One variant's stages read every training setting but the list of variants trained.
+    train = [f"train.{k}" for k in params.get("train") or {} if k != "variants"]
     if name == "train":
         caches = variant_caches(params, item)
-        return [*SCENE_SECTIONS, "train", f"variants.{item}", *cache_check_keys(params, caches)]
+        return [*SCENE_SECTIONS, *train, f"variants.{item}", *cache_check_keys(params, caches)]
     if name == "evaluate":
         caches = variant_caches(params, item)
         return [
             *SCENE_SECTIONS,
             "episodes",
-            "train",
+            *train,
             f"variants.{item}",
             *cache_check_keys(params, caches),
         ]

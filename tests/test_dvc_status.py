@@ -1,0 +1,105 @@
+"""After a whole pipeline is up to date, a change reruns only the stages that read it: DVC's
+status on the generated dvc.yaml, with every stage's outputs faked and committed."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+from conftest import REPO
+
+from pipeline.config import compose
+from pipeline.dvcgen import render
+
+DVC = [sys.executable, "-m", "dvc"]
+
+
+def _outs(stage: dict) -> list[str]:
+    return [
+        o if isinstance(o, str) else next(iter(o))
+        for f in ("outs", "metrics", "plots")
+        for o in stage.get(f, [])
+    ]
+
+
+def _expanded(dvc_yaml: dict) -> dict[str, dict]:
+    out = {}
+    for name, stage in dvc_yaml["stages"].items():
+        if "foreach" not in stage:
+            out[name] = stage
+            continue
+        items = stage["foreach"]
+        for key in items:
+            text = json.dumps(stage["do"]).replace("${key}", key)
+            for field, values in (items[key] if isinstance(items, dict) else {}).items():
+                for i, v in enumerate(values):
+                    text = text.replace(f"${{item.{field}[{i}]}}", v)
+            out[f"{name}@{key}"] = json.loads(text)
+    return out
+
+
+def _write(root: Path, params: dict) -> None:
+    (root / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
+    (root / "dvc.yaml").write_text(render(params))
+
+
+def _status(root: Path) -> set[str]:
+    proc = subprocess.run([*DVC, "status", "--json"], cwd=root, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    return set(json.loads(proc.stdout or "{}"))
+
+
+@pytest.fixture
+def repo(tmp_path):
+    root = tmp_path / "repo"
+    for package in ("pipeline", "featurize", "train", "evaluate"):
+        shutil.copytree(
+            REPO / package, root / package, ignore=shutil.ignore_patterns("__pycache__")
+        )
+    env = {**os.environ, "DVC_NO_ANALYTICS": "1"}
+    subprocess.run(["git", "init", "-q"], cwd=root, check=True)
+    subprocess.run([*DVC, "init", "-q"], cwd=root, check=True, env=env)
+    params = compose("tiny", REPO / "conf")
+    _write(root, params)
+    for name, stage in _expanded(yaml.safe_load((root / "dvc.yaml").read_text())).items():
+        for out in _outs(stage):
+            p = root / out
+            if p.suffix:
+                p.parent.mkdir(parents=True, exist_ok=True)
+                p.write_text(json.dumps({"stage": name, "value": 1}))
+            else:
+                p.mkdir(parents=True, exist_ok=True)
+                (p / "data.json").write_text(json.dumps({"stage": name}))
+                if out.endswith("/rollouts"):
+                    for s in ("train", "val", "test"):
+                        (p / s / "meta").mkdir(parents=True, exist_ok=True)
+                        (p / s / "meta" / "rollouts.json").write_text(s)
+    proc = subprocess.run([*DVC, "commit", "-f"], cwd=root, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert _status(root) == set()
+    return root, params
+
+
+def test_adding_a_variant_reruns_only_its_stages_and_the_report(repo):
+    root, params = repo
+    params["variants"]["rgb_twice"] = {"inputs": ["rgb"], "description": "RGB again"}
+    params["train"]["variants"] = [*params["train"]["variants"], "rgb_twice"]
+    _write(root, params)
+    assert _status(root) == {"train@rgb_twice", "evaluate@rgb_twice", "report"}
+
+
+def test_an_encoder_setting_reruns_its_cache_and_what_reads_it(repo):
+    root, params = repo
+    params["featurize"]["segmentation"]["grid"] = 5
+    _write(root, params)
+    assert _status(root) == {
+        "featurize@segmentation",
+        "train@segmentation_region",
+        "evaluate@segmentation_region",
+    }
