@@ -438,7 +438,8 @@ def test_behaviour_cloning_step(tiny_setup):
     import copy
 
     from train.config import variant_config
-    from train.driver import build_model, load_split, pretrain_step, target_table
+    from train.driver import pretrain_step
+    from train.policy import build_model, load_split, target_table
 
     cfg, root, scenes = tiny_setup
     cfg = with_train(cfg, features=str(root), pretrain_batch=256, dropout=0.0)

@@ -18,7 +18,7 @@ from pipeline.bench import benchmark
 def _setup(cfg, learner: str, num_envs: int, hidden: int, device: str, precision="float32"):
     from pipeline.sim.store import get_scene
     from train.config import TrainConfig, VariantConfig
-    from train.driver import build_model, load_split, target_table
+    from train.policy import build_model, load_split, target_table
     from train.synthetic import synthetic_config, write_synthetic_caches
 
     cfg = synthetic_config(cfg)

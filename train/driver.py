@@ -61,7 +61,7 @@ from train.policy import (
     target_table,
 )
 
-__all__ = ["TrainingDiverged", "build_model", "load_split", "target_table", "train"]
+__all__ = ["TrainingDiverged", "train"]
 
 
 class TrainingDiverged(UserError):
