@@ -12,12 +12,14 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
-from pipeline.speech.config import SpeechConfig
 from pipeline.speech.vocabulary import GRAMMAR_PHRASINGS, TARGET_NAMES
+
+if TYPE_CHECKING:  # config checks backend names against RECOGNIZERS, so asr must not import it
+    from pipeline.speech.config import SpeechConfig
 
 
 class Recognizer(Protocol):
