@@ -338,11 +338,9 @@ def test_stale_temporaries_of_dead_processes_are_cleaned(sim_frames, tmp_path):
 # --- Same inputs, same bytes ------------------------------------------------------------------
 
 
-def test_same_inputs_give_the_same_bytes(rollout_env, tmp_path, monkeypatch):
+def test_same_inputs_give_the_same_bytes(rollout_env, tmp_path):
     """Two runs of the stage on the same inputs (one with a loader worker, one without) write
     byte-identical caches; nothing in them names the output folder."""
-    # The code revision is an input too: hold it still, as others may commit in between.
-    monkeypatch.setattr("pipeline.provenance.git_revision", lambda: "0" * 40)
     env = rollout_env
     caches = {}
     for run, workers in (("a", "0"), ("b", "1")):

@@ -8,6 +8,7 @@ module through the command line. Networks run with random weights on 32-64 pixel
 from __future__ import annotations
 
 import dataclasses
+import json
 from pathlib import Path
 
 import numpy as np
@@ -427,8 +428,9 @@ def rollout_env(tmp_path_factory, tiny_scene):
     from pipeline.sim.store import save_scene
 
     root = tmp_path_factory.mktemp("featurize")
-    params = yaml.safe_load((REPO / "params.yaml").read_text())
-    tiny = params["profiles"]["tiny"]
+    # The tiny profile's resolved sections, as a params file of that profile.
+    params = json.loads(json.dumps(load_config("tiny", REPO / "params.yaml").to_dict()))
+    tiny = params
     tiny["render"] = {**tiny.get("render", {}), "width": 32, "height": 32}
     tiny["rollouts"] = {**tiny.get("rollouts", {}), "policy": "random", "random_steps": 12,
                         "scenes": ["FloorPlan1"], "splits": ["train"], "workers": 1}  # fmt: skip
@@ -573,7 +575,7 @@ def test_a_batch_decodes_its_frames_in_one_pass(rollout_env, monkeypatch):
 
 def _params_with(env, root: Path, **featurize) -> list[str]:
     params = yaml.safe_load((env["root"] / "params.yaml").read_text())
-    params["profiles"]["tiny"]["featurize"].update(featurize)
+    params["featurize"].update(featurize)
     path = root / "params.yaml"
     path.write_text(yaml.safe_dump(params))
     return ["--profile", "tiny", "--params", str(path)]
