@@ -55,11 +55,12 @@ def savn_pickle(obj) -> bytes:
 @pytest.fixture(scope="module")
 def params(tmp_path_factory):
     """The tiny profile with bathrooms only and the rgb modality from SAVN's feature maps."""
-    p = yaml.safe_load(PARAMS.read_text())
-    tiny = p["profiles"]["tiny"]
-    tiny["scenes"] = {**tiny["scenes"], "room_types": ["bathroom"]}
-    tiny["featurize"] = {
-        **tiny["featurize"],
+    from pipeline.config import compose
+
+    p = compose("tiny", PARAMS.parent / "conf")
+    p["scenes"] = {**p["scenes"], "room_types": ["bathroom"]}
+    p["featurize"] = {
+        **p["featurize"],
         "rgb": {"source": "model", "encoder": "savn_resnet18", "weights": "savn_release"},
     }
     path = tmp_path_factory.mktemp("params") / "params.yaml"
@@ -429,8 +430,7 @@ def savn_params(imported, params, tmp_path_factory):
     """The test profile switched to the release: scenes.source savn, scenes.savn_dir SRC."""
     src, _ = imported
     p = yaml.safe_load(params.read_text())
-    tiny = p["profiles"]["tiny"]
-    tiny["scenes"] = {**tiny["scenes"], "source": "savn", "savn_dir": str(src)}
+    p["scenes"] = {**p["scenes"], "source": "savn", "savn_dir": str(src)}
     path = tmp_path_factory.mktemp("savn_params") / "params.yaml"
     path.write_text(yaml.safe_dump(p))
     return path
@@ -480,7 +480,7 @@ def test_stages_import_the_release(savn_params, imported, ours, tmp_path, capsys
     assert [(r["scene"], r["target"]) for r in records] == [(e.scene_id, e.target) for e in want]
     assert all(r["success"] for r in records)
     # A scene missing from the store is an error, never a generated stand-in.
-    from pipeline.cli import UserError
+    from pipeline.errors import UserError
 
     with pytest.raises(UserError, match="imported, not generated"):
         get_scene("FloorPlan402", cfg, d / "scenes")

@@ -20,8 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.cli import UserError
 from pipeline.constants import CLASSES, HORIZONS, ROTATIONS
+from pipeline.errors import UserError
 
 OFFLINE_DIRS = (
     "thor_offline_data",
