@@ -181,19 +181,25 @@ class MVVIN(nn.Module):
         self.action = nn.Linear(NUM_ACTIONS, 10)  # Table I: action FC 6 -> 10
         channels = sum(p.out_channels for p in self.processors.values()) + A_CHANNELS + 10
         self.fuse = nn.Conv2d(channels, A_CHANNELS, 1)  # Sec. III.C: pointwise aggregation
+        # SAVN drops out the image embedding (in its processor) and again after the pointwise
+        # aggregation, before the LSTM.
+        self.dropout = nn.Dropout(dropout)
         self.lstm = LSTMCell(A_CHANNELS * GRID * GRID, hidden_size)
         self.actor, self.critic = nn.Linear(hidden_size, NUM_ACTIONS), nn.Linear(hidden_size, 1)
         self.hidden_size = hidden_size
         self._init_weights()
 
     def _init_weights(self) -> None:
-        # SAVN's scheme: Xavier-uniform everywhere, zero biases, conv weights times the ReLU
-        # gain sqrt(2) (paper Sec. III.C), actor columns of norm 0.01 and critic of norm 1.
+        # SAVN's scheme: Xavier-uniform everywhere, zero biases, actor columns of norm 0.01 and
+        # critic of norm 1. The ReLU gain sqrt(2) multiplies the processors' convolutions only
+        # (paper Sec. III.C: the A-tensor convolutions; SAVN: its image 1x1 conv), not the
+        # pointwise aggregation.
+        gained = {id(m) for m in self.processors.modules() if isinstance(m, nn.Conv2d)}
         for m in self.modules():
             if isinstance(m, nn.Conv2d | nn.Linear):
                 nn.init.xavier_uniform_(m.weight)
                 nn.init.zeros_(m.bias)
-                if isinstance(m, nn.Conv2d):
+                if id(m) in gained:
                     m.weight.data.mul_(RELU_GAIN)
         for layer, std in ((self.actor, 0.01), (self.critic, 1.0)):
             w = torch.randn_like(layer.weight)
@@ -216,7 +222,7 @@ class MVVIN(nn.Module):
         parts.append(tile(F.relu(self.target(target_emb))))
         parts.append(tile(F.relu(self.action(prev_probs))))
         fused = pointwise(torch.cat(parts, dim=-3), self.fuse.weight, self.fuse.bias)
-        return F.relu(fused).flatten(-3)
+        return self.dropout(F.relu(fused)).flatten(-3)
 
     def forward(self, obs, target_emb, prev_probs, hx=None, cx=None):
         """Logits, value and the new LSTM state; without a state (``hx`` None) the embedding
@@ -250,14 +256,25 @@ def feature_stats(arrays: dict[str, dict], rows: int = 4096) -> dict[str, tuple]
 
 class InteractionLoss(nn.Module):
     """SAVN's learned interaction loss L_int^phi: the last 6 steps of [hidden ++ policy],
-    (6, H + 6), time steps as Conv1d channels; Conv1d(6->10, k2) + LeakyReLU,
+    (6, H + 6), time steps as Conv1d channels; two causal temporal convolutions, each padded
+    on the left by (kernel - 1) x dilation so that the length H + 6 is kept (SAVN pads both
+    sides and chomps the right: the same outputs): Conv1d(6->10, k2) + LeakyReLU,
     Conv1d(10->1, k2, dilation 2) + LeakyReLU, then the L2 norm. One value per episode."""
+
+    KERNEL = 2
 
     def __init__(self, steps: int = 6):
         super().__init__()
-        self.conv1 = nn.Conv1d(steps, 10, 2)
-        self.conv2 = nn.Conv1d(10, 1, 2, dilation=2)
+        self.conv1 = nn.Conv1d(steps, 10, self.KERNEL)
+        self.conv2 = nn.Conv1d(10, 1, self.KERNEL, dilation=2)
+
+    def temporal(self, history: torch.Tensor) -> torch.Tensor:
+        """(..., 1, H + 6): the convolutions' output before the norm."""
+        x = history
+        for conv in (self.conv1, self.conv2):
+            x = F.pad(x, ((self.KERNEL - 1) * conv.dilation[0], 0))
+            x = F.leaky_relu(conv(x))
+        return x
 
     def forward(self, history: torch.Tensor) -> torch.Tensor:
-        x = F.leaky_relu(self.conv2(F.leaky_relu(self.conv1(history))))
-        return x.flatten(-2).norm(dim=-1)
+        return self.temporal(history).flatten(-2).norm(dim=-1)
