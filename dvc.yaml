@@ -33,6 +33,7 @@ stages:
     - pipeline/rollouts/encoder.py
     - pipeline/rollouts/policies.py
     - pipeline/rollouts/reader.py
+    - pipeline/rollouts/stats.py
     - pipeline/rollouts/writer.py
     - pipeline/savn_import/__init__.py
     - pipeline/savn_import/commands.py
@@ -101,6 +102,7 @@ stages:
     - pipeline/rollouts/mcap_export.py
     - pipeline/rollouts/policies.py
     - pipeline/rollouts/reader.py
+    - pipeline/rollouts/stats.py
     - pipeline/rollouts/writer.py
     - pipeline/savn_import/__init__.py
     - pipeline/savn_import/commands.py
@@ -212,6 +214,7 @@ stages:
       - pipeline/rollouts/encoder.py
       - pipeline/rollouts/policies.py
       - pipeline/rollouts/reader.py
+      - pipeline/rollouts/stats.py
       - pipeline/rollouts/writer.py
       - pipeline/savn_import/__init__.py
       - pipeline/savn_import/commands.py
@@ -394,6 +397,7 @@ stages:
       - pipeline/rollouts/encoder.py
       - pipeline/rollouts/policies.py
       - pipeline/rollouts/reader.py
+      - pipeline/rollouts/stats.py
       - pipeline/rollouts/writer.py
       - pipeline/savn_import/__init__.py
       - pipeline/savn_import/commands.py
@@ -535,6 +539,7 @@ stages:
     - pipeline/rollouts/mcap_export.py
     - pipeline/rollouts/policies.py
     - pipeline/rollouts/reader.py
+    - pipeline/rollouts/stats.py
     - pipeline/rollouts/writer.py
     - pipeline/savn_import/__init__.py
     - pipeline/savn_import/commands.py
@@ -641,6 +646,7 @@ stages:
       - pipeline/rollouts/mcap_export.py
       - pipeline/rollouts/policies.py
       - pipeline/rollouts/reader.py
+      - pipeline/rollouts/stats.py
       - pipeline/rollouts/writer.py
       - pipeline/savn_import/__init__.py
       - pipeline/savn_import/commands.py
@@ -769,6 +775,7 @@ stages:
       - pipeline/rollouts/mcap_export.py
       - pipeline/rollouts/policies.py
       - pipeline/rollouts/reader.py
+      - pipeline/rollouts/stats.py
       - pipeline/rollouts/writer.py
       - pipeline/savn_import/__init__.py
       - pipeline/savn_import/commands.py
@@ -918,6 +925,7 @@ stages:
     - pipeline/rollouts/mcap_export.py
     - pipeline/rollouts/policies.py
     - pipeline/rollouts/reader.py
+    - pipeline/rollouts/stats.py
     - pipeline/rollouts/writer.py
     - pipeline/savn_import/__init__.py
     - pipeline/savn_import/commands.py

@@ -7,10 +7,18 @@ from pathlib import Path
 
 import cv2
 import networkx as nx
+import pytest
 
 from pipeline.cli import main
 
 PARAMS = str(Path(__file__).resolve().parents[1] / "params.yaml")
+
+
+@pytest.fixture(autouse=True)
+def _no_scene_store(tmp_path, monkeypatch):
+    """Run where no datasets/scenes is (the repository's may hold another profile's scenes,
+    which the commands refuse for tiny): scenes are generated."""
+    monkeypatch.chdir(tmp_path)
 
 
 def run(capsys, *argv: str) -> tuple[int, str, str]:
