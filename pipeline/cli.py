@@ -23,6 +23,7 @@ COMMAND_MODULES = [
     "train.commands",
     "pipeline.savn_import.commands",
     "pipeline.bench",
+    "pipeline.dvcgen",
 ]
 
 

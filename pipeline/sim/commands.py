@@ -44,12 +44,6 @@ def positive_int(text: str) -> int:
 
 
 def register(sub) -> None:
-    from pipeline import cli
-
-    if "pipeline.dvcgen" not in cli.COMMAND_MODULES:  # `dvc-yaml` and `profile`
-        from pipeline import dvcgen
-
-        dvcgen.register(sub)
     p = sub.add_parser("generate", help="generate the profile's scenes into a folder")
     add_profile_args(p)
     p.add_argument("--out", type=Path, default=DEFAULT_STORE)
