@@ -1,6 +1,6 @@
 """Faults of the rollout datasets, each injected and refused (or handled) as a user expects:
-damaged videos, two runs that must give the same bytes, killed and concurrent runs, LeRobot's
-encoder dropping frames.
+damaged videos, two runs that must give the same bytes, killed and concurrent runs, a stalled
+video encoder; and what the writer does in LeRobot's place (encoder, statistics, parquet).
 
 Data are generated: the tiny two-scene recording of ``test_rollouts`` (32x32, 24 frames each).
 """
@@ -133,12 +133,9 @@ def _files(root: Path) -> dict[str, bytes]:
     }
 
 
-def test_two_runs_write_identical_bytes(env, tmp_path, monkeypatch):
+def test_two_runs_write_identical_bytes(env, tmp_path):
     """Every file of two identical runs, byte for byte (DVC hashes bytes: one differing byte
-    reruns every later stage). The code revision is pinned: others commit while tests run."""
-    import pipeline.provenance
-
-    monkeypatch.setattr(pipeline.provenance, "git_revision", lambda: "0" * 40)
+    reruns every later stage)."""
     a, b = tmp_path / "a", tmp_path / "b"
     assert _rollouts(env, a) == 0 and _rollouts(env, b) == 0
     fa, fb = _files(a), _files(b)
@@ -216,66 +213,91 @@ def test_second_run_on_the_same_output_is_refused(env, tmp_path, capsys):
     assert _rollouts(env, out) == 0  # the lock went with the process
 
 
-# --- LeRobot's encoder dropping frames -----------------------------------------------------------
+# --- The writer's own video encoder and statistics ------------------------------------------------
 
 
-def _real_dataset(env, tmp_path, queue_frames: int):
-    """A LeRobotDataset being written by the rollout writer's own settings, with an encoder queue
-    of ``queue_frames``; and one rendered frame."""
+def _real_dataset(env, tmp_path):
+    """A LeRobotDataset being written by the rollout writer's own settings; and one rendered
+    frame."""
     from pipeline.rollouts.config import rollouts_config
     from pipeline.rollouts.writer import _create, render_frames
 
     cfg, rcfg = env["cfg"], rollouts_config(env["cfg"])
-    ds = _create(tmp_path / "ds", "train", cfg, rcfg, queue_frames - 1)
+    ds = _create(tmp_path / "ds", "train", cfg, rcfg)
     scene_dir = str(env["root"] / "scenes" / "FloorPlan1")
     (frame,) = render_frames((scene_dir, cfg.render, rcfg.max_objects, (0,), (0,)))
     return ds, {**frame, "task": "explore the kitchen"}
 
 
-def _plan():
-    from pipeline.rollouts.writer import EpisodePlan
+def test_stalled_encoder_loses_no_frame(env, tmp_path, monkeypatch):
+    """The writer's encoder (not LeRobot's, which drops frames when its queue is full) behind an
+    encoder thread that stalls: every frame fed waits for it, and the video has them all."""
+    import threading
 
-    return EpisodePlan("train", "FloorPlan1", "kitchen", "x", 0, (5,), (0,), "k")
+    from pipeline.rollouts import encoder
+    from pipeline.rollouts.bench import decode_rgb
 
-
-def test_frame_dropped_by_lerobot_encoder_aborts_the_recording(env, tmp_path, monkeypatch):
-    """The real writer, its encoder thread stalled (as a slow encoder would be) behind a queue of
-    one frame: LeRobot drops the next frames with only a log line; the guard refuses them."""
-    import lerobot.datasets.video_utils as video_utils
-
-    from pipeline.rollouts.writer import _check_no_dropped_frames
-
-    ds, frame = _real_dataset(env, tmp_path, queue_frames=1)
-    monkeypatch.setattr(
-        video_utils._CameraEncoderThread, "run", lambda self: self.stop_event.wait()
-    )
-    try:
+    go, run = threading.Event(), encoder._EpisodeEncoder.run
+    monkeypatch.setattr(encoder._EpisodeEncoder, "run", lambda self: (go.wait(), run(self)))
+    ds, frame = _real_dataset(env, tmp_path)
+    assert isinstance(ds.writer._streaming_encoder, encoder.RGBStreamEncoder)
+    for _ in range(40):
         ds.add_frame(dict(frame))  # add_frame takes the task out
-        _check_no_dropped_frames(ds, _plan())  # nothing dropped yet
-        for _ in range(3):
-            ds.add_frame(dict(frame))  # add_frame takes the task out
-        with pytest.raises(RuntimeError, match=f"dropped frames {{'{OBS_RGB}': 3}}"):
-            _check_no_dropped_frames(ds, _plan())
-    finally:
-        ds.writer._streaming_encoder.cancel_episode()
+    go.set()
+    ((path, stats),) = ds.writer._streaming_encoder.finish_episode().values()
+    video = decode_rgb(path)
+    assert len(video) == 40 and stats["count"][0] == 40 * frame[OBS_RGB][..., 0].size
+    ds.writer._streaming_encoder = None
 
 
-def test_dropped_frame_guard_fails_when_lerobot_renames_its_counter(env, tmp_path, monkeypatch):
-    from pipeline.rollouts.writer import _check_no_dropped_frames
+def test_lerobot_that_builds_its_own_encoder_is_refused(env, tmp_path, monkeypatch):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    ds, frame = _real_dataset(env, tmp_path, queue_frames=4)
-    try:
-        ds.add_frame(dict(frame))  # add_frame takes the task out
-        _check_no_dropped_frames(ds, _plan())  # the real writer has what the guard reads
-        monkeypatch.delattr(ds.writer._streaming_encoder, "_dropped_frames")
-        with pytest.raises(RuntimeError, match="cannot check LeRobot's video encoder"):
-            _check_no_dropped_frames(ds, _plan())
-        monkeypatch.setattr(ds.writer, "_streaming_encoder", None)  # streaming turned off
-        with pytest.raises(RuntimeError, match="cannot check LeRobot's video encoder"):
-            _check_no_dropped_frames(ds, _plan())
-    finally:
-        monkeypatch.undo()
-        ds.writer._streaming_encoder.cancel_episode()
+    import pipeline.rollouts.writer as writer
+
+    monkeypatch.setattr(writer, "_recording_class", lambda: LeRobotDataset)
+    with pytest.raises(RuntimeError, match="did not take the rollout writer's video encoder"):
+        _real_dataset(env, tmp_path)
+
+
+def test_pixel_statistics_from_counts_are_lerobots():
+    """RGB channels and integer image columns: statistics from value counts against LeRobot's
+    from the values themselves (min, max, count, quantiles the same; mean and std exact, where
+    LeRobot's float32 sums differ in the last digits)."""
+    from lerobot.datasets.compute_stats import RunningQuantileStats, get_feature_stats
+
+    from pipeline.rollouts.stats import EpisodeCounts, channel_counts, stats_from_counts
+
+    rng = np.random.default_rng(0)
+    rgb = rng.integers(3, 250, (20, 16, 16, 3)).astype(np.uint8)
+    rgb[..., 1] //= 2
+    ref = RunningQuantileStats()
+    ref.update(rgb.reshape(-1, 3))
+    pairs = [(ref.get_statistics(), stats_from_counts(sum(channel_counts(f) for f in rgb)))]
+    depth = rng.integers(0, 9000, (30, 8, 6)).astype(np.uint16)
+    depth[:, :, 2] = 7  # a constant column
+    masks = rng.integers(0, 30, (30, 8, 6)).astype(np.uint8)
+    feats = {"d": {"dtype": "uint16", "shape": (8, 6)}, "m": {"dtype": "uint8", "shape": (8, 6)},
+             "f": {"dtype": "float32", "shape": (8, 6)}}  # fmt: skip
+    counts = EpisodeCounts(feats)
+    assert sorted(counts.levels) == ["d", "m"]
+    frames = [{"d": d, "m": m} for d, m in zip(depth, masks, strict=True)]
+    for i in range(0, 30, 7):  # chunk by chunk
+        counts.add(frames[i : i + 7])
+    for key, data in (("d", depth), ("m", masks)):
+        pairs.append(
+            (get_feature_stats(data, axis=0, keepdims=False), counts.feature_stats(key, 30))
+        )
+    with pytest.raises(RuntimeError, match="counted 30 frames, the episode has 31"):
+        counts.feature_stats("d", 31)
+    for theirs, ours in pairs:
+        assert theirs.keys() == ours.keys()
+        for k in theirs:
+            assert theirs[k].shape == ours[k].shape and theirs[k].dtype == ours[k].dtype, k
+            if k in ("mean", "std"):
+                np.testing.assert_allclose(ours[k], theirs[k], rtol=1e-4, err_msg=k)
+            else:
+                np.testing.assert_array_equal(ours[k], theirs[k], err_msg=k)
 
 
 # --- What LeRobot is asked to do, and what the stage prints -----------------------------------
@@ -290,10 +312,8 @@ def test_skipped_embedding_pass_writes_the_same_data(env, tmp_path, monkeypatch)
 
     import pyarrow.parquet as pq
 
-    import pipeline.provenance
     import pipeline.rollouts.writer as writer
 
-    monkeypatch.setattr(pipeline.provenance, "git_revision", lambda: "0" * 40)
     a, b = tmp_path / "a", tmp_path / "b"
     assert _rollouts(env, a) == 0
     monkeypatch.setattr(writer, "skip_empty_embedding", contextlib.nullcontext)
@@ -309,6 +329,43 @@ def test_skipped_embedding_pass_writes_the_same_data(env, tmp_path, monkeypatch)
         assert ha == {k: v for k, v in hb.items() if k != "fingerprint"}
 
 
+def test_counted_statistics_and_parquet_options_write_the_same_data(env, tmp_path, monkeypatch):
+    """``counted_stats`` and ``parquet_options`` against LeRobot's own statistics and parquet
+    settings: the same videos and metadata, the same tables, the same statistics but for the
+    last digits of LeRobot's float32 means and standard deviations."""
+    import contextlib
+
+    import pyarrow.parquet as pq
+
+    import pipeline.rollouts.writer as writer
+
+    a, b = tmp_path / "a", tmp_path / "b"
+    assert _rollouts(env, a) == 0
+    monkeypatch.setattr(writer, "counted_stats", lambda counts: contextlib.nullcontext(False))
+    monkeypatch.setattr(writer, "parquet_options", contextlib.nullcontext)
+    assert _rollouts(env, b) == 0
+    fa, fb = _files(a), _files(b)
+    assert fa.keys() == fb.keys()
+    differ = {k for k in fa if fa[k] != fb[k]}
+    assert all(k.endswith((".parquet", "stats.json")) for k in differ), differ
+    assert any("/data/" in k for k in differ)
+    for k in (k for k in differ if k.endswith(".parquet")):
+        ta, tb = pq.read_table(a / k), pq.read_table(b / k)
+        assert ta.schema.names == tb.schema.names, k
+        for name in ta.schema.names:
+            ca, cb = ta[name].to_pylist(), tb[name].to_pylist()
+            if "/mean" in name or "/std" in name:
+                np.testing.assert_allclose(np.array(ca, float), np.array(cb, float), rtol=1e-4)
+            else:
+                assert ca == cb, (k, name)
+    for split in ("train", "val"):
+        sa, sb = (json.loads((r / split / "meta/stats.json").read_text()) for r in (a, b))
+        assert sa.keys() == sb.keys()
+        for feature in sa:
+            for stat, value in sa[feature].items():
+                np.testing.assert_allclose(value, sb[feature][stat], rtol=1e-4, atol=1e-9)
+
+
 @pytest.mark.parametrize("codec", ["h264", "libsvtav1"])
 def test_stage_log_is_quiet_and_names_the_backend_once(env, tmp_path, capfd, codec):
     """No SVT-AV1 banner, x264 statistics, torchcodec traceback or progress bar of ``datasets``
@@ -317,8 +374,8 @@ def test_stage_log_is_quiet_and_names_the_backend_once(env, tmp_path, capfd, cod
     import yaml
 
     params = yaml.safe_load(env["params"].read_text())
-    params["profiles"]["tiny"]["rollouts"]["rgb_codec"] = codec
-    params["profiles"]["tiny"]["rollouts"]["rgb_preset"] = 12 if codec == "libsvtav1" else None
+    params["rollouts"]["rgb_codec"] = codec
+    params["rollouts"]["rgb_preset"] = 12 if codec == "libsvtav1" else None
     path = tmp_path / "params.yaml"
     path.write_text(yaml.safe_dump(params))
     capfd.readouterr()

@@ -42,8 +42,9 @@ def tiny_rollouts(root: Path, tiny_scene, record: bool = True) -> dict:
     from pipeline.config import load_config
     from pipeline.sim.store import save_scene
 
-    params = yaml.safe_load((REPO / "params.yaml").read_text())
-    tiny = params["profiles"]["tiny"]
+    # The tiny profile's resolved sections, as a params file of that profile.
+    params = json.loads(json.dumps(load_config("tiny", REPO / "params.yaml").to_dict()))
+    tiny = params
     tiny["render"] = {**tiny.get("render", {}), "width": 32, "height": 32}
     tiny["rollouts"] = {
         **tiny.get("rollouts", {}),
@@ -212,10 +213,12 @@ def _decoded(root: Path) -> list[dict]:
     return out
 
 
-def test_workers_give_identical_datasets(rollout_env):
-    out2 = rollout_env["root"] / "out_w2"
+@pytest.mark.parametrize("workers", ["0", "2"])
+def test_workers_give_identical_datasets(rollout_env, workers):
+    """Rendered in the writing process (0), in one render process (the fixture's 1), in two."""
+    out2 = rollout_env["root"] / f"out_w{workers}"
     assert _cli(rollout_env, "rollouts", "--scenes", str(rollout_env["root"] / "scenes"),
-                "--out", str(out2), "--workers", "2") == 0  # fmt: skip
+                "--out", str(out2), "--workers", workers) == 0  # fmt: skip
     for split in ("train", "val"):
         a, b = _decoded(rollout_env["out"] / split), _decoded(out2 / split)
         assert len(a) == len(b)
@@ -322,7 +325,8 @@ def test_mcap_export_reads_back(rollout_env, tmp_path):
 def test_dvc_stage_declared():
     stage = yaml.safe_load((REPO / "dvc.yaml").read_text())["stages"]["rollouts"]
     assert "python -m pipeline rollouts" in stage["cmd"]
-    assert {"datasets/scenes", "pipeline/rollouts"} <= set(stage["deps"])
+    code = {f"pipeline/rollouts/{m}.py" for m in ("writer", "encoder", "stats", "policies")}
+    assert {"datasets/scenes", *code} <= set(stage["deps"])
     assert "rollouts" in stage["params"] and stage["outs"] == ["datasets/rollouts"]
 
 

@@ -1,6 +1,6 @@
 """Rollout benchmark: frames/s recorded end to end (render, encode, write) against rendering
-alone, measured in one run on the same frames and workers; the same recording by the previous
-path (render in the writing process, LeRobot's default AV1 settings) side by side; the size on
+alone, measured in one run on the same frames and workers; the same recording with the earlier
+settings (render in the writing process, LeRobot's default AV1 settings) side by side; the size on
 disk per frame; the RGB video's quality (PSNR against the render); and the candidate RGB
 encoder settings measured on the same frames (what ``rollouts.rgb_*`` was chosen from).
 
@@ -46,8 +46,8 @@ PREVIOUS = {
     "rgb_preset": None,
     "encoder_threads": 0,
 }
-"""The previous recording path: rendered in the writing process, LeRobot's AV1 defaults, and
-LeRobot's row-by-row embedding pass (see ``writer.skip_empty_embedding``)."""
+"""The earlier settings, recorded by today's writer: rendered in the writing process, LeRobot's
+AV1 defaults, and LeRobot's row-by-row embedding pass (see ``writer.skip_empty_embedding``)."""
 
 
 @contextlib.contextmanager
@@ -81,8 +81,8 @@ def decode_rgb(video: Path | bytes) -> np.ndarray:
 
 
 def encode_rgb(frames: np.ndarray, rcfg, fps: int) -> tuple[bytes, float]:
-    """``frames`` encoded as LeRobot's streaming encoder thread does, with ``rcfg``'s settings;
-    and the process CPU seconds it took (encoder threads included)."""
+    """``frames`` encoded as the writer's encoder thread does (``encoder.RGBStreamEncoder``), with
+    ``rcfg``'s settings; and the process CPU seconds it took (encoder threads included)."""
     from fractions import Fraction
 
     import av

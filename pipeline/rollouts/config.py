@@ -24,7 +24,8 @@ class RolloutsConfig:
     seed: int = 0
     """Base seed; each scene's start states and random actions derive from it and the scene id."""
     workers: int = 2
-    """Render processes (0 or 1: render in the writing process); the data do not depend on it."""
+    """Render processes (0: render in the writing process); the data do not depend on it. On 2
+    cores, 1: one process renders while the writing process encodes and writes."""
     fps: int = 10
     """Frame rate written into the dataset (one frame per agent step)."""
     max_objects: int = 64

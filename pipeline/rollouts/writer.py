@@ -10,8 +10,15 @@ plus ``meta/scenes/ID/`` (copies of the scene folders: graph, grid, visibility m
 and ``meta/rollouts.json`` (episodes, settings, provenance), written last.
 
 Same inputs, same bytes: depth is a parquet column of whole millimetres (exact, no codec), and
-the only video (RGB, SVT-AV1) is encoded the same way on every run, so DVC sees no change when
-nothing changed. One run per output at a time (a lock beside it); what a killed run left
+the only video (RGB, ``rollouts.rgb_codec``) is encoded the same way on every run, so DVC sees no
+change when nothing changed.
+
+Where the time goes (``python -m pipeline bench rollouts``): rendering, in a worker process
+(``rollouts.workers: 1``) while this one writes; here, LeRobot's bookkeeping, lightened where it
+cost more than the rendering: its video encoder's per-frame statistics and PIL copies
+(``encoder.RGBStreamEncoder`` instead), its episode statistics sorted after the last frame
+(``counted_stats``: value counts added as chunks arrive), its parquet dictionaries on pixel
+columns (``parquet_options``) and its row-by-row embedding pass (``skip_empty_embedding``). One run per output at a time (a lock beside it); what a killed run left
 (``OUT.PID.tmp``) is removed by the next one.
 """
 
@@ -56,6 +63,7 @@ from pipeline.outputs import (
 from pipeline.provenance import file_fingerprint, provenance
 from pipeline.rollouts.config import RolloutsConfig
 from pipeline.rollouts.policies import POLICIES, start_state, states_of
+from pipeline.rollouts.stats import EpisodeCounts
 from pipeline.sim.scene import scene_ids
 from pipeline.sim.store import load_scene
 
@@ -242,21 +250,20 @@ def render_jobs(plans: list[EpisodePlan], render: RenderConfig, rcfg: RolloutsCo
 @contextmanager
 def ordered_map(fn: Callable, items: Iterable, workers: int, window: int | None = None):
     """A context whose value iterates ``map(fn, items)`` in order, over ``workers`` processes with a
-    bounded number in flight (0 or 1: in this process, lazily).
+    bounded number in flight (0: in this process, lazily).
 
     The workers start and the first jobs are submitted on entry, so whatever the caller does
     before reading the first result (importing LeRobot, creating the dataset) overlaps their
-    start-up. One worker process is not used: on the shared 2-core machines here it made the
-    recording slower than rendering in the writing process (30.6 against 49.9 frames/s in one
-    run of ``bench rollouts``), its start-up and transfers costing more than the overlap gave.
+    start-up. One worker is the usual choice on 2 cores: it renders while this process writes
+    (LeRobot's bookkeeping, the encoder thread), where rendering here would queue behind them.
     The bound keeps rendered frames from piling up in memory when writing is the slower side.
     """
-    if workers <= 1:
+    if workers <= 0:
         yield map(fn, items)
         return
     import multiprocessing as mp
 
-    window = window or 2 * workers
+    window = window or max(2 * workers, 4)
     items = iter(items)
     # spawn, not fork: the writer runs encoder threads, and forking a threaded process can hang.
     with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
@@ -305,9 +312,8 @@ def rgb_encoder(rcfg: RolloutsConfig):
 
 def quiet_video_logs() -> None:
     """Keep the stage's log to what matters: SVT-AV1 prints a banner of ~20 lines per episode to
-    stderr (its own logger, not libav's; ``SVT_LOG`` is read when an encoder opens); LeRobot's
-    encoder thread hands libav's log back to FFmpeg's printer at the end of each episode, whose
-    level then decides (x264 prints its statistics at info); and the ``datasets`` library
+    stderr (its own logger, not libav's; ``SVT_LOG`` is read when an encoder opens); libav's
+    level decides the rest (x264 prints its statistics at info); and the ``datasets`` library
     draws a progress bar per saved episode."""
     import av
 
@@ -322,31 +328,53 @@ def describe_video(rcfg: RolloutsConfig) -> str:
     enc = rgb_encoder(rcfg)
     threads = rcfg.encoder_threads or "auto"
     return (
-        f"rollouts: {OBS_RGB} encoded by LeRobot's streaming encoder as {enc.vcodec} "
+        f"rollouts: {OBS_RGB} encoded while recording as {enc.vcodec} "
         f"(crf {enc.crf}, preset {enc.preset}, gop {enc.g}, {enc.pix_fmt}, {threads} thread(s)); "
         f"video backend {VIDEO_BACKEND}"
     )
 
 
-def _create(root: Path, split: str, cfg: PipelineConfig, rcfg: RolloutsConfig, longest: int):
+def _recording_class():
+    """LeRobotDataset whose streaming encoder is ``encoder.RGBStreamEncoder`` (LeRobot builds
+    it in ``_build_streaming_encoder``; ``_create`` checks that it did)."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    return LeRobotDataset.create(
+    from pipeline.rollouts.encoder import RGBStreamEncoder
+
+    class Recording(LeRobotDataset):
+        @staticmethod
+        def _build_streaming_encoder(fps, rgb_encoder, depth_encoder, queue_size, threads):
+            return RGBStreamEncoder(fps, rgb_encoder, threads)
+
+    return Recording
+
+
+def _create(root: Path, split: str, cfg: PipelineConfig, rcfg: RolloutsConfig):
+    from pipeline.rollouts.encoder import RGBStreamEncoder
+
+    ds = _recording_class().create(
         repo_id(split),
         rcfg.fps,
         features(cfg.render, rcfg.max_objects),
         root=root,
         use_videos=True,
         video_backend=VIDEO_BACKEND,
-        # Encode while frames arrive instead of writing PNGs first and encoding at the end: the
-        # encoder runs in its own thread (PyAV releases the GIL) beside the writer's Python work.
-        # LeRobot's streaming encoder DROPS frames when its queue is full (only a log warning),
-        # which misaligns video and data; a queue that holds a whole episode never fills.
+        # Encode while frames arrive, in a thread beside the writer's Python work (PyAV releases
+        # the GIL), instead of writing PNGs first and encoding at the end.
         streaming_encoding=True,
-        encoder_queue_maxsize=longest + 1,
         rgb_encoder=rgb_encoder(rcfg),
         encoder_threads=rcfg.encoder_threads or None,
     )
+    encoder = getattr(getattr(ds, "writer", None), "_streaming_encoder", None)
+    if not isinstance(encoder, RGBStreamEncoder):
+        from importlib.metadata import version
+
+        raise RuntimeError(
+            f"LeRobot {version('lerobot')} did not take the rollout writer's video encoder "
+            f"(its writer has {type(encoder).__name__} instead of RGBStreamEncoder): adapt "
+            f"_recording_class in {__file__} to how it builds its streaming encoder now"
+        )
+    return ds
 
 
 @contextmanager
@@ -379,24 +407,74 @@ def skip_empty_embedding():
         dataset_writer.embed_images = original
 
 
-def _check_no_dropped_frames(ds, plan: EpisodePlan) -> None:
-    # Belt and braces for the queue size above: LeRobot only logs dropped frames. Its counter is
-    # private, so a LeRobot that renames it must stop the run, not silently disable the check.
-    try:
-        dropped = dict(ds.writer._streaming_encoder._dropped_frames)
-    except (AttributeError, TypeError) as e:
-        from importlib.metadata import version
+PARQUET_OPTIONS = {"compression": "zstd", "use_dictionary": [STATE_KEY, SCENE_ID]}
+"""How the frames' parquet files are written: zstd, dictionary pages only for the string columns.
+LeRobot's snappy with a dictionary for every column spends most of its time trying dictionaries
+on the depth and mask pixels; this writes them in under half the time and 20 % smaller."""
 
-        raise RuntimeError(
-            f"cannot check LeRobot's video encoder for dropped frames ({e}): lerobot "
-            f"{version('lerobot')} no longer has writer._streaming_encoder._dropped_frames; "
-            f"adapt _check_no_dropped_frames in {__file__} to it"
-        ) from None
-    if any(dropped.values()):
-        raise RuntimeError(
-            f"LeRobot's video encoder dropped frames {dropped} in {plan.scene_id} episode "
-            f"{plan.number}: the recording would be misaligned"
-        )
+
+class _ParquetModule:
+    """``pyarrow.parquet`` as LeRobot's writer sees it under ``parquet_options``: the same but
+    for the options of its ``ParquetWriter``."""
+
+    def __init__(self, module, options: dict):
+        self._module, self._options = module, options
+
+    def __getattr__(self, name):
+        return getattr(self._module, name)
+
+    def ParquetWriter(self, where, schema, **kwargs):  # noqa: N802 (pyarrow's name)
+        return self._module.ParquetWriter(where, schema, **{**kwargs, **self._options})
+
+
+@contextmanager
+def parquet_options(options: dict = PARQUET_OPTIONS):
+    """While recording, LeRobot's writer opens its parquet files with ``options`` (the data are
+    the same, read back by any parquet reader; a LeRobot without ``dataset_writer.pq`` is left
+    alone)."""
+    try:
+        import lerobot.datasets.dataset_writer as dataset_writer
+
+        module = dataset_writer.pq
+    except (ImportError, AttributeError):
+        yield
+        return
+    dataset_writer.pq = _ParquetModule(module, options)
+    try:
+        yield
+    finally:
+        dataset_writer.pq = module
+
+
+@contextmanager
+def counted_stats(counts: EpisodeCounts):
+    """While recording, LeRobot's ``compute_episode_stats`` takes the statistics of the integer
+    image features (depth, masks) from ``counts`` (value counts added chunk by chunk, see
+    ``stats.py``) instead of sorting every column of the episode after its last frame; its own
+    code computes the rest. The value is whether it does (a LeRobot without the function is left
+    alone, and then nothing needs counting)."""
+    try:
+        import lerobot.datasets.dataset_writer as dataset_writer
+
+        original = dataset_writer.compute_episode_stats
+    except (ImportError, AttributeError):
+        yield False
+        return
+
+    def compute_episode_stats(episode_data, features, quantile_list=None):
+        counted = set(counts.counts) if quantile_list is None else set()
+        rest = {k: v for k, v in episode_data.items() if k not in counted}
+        stats = original(rest, features, quantile_list)
+        for k in counted & set(episode_data):
+            stats[k] = counts.feature_stats(k, len(episode_data[k]))
+        counts.reset()
+        return {k: stats[k] for k in episode_data if k in stats}
+
+    dataset_writer.compute_episode_stats = compute_episode_stats
+    try:
+        yield True
+    finally:
+        dataset_writer.compute_episode_stats = original
 
 
 def record(
@@ -419,7 +497,13 @@ def record(
     ds, split, index = None, None, 0
     jobs = list(render_jobs(plans, cfg.render, rcfg))
     render = ordered_map(render_frames, (j for _, _, j in jobs), workers)
-    with render as results, skip_empty_embedding():
+    counts = EpisodeCounts(features(cfg.render, rcfg.max_objects))
+    with (
+        render as results,
+        skip_empty_embedding(),
+        parquet_options(),
+        counted_stats(counts) as counting,
+    ):
         try:
             for e, last, _ in jobs:
                 p = plans[e]
@@ -429,16 +513,16 @@ def record(
                     if ds is not None:
                         ds.finalize()
                     split, index = p.split, 0
-                    longest = max(len(q.states) for q in plans if q.split == split)
-                    ds = _create(out_dir / split, split, cfg, rcfg, longest)
+                    ds = _create(out_dir / split, split, cfg, rcfg)
                     episodes[split] = []
                 task = task_text(p.room_type)
                 frames = next(results)
+                if counting:
+                    counts.add(frames)
                 for f in frames:
                     ds.add_frame({**f, "task": task})
                 bar.update(len(frames))
                 if last:
-                    _check_no_dropped_frames(ds, p)
                     ds.save_episode()
                     episodes[split].append(
                         {
