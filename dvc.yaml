@@ -7,13 +7,9 @@ stages:
     - evaluate/__init__.py
     - evaluate/commands.py
     - featurize/__init__.py
-    - featurize/cache.py
     - featurize/commands.py
     - featurize/config.py
-    - featurize/encoders.py
-    - featurize/frames.py
     - featurize/registry.py
-    - featurize/stage.py
     - pipeline/__init__.py
     - pipeline/__main__.py
     - pipeline/bench.py
@@ -29,15 +25,10 @@ stages:
     - pipeline/provenance.py
     - pipeline/rollouts/__init__.py
     - pipeline/rollouts/commands.py
-    - pipeline/rollouts/config.py
-    - pipeline/rollouts/encoder.py
-    - pipeline/rollouts/policies.py
-    - pipeline/rollouts/reader.py
-    - pipeline/rollouts/stats.py
-    - pipeline/rollouts/writer.py
     - pipeline/savn_import/__init__.py
     - pipeline/savn_import/commands.py
     - pipeline/savn_import/importer.py
+    - pipeline/savn_import/layout.py
     - pipeline/savn_import/release.py
     - pipeline/savn_import/scenes.py
     - pipeline/savn_import/switch.py
@@ -75,13 +66,9 @@ stages:
     - evaluate/__init__.py
     - evaluate/commands.py
     - featurize/__init__.py
-    - featurize/cache.py
     - featurize/commands.py
     - featurize/config.py
-    - featurize/encoders.py
-    - featurize/frames.py
     - featurize/registry.py
-    - featurize/stage.py
     - pipeline/__init__.py
     - pipeline/__main__.py
     - pipeline/bench.py
@@ -107,7 +94,9 @@ stages:
     - pipeline/savn_import/__init__.py
     - pipeline/savn_import/commands.py
     - pipeline/savn_import/importer.py
+    - pipeline/savn_import/layout.py
     - pipeline/savn_import/release.py
+    - pipeline/savn_import/rollouts.py
     - pipeline/savn_import/scenes.py
     - pipeline/savn_import/switch.py
     - pipeline/savn_import/unpickle.py
@@ -218,7 +207,9 @@ stages:
       - pipeline/rollouts/writer.py
       - pipeline/savn_import/__init__.py
       - pipeline/savn_import/commands.py
+      - pipeline/savn_import/features.py
       - pipeline/savn_import/importer.py
+      - pipeline/savn_import/layout.py
       - pipeline/savn_import/release.py
       - pipeline/savn_import/scenes.py
       - pipeline/savn_import/switch.py
@@ -341,6 +332,7 @@ stages:
         - datasets/scenes
         - datasets/scenes
         - datasets/scenes
+        - datasets/scenes
         params:
         - variants.baseline
         - variants.baseline
@@ -351,6 +343,7 @@ stages:
         - datasets/features/val/segmentation
         - datasets/features/train/region
         - datasets/features/val/region
+        - featurize/modalities/region.py
         - featurize/modalities/segmentation.py
         params:
         - variants.segmentation_region
@@ -374,7 +367,6 @@ stages:
       - featurize/encoders.py
       - featurize/frames.py
       - featurize/modalities/__init__.py
-      - featurize/modalities/region.py
       - featurize/modalities/rgb.py
       - featurize/registry.py
       - featurize/stage.py
@@ -401,7 +393,9 @@ stages:
       - pipeline/rollouts/writer.py
       - pipeline/savn_import/__init__.py
       - pipeline/savn_import/commands.py
+      - pipeline/savn_import/features.py
       - pipeline/savn_import/importer.py
+      - pipeline/savn_import/layout.py
       - pipeline/savn_import/release.py
       - pipeline/savn_import/scenes.py
       - pipeline/savn_import/switch.py
@@ -442,6 +436,7 @@ stages:
       - ${item.deps[2]}
       - ${item.deps[3]}
       - ${item.deps[4]}
+      - ${item.deps[5]}
       params:
       - scenes
       - render
@@ -514,9 +509,6 @@ stages:
     - featurize/config.py
     - featurize/encoders.py
     - featurize/frames.py
-    - featurize/modalities/__init__.py
-    - featurize/modalities/region.py
-    - featurize/modalities/rgb.py
     - featurize/registry.py
     - featurize/stage.py
     - pipeline/__init__.py
@@ -543,7 +535,10 @@ stages:
     - pipeline/rollouts/writer.py
     - pipeline/savn_import/__init__.py
     - pipeline/savn_import/commands.py
+    - pipeline/savn_import/episodes.py
+    - pipeline/savn_import/features.py
     - pipeline/savn_import/importer.py
+    - pipeline/savn_import/layout.py
     - pipeline/savn_import/release.py
     - pipeline/savn_import/scenes.py
     - pipeline/savn_import/switch.py
@@ -621,9 +616,6 @@ stages:
       - featurize/config.py
       - featurize/encoders.py
       - featurize/frames.py
-      - featurize/modalities/__init__.py
-      - featurize/modalities/region.py
-      - featurize/modalities/rgb.py
       - featurize/registry.py
       - featurize/stage.py
       - pipeline/__init__.py
@@ -650,7 +642,10 @@ stages:
       - pipeline/rollouts/writer.py
       - pipeline/savn_import/__init__.py
       - pipeline/savn_import/commands.py
+      - pipeline/savn_import/episodes.py
+      - pipeline/savn_import/features.py
       - pipeline/savn_import/importer.py
+      - pipeline/savn_import/layout.py
       - pipeline/savn_import/release.py
       - pipeline/savn_import/scenes.py
       - pipeline/savn_import/switch.py
@@ -711,6 +706,7 @@ stages:
         - datasets/scenes
         - datasets/scenes
         - datasets/scenes
+        - datasets/scenes
         params:
         - variants.baseline
         - variants.baseline
@@ -719,6 +715,7 @@ stages:
         deps:
         - datasets/features/test/segmentation
         - datasets/features/test/region
+        - featurize/modalities/region.py
         - featurize/modalities/segmentation.py
         params:
         - variants.segmentation_region
@@ -751,7 +748,6 @@ stages:
       - featurize/encoders.py
       - featurize/frames.py
       - featurize/modalities/__init__.py
-      - featurize/modalities/region.py
       - featurize/modalities/rgb.py
       - featurize/registry.py
       - featurize/stage.py
@@ -779,7 +775,10 @@ stages:
       - pipeline/rollouts/writer.py
       - pipeline/savn_import/__init__.py
       - pipeline/savn_import/commands.py
+      - pipeline/savn_import/episodes.py
+      - pipeline/savn_import/features.py
       - pipeline/savn_import/importer.py
+      - pipeline/savn_import/layout.py
       - pipeline/savn_import/release.py
       - pipeline/savn_import/scenes.py
       - pipeline/savn_import/switch.py
@@ -826,6 +825,7 @@ stages:
       - ${item.deps[0]}
       - ${item.deps[1]}
       - ${item.deps[2]}
+      - ${item.deps[3]}
       params:
       - scenes
       - render
@@ -900,9 +900,6 @@ stages:
     - featurize/config.py
     - featurize/encoders.py
     - featurize/frames.py
-    - featurize/modalities/__init__.py
-    - featurize/modalities/region.py
-    - featurize/modalities/rgb.py
     - featurize/registry.py
     - featurize/stage.py
     - pipeline/__init__.py
@@ -929,7 +926,10 @@ stages:
     - pipeline/rollouts/writer.py
     - pipeline/savn_import/__init__.py
     - pipeline/savn_import/commands.py
+    - pipeline/savn_import/episodes.py
+    - pipeline/savn_import/features.py
     - pipeline/savn_import/importer.py
+    - pipeline/savn_import/layout.py
     - pipeline/savn_import/release.py
     - pipeline/savn_import/scenes.py
     - pipeline/savn_import/switch.py

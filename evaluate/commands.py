@@ -153,7 +153,7 @@ def _episodes(cfg, split: str, store: Path):
     from pipeline.sim.store import get_scene
 
     if cfg.scenes.source == "savn":  # SAVN's own episodes, in their scenes
-        from pipeline.savn_import.importer import release_episodes
+        from pipeline.savn_import.episodes import release_episodes
 
         return release_episodes(cfg, split, store)
     scenes = [get_scene(s.id, cfg, store) for s in scene_ids(cfg.scenes) if s.split == split]

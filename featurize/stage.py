@@ -388,7 +388,7 @@ def run_featurize(
     from pipeline.savn_import.switch import rgb_uses_release
 
     if modality == "rgb" and rgb_uses_release(cfg):  # SAVN's own maps: imported, not encoded
-        from pipeline.savn_import.importer import rgb_stage
+        from pipeline.savn_import.features import rgb_stage
 
         return rgb_stage(cfg, rollouts, out)
     fcfg = featurize_config(cfg)

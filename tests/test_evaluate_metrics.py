@@ -93,7 +93,7 @@ def test_attention_weights_for_fig6():
     import torch
 
     from evaluate.attention import attention_weights
-    from train.model import RegionProcessor
+    from featurize.modalities.region import RegionProcessor
 
     torch.manual_seed(0)
     proc = RegionProcessor(16, attention=True)

@@ -165,7 +165,7 @@ def test_attention_goes_through_the_policys_standardisation(trained):
     from evaluate.attention import attention_weights
     from evaluate.mcap_export import policy_attention
     from evaluate.policy import PolicyAgent
-    from train.model import RegionProcessor
+    from featurize.modalities.region import RegionProcessor
 
     root, cfg, store, models, scenes = trained
     agent = PolicyAgent.load(cfg, checkpoint=models / "region_attention/checkpoints/best.pt")

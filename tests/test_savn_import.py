@@ -244,7 +244,7 @@ def test_rollout_datasets_hold_the_frames_with_images(imported, ours):
 
 
 def test_savn_episodes_become_the_episode_list(imported, ours, cfg):
-    from pipeline.savn_import.importer import release_episodes
+    from pipeline.savn_import.episodes import release_episodes
 
     _, out = imported
 

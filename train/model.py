@@ -48,18 +48,6 @@ class Processors(Mapping):
 
 PROCESSORS = Processors()
 
-_REGION_NAMES = ("RegionProcessor", "ProposalProcessor", "masked_softmax")
-
-
-def __getattr__(name: str):
-    """The region heads (``featurize.modalities.region``) by their names here too, imported
-    on first use so that a model without region inputs never imports that modality."""
-    if name in _REGION_NAMES:
-        from featurize.modalities import region
-
-        return getattr(region, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
 
 class LSTMCell(nn.Module):
     """A plain LSTM cell (same maths as ``nn.LSTMCell``) written with Linear layers so that

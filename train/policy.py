@@ -38,7 +38,7 @@ def target_table(device="cpu", source: str = "glove50") -> torch.Tensor:
     from pipeline.speech.embedding import target_embedding
 
     if source == "auto":
-        from pipeline.savn_import.importer import GLOVE_TABLE
+        from pipeline.savn_import.layout import GLOVE_TABLE
         from pipeline.sim.store import DEFAULT_STORE
 
         table = Path(DEFAULT_STORE) / GLOVE_TABLE

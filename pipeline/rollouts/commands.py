@@ -33,7 +33,7 @@ def cmd_rollouts(args) -> int:
     cfg = load_config(args.profile, args.params)
     rcfg = rollouts_config(cfg)
     if cfg.scenes.source == "savn":  # SAVN's images, not rendered rollouts
-        from pipeline.savn_import.importer import rollouts_stage
+        from pipeline.savn_import.rollouts import rollouts_stage
 
         summary = {"splits": rollouts_stage(cfg, args.scenes, args.out, args.overwrite)}
     else:

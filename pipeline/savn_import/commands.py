@@ -1,8 +1,16 @@
-"""``python -m pipeline import-savn SRC``: SAVN's released offline data into this pipeline."""
+"""``python -m pipeline import-savn SRC``: SAVN's released offline data into this pipeline.
+
+The whole import, release -> scene store, rollout datasets, rgb caches, episodes, GloVe table:
+everything is read and checked first, so bad input stops it before anything is written; then
+each output is written in the format its own stage writes (``scenes``:
+``pipeline.savn_import.importer``; ``rollouts``: ``pipeline.savn_import.rollouts``;
+``featurize@rgb``: ``pipeline.savn_import.features``), so the later stages read it unchanged.
+"""
 
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 from pipeline.cli import add_profile_args
@@ -40,7 +48,6 @@ def register(sub) -> None:
 
 def cmd_import_savn(args) -> int:
     from pipeline.config import load_config
-    from pipeline.savn_import.importer import run_import
 
     cfg = load_config(args.profile, args.params)
     report = run_import(
@@ -67,3 +74,29 @@ def cmd_import_savn(args) -> int:
             "savn_release}; training refuses these rgb caches until it is"
         )
     return 0
+
+
+def run_import(
+    src: Path,
+    cfg,
+    out: Path = Path("datasets"),
+    episodes_dir: Path | None = None,
+    overwrite: bool = False,
+    any_type: bool = False,
+) -> dict:
+    """The whole import (see the module docstring): ``OUT/scenes``, ``OUT/rollouts``,
+    ``OUT/features/SPLIT/rgb``. Returns the report (also in ``OUT/scenes/savn_import.json``)."""
+    from pipeline.savn_import.features import write_rgb_caches
+    from pipeline.savn_import.importer import read_release, write_json, write_scene_store
+    from pipeline.savn_import.layout import IMPORT_REPORT
+    from pipeline.savn_import.rollouts import write_rollouts
+
+    release = read_release(src, cfg, episodes_dir, any_type)
+    out = Path(out)
+    store = out / "scenes"
+    print(f"read {len(release.scenes)} scenes from {release.offline_dir}", file=sys.stderr)
+    report = write_scene_store(release, cfg, store)
+    report["rollouts"] = write_rollouts(release, cfg, store, out / "rollouts", overwrite)
+    report["rgb_caches"] = write_rgb_caches(release, cfg, out / "rollouts", out / "features")
+    write_json(store / IMPORT_REPORT, report)
+    return report
