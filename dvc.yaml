@@ -25,6 +25,7 @@ stages:
     - pipeline/provenance.py
     - pipeline/rollouts/__init__.py
     - pipeline/rollouts/commands.py
+    - pipeline/runs.py
     - pipeline/savn_import/__init__.py
     - pipeline/savn_import/commands.py
     - pipeline/savn_import/importer.py
@@ -91,6 +92,7 @@ stages:
     - pipeline/rollouts/reader.py
     - pipeline/rollouts/stats.py
     - pipeline/rollouts/writer.py
+    - pipeline/runs.py
     - pipeline/savn_import/__init__.py
     - pipeline/savn_import/commands.py
     - pipeline/savn_import/importer.py
@@ -205,6 +207,7 @@ stages:
       - pipeline/rollouts/reader.py
       - pipeline/rollouts/stats.py
       - pipeline/rollouts/writer.py
+      - pipeline/runs.py
       - pipeline/savn_import/__init__.py
       - pipeline/savn_import/commands.py
       - pipeline/savn_import/features.py
@@ -280,6 +283,7 @@ stages:
     - pipeline/provenance.py
     - pipeline/rollouts/__init__.py
     - pipeline/rollouts/commands.py
+    - pipeline/runs.py
     - pipeline/savn_import/__init__.py
     - pipeline/savn_import/commands.py
     - pipeline/sim/__init__.py
@@ -337,6 +341,8 @@ stages:
         - variants.baseline
         - variants.baseline
         - variants.baseline
+        variant: baseline
+        seed: 0
       segmentation_region:
         deps:
         - datasets/features/train/segmentation
@@ -349,9 +355,11 @@ stages:
         - variants.segmentation_region
         - featurize.segmentation
         - featurize.region
+        variant: segmentation_region
+        seed: 0
     do:
-      desc: One stage per trained Table II row (train.variants).
-      cmd: python -m pipeline train --variant ${key} --out datasets/models/${key}
+      desc: One stage per trained Table II row (train.variants) and seed (train.seeds).
+      cmd: python -m pipeline train --variant ${item.variant} --seed ${item.seed} --out datasets/models/${key}
       deps:
       - datasets/scenes
       - datasets/rollouts/train/meta/rollouts.json
@@ -391,6 +399,7 @@ stages:
       - pipeline/rollouts/reader.py
       - pipeline/rollouts/stats.py
       - pipeline/rollouts/writer.py
+      - pipeline/runs.py
       - pipeline/savn_import/__init__.py
       - pipeline/savn_import/commands.py
       - pipeline/savn_import/features.py
@@ -442,7 +451,6 @@ stages:
       - render
       - visibility
       - train.learner
-      - train.seed
       - train.device
       - train.episodes
       - train.num_envs
@@ -501,7 +509,9 @@ stages:
     - evaluate/metrics.py
     - evaluate/policy.py
     - evaluate/report.py
+    - evaluate/rows.py
     - evaluate/runner.py
+    - evaluate/stats.py
     - evaluate/voice.py
     - featurize/__init__.py
     - featurize/cache.py
@@ -533,6 +543,7 @@ stages:
     - pipeline/rollouts/reader.py
     - pipeline/rollouts/stats.py
     - pipeline/rollouts/writer.py
+    - pipeline/runs.py
     - pipeline/savn_import/__init__.py
     - pipeline/savn_import/commands.py
     - pipeline/savn_import/episodes.py
@@ -608,7 +619,9 @@ stages:
       - evaluate/metrics.py
       - evaluate/policy.py
       - evaluate/report.py
+      - evaluate/rows.py
       - evaluate/runner.py
+      - evaluate/stats.py
       - evaluate/voice.py
       - featurize/__init__.py
       - featurize/cache.py
@@ -640,6 +653,7 @@ stages:
       - pipeline/rollouts/reader.py
       - pipeline/rollouts/stats.py
       - pipeline/rollouts/writer.py
+      - pipeline/runs.py
       - pipeline/savn_import/__init__.py
       - pipeline/savn_import/commands.py
       - pipeline/savn_import/episodes.py
@@ -711,6 +725,8 @@ stages:
         - variants.baseline
         - variants.baseline
         - variants.baseline
+        variant: baseline
+        seed: 0
       segmentation_region:
         deps:
         - datasets/features/test/segmentation
@@ -721,10 +737,12 @@ stages:
         - variants.segmentation_region
         - featurize.segmentation
         - featurize.region
+        variant: segmentation_region
+        seed: 0
     do:
       desc: Each trained row on the test split, told the true and the recognised target.
-      cmd: python -m pipeline evaluate --agent policy --variant ${key} --overwrite --voice-from datasets/commands/commands.jsonl
-        --out datasets/eval/${key} --timing reports/timing/${key}.json
+      cmd: python -m pipeline evaluate --agent policy --variant ${item.variant} --seed ${item.seed} --overwrite
+        --voice-from datasets/commands/commands.jsonl --out datasets/eval/${key} --timing reports/timing/${key}.json
       deps:
       - datasets/scenes
       - datasets/rollouts/test/meta/rollouts.json
@@ -739,7 +757,9 @@ stages:
       - evaluate/metrics.py
       - evaluate/policy.py
       - evaluate/report.py
+      - evaluate/rows.py
       - evaluate/runner.py
+      - evaluate/stats.py
       - evaluate/voice.py
       - featurize/__init__.py
       - featurize/cache.py
@@ -773,6 +793,7 @@ stages:
       - pipeline/rollouts/reader.py
       - pipeline/rollouts/stats.py
       - pipeline/rollouts/writer.py
+      - pipeline/runs.py
       - pipeline/savn_import/__init__.py
       - pipeline/savn_import/commands.py
       - pipeline/savn_import/episodes.py
@@ -832,7 +853,6 @@ stages:
       - visibility
       - episodes
       - train.learner
-      - train.seed
       - train.device
       - train.episodes
       - train.num_envs
@@ -892,7 +912,9 @@ stages:
     - evaluate/metrics.py
     - evaluate/policy.py
     - evaluate/report.py
+    - evaluate/rows.py
     - evaluate/runner.py
+    - evaluate/stats.py
     - evaluate/voice.py
     - featurize/__init__.py
     - featurize/cache.py
@@ -924,6 +946,7 @@ stages:
     - pipeline/rollouts/reader.py
     - pipeline/rollouts/stats.py
     - pipeline/rollouts/writer.py
+    - pipeline/runs.py
     - pipeline/savn_import/__init__.py
     - pipeline/savn_import/commands.py
     - pipeline/savn_import/episodes.py
@@ -975,6 +998,7 @@ stages:
     - train/synthetic.py
     params:
     - train.variants
+    - train.seeds
     - variants.baseline
     - variants.segmentation_region
     outs:

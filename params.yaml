@@ -134,6 +134,8 @@ train:
   - baseline
   - segmentation_region
   seed: 0
+  seeds:
+  - 0
   device: cpu
   episodes: 14000
   num_envs: 32

@@ -117,6 +117,8 @@ train:
   learner: savn
   variants: []
   seed: 0
+  # Seeds each trained variant is trained with (one train@/evaluate@ stage per variant and seed).
+  seeds: [0]
   device: cpu
   episodes: 6000000
   num_envs: 16

@@ -38,6 +38,9 @@ def register(sub) -> None:
     add_profile_args(p)
     p.add_argument("--agent", required=True, help="random | oracle | policy (a trained variant)")
     p.add_argument("--variant", help="with --agent policy: the trained variant to load")
+    p.add_argument(
+        "--seed", type=int, default=None, help="with --variant: the training seed (default 0)"
+    )
     p.add_argument("--checkpoint", type=Path, help="with --agent policy: a checkpoint file")
     p.add_argument("--split", help="episodes' split (default: episodes.split)")
     p.add_argument("--voice", action="store_true", help="also drive episodes by spoken commands")
@@ -92,9 +95,11 @@ def make_agent(args, cfg):
         if not (args.variant or args.checkpoint):
             raise UserError("--agent policy needs --variant NAME or --checkpoint FILE")
         from evaluate.policy import PolicyAgent
+        from pipeline.runs import run_name
 
-        agent = PolicyAgent.load(cfg, variant=args.variant, checkpoint=args.checkpoint)
-        return agent, args.variant or agent.name
+        seed = args.seed or 0
+        agent = PolicyAgent.load(cfg, variant=args.variant, checkpoint=args.checkpoint, seed=seed)
+        return agent, run_name(args.variant, seed) if args.variant else agent.name
     raise UserError(f"unknown agent {args.agent!r}; valid: {sorted(AGENTS) + ['policy']}")
 
 
@@ -184,7 +189,12 @@ def _latency(timings: list[list[float]]) -> dict:
 
 def cmd_evaluate(args) -> int:
     cfg = load_config(args.profile, args.params)
-    out = args.out or EVAL_ROOT / (args.variant or args.agent)
+    if args.variant:
+        from pipeline.runs import run_name
+
+        out = args.out or EVAL_ROOT / run_name(args.variant, args.seed or 0)
+    else:
+        out = args.out or EVAL_ROOT / args.agent
     with output_lock(out, "evaluate"):
         clean_stale_temporaries(out)
         return _evaluate(args, cfg, out)
@@ -209,6 +219,8 @@ def _evaluate(args, cfg, out: Path) -> int:
         heard = _hear(cfg, episodes)
     records, timings = evaluate_agent(agent, scenes, episodes, heard, split)
     metrics = {"agent": name, "split": split, "true_target": evaluate_metrics(records)}
+    if args.variant:
+        metrics.update(variant=args.variant, train_seed=args.seed or 0)
     timing = {"agent": name, "latency": _latency(timings), "episode_step_seconds": timings}
     if heard is not None:
         metrics["voice"] = evaluate_metrics([{**r, **r["voice"]} for r in records])
@@ -312,7 +324,9 @@ def cmd_export_eval_mcap(args) -> int:
     if metrics.get("agent") not in (None, "random", "oracle"):
         from evaluate.policy import PolicyAgent
 
-        agent = PolicyAgent.load(cfg, variant=metrics["agent"])
+        agent = PolicyAgent.load(
+            cfg, variant=metrics.get("variant", metrics["agent"]), seed=metrics.get("train_seed", 0)
+        )
         scenes = [get_scene(s, cfg, args.scenes) for s in {r["scene"] for r in records}]
         attention = policy_attention(agent, scene, metrics["split"], scenes)
     counts = export_evaluation_episode(cfg, record, scene, args.out, attention)

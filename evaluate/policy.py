@@ -18,9 +18,12 @@ from pipeline.errors import UserError
 MODELS_ROOT = Path("datasets/models")
 
 
-def checkpoint_for(variant: str, cfg=None, root: Path = MODELS_ROOT) -> Path:
-    """``best.pt`` of a trained variant; a name ``cfg`` does not define is refused with the
-    valid ones, a missing checkpoint names the stage that trains it."""
+def checkpoint_for(variant: str, cfg=None, root: Path = MODELS_ROOT, seed: int = 0) -> Path:
+    """``best.pt`` of a variant trained with ``seed`` (folder ``pipeline.runs.run_name``); a
+    name ``cfg`` does not define is refused with the valid ones, a missing checkpoint names
+    the stage that trains it."""
+    from pipeline.runs import run_name
+
     if cfg is not None:
         variants = sorted(cfg.section("variants"))
         if variant not in variants:
@@ -29,11 +32,13 @@ def checkpoint_for(variant: str, cfg=None, root: Path = MODELS_ROOT) -> Path:
             near = difflib.get_close_matches(variant, variants, n=1)
             hint = f" (did you mean {near[0]!r}?)" if near else ""
             raise UserError(f"unknown variant {variant!r}{hint}; valid: {variants}")
-    best = Path(root) / variant / "checkpoints" / "best.pt"
+    name = run_name(variant, seed)
+    best = Path(root) / name / "checkpoints" / "best.pt"
     if best.exists():
         return best
     raise UserError(
-        f"{best} not found: run `dvc repro train@{variant}` (or `python -m pipeline train --variant {variant}`)"
+        f"{best} not found: run `dvc repro train@{name}` (or `python -m pipeline train "
+        f"--variant {variant} --seed {seed}`)"
     )
 
 
@@ -49,10 +54,12 @@ class PolicyAgent:
         self._data = None
 
     @classmethod
-    def load(cls, cfg, variant: str | None = None, checkpoint: Path | None = None) -> PolicyAgent:
+    def load(
+        cls, cfg, variant: str | None = None, checkpoint: Path | None = None, seed: int = 0
+    ) -> PolicyAgent:
         from train.policy import load_policy
 
-        path = Path(checkpoint) if checkpoint else checkpoint_for(variant, cfg)
+        path = Path(checkpoint) if checkpoint else checkpoint_for(variant, cfg, seed=seed)
         return cls(load_policy(path), cfg, path)
 
     def data(self, scenes, split: str):

@@ -156,8 +156,17 @@ def table_rows(evals: dict[str, dict], which: str = "true_target") -> list[str]:
     return rows
 
 
-def flat_metrics(evals: dict[str, dict]) -> dict:
-    """For ``dvc metrics show/diff``: one flat dict per agent, in percent."""
+def rows_of(evals: dict[str, dict]) -> list:
+    """The Table II rows of ``evals`` over their seeds, paired against the baseline."""
+    from evaluate.rows import table_rows
+
+    return table_rows(evals)
+
+
+def flat_metrics(evals: dict[str, dict], rows: list | None = None) -> dict:
+    """For ``dvc metrics show/diff``: one flat dict per agent, in percent; with ``rows``, also
+    each Table II row over its seeds (``rows``: mean, interval, paired difference to the
+    baseline)."""
     out = {}
     for name, e in evals.items():
         m = e["metrics"]
@@ -170,6 +179,10 @@ def flat_metrics(evals: dict[str, dict]) -> dict:
                 row[f"{pre}spl_l5"] = round(100 * m[which]["hard"]["spl"], 2)
                 row[f"{pre}success_l5"] = round(100 * m[which]["hard"]["success"], 2)
         out[name] = row
+    if rows:
+        from evaluate.rows import metrics
+
+        out["rows"] = metrics(rows)
     return out
 
 
@@ -188,7 +201,7 @@ def write_report(
     check_complete(cfg, evals_root, evals)
     with writing_folder(out) as tmp:
         _write_report_files(cfg, evals, evals_root, tmp, scenes_store)
-    flat = json.dumps(flat_metrics(evals), indent=1)
+    flat = json.dumps(flat_metrics(evals, rows_of(evals)), indent=1)
     if metrics_path is not None:  # DVC's metrics file, outside the report folder (an output)
         write_text(metrics_path, flat)
     return out / "report.md"
@@ -205,14 +218,19 @@ def _write_report_files(cfg, evals: dict, evals_root: Path, tmp: Path, scenes_st
         if src.exists():
             shutil.copy(src, tmp / f"attention_{name}.png")
             extra.append(f"![attention of {name}](attention_{name}.png)")
-    (tmp / "report.md").write_text(render_markdown(cfg, evals, samples, extra))
-    (tmp / "metrics.json").write_text(json.dumps(flat_metrics(evals), indent=1))
+    rows = rows_of(evals)
+    (tmp / "report.md").write_text(render_markdown(cfg, evals, samples, extra, rows))
+    (tmp / "metrics.json").write_text(json.dumps(flat_metrics(evals, rows), indent=1))
     (tmp / "provenance.json").write_text(
         json.dumps(provenance(cfg, stage="report", inputs={"evaluations": sorted(evals)}), indent=1)
     )
 
 
-def render_markdown(cfg, evals: dict[str, dict], samples: list[str], extra: list[str]) -> str:
+def render_markdown(
+    cfg, evals: dict[str, dict], samples: list[str], extra: list[str], rows: list | None = None
+) -> str:
+    from evaluate.rows import markdown as rows_markdown
+
     lines = [
         "# MVV-IN evaluation report",
         "",
@@ -226,6 +244,19 @@ def render_markdown(cfg, evals: dict[str, dict], samples: list[str], extra: list
         *table_rows(evals, "true_target"),
         "",
     ]
+    if rows:
+        lines += [
+            "## Table II rows over seeds, paired against the baseline",
+            "",
+            "Each row's mean over its seeds, with a 95% interval from a two-level bootstrap "
+            "(seeds, then the shared episodes), and its difference to the baseline on the same "
+            "episodes with a 95% paired-bootstrap interval. A row is called better or worse "
+            "only when that interval excludes 0; with one seed the intervals cover episodes, "
+            "not training noise.",
+            "",
+            *rows_markdown(rows),
+            "",
+        ]
     if any("voice" in e["metrics"] for e in evals.values()):
         lines += [
             "## Vision and voice: the agent told the target recognised from speech",

@@ -17,12 +17,25 @@ def input_cache(input_name: str) -> str:
     return registry.input_cache(input_name)
 
 
+SYNTHETIC = "synthetic"
+"""The featurize source of generated test caches (``train.synthetic``): made from nothing."""
+
+
 def cache_inputs(modality: str, params: Mapping[str, Any]) -> tuple[str, ...]:
     """The other caches ``featurize@modality`` reads under ``params``' featurize settings."""
     from featurize import registry
     from featurize.config import featurize_config
 
-    return registry.cache_inputs(modality, featurize_config(dict(params.get("featurize") or {})))
+    section = dict(params.get("featurize") or {})
+    spec = section.get(modality)
+    if isinstance(spec, Mapping) and spec.get("source") == SYNTHETIC:
+        return ()
+    synthetic = [
+        m for m, v in section.items() if isinstance(v, Mapping) and v.get("source") == SYNTHETIC
+    ]
+    for m in synthetic:  # the featurize section of the others is checked without them
+        section.pop(m)
+    return registry.cache_inputs(modality, featurize_config(section))
 
 
 def caches_read(modalities: list[str], params: Mapping[str, Any]) -> list[str]:

@@ -200,6 +200,15 @@ class PipelineConfig:
     def to_dict(self) -> dict[str, Any]:
         return {"profile": self.profile, **{k: v for k, v in self.sections.items()}}
 
+    def with_setting(self, section: str, key: str, value: Any) -> PipelineConfig:
+        """This config with ``section.key`` set to ``value`` (a command-line override, e.g.
+        ``train --seed``); only for sections a stage parses itself."""
+        if section not in STAGE_SECTIONS:
+            raise KeyError(f"with_setting: {section!r} is not a stage-parsed section")
+        sections = {**self.sections, section: {**self.sections.get(section, {}), key: value}}
+        origins = {**self.origins, section: {**self.origins.get(section, {}), key: "command line"}}
+        return dataclasses.replace(self, sections=sections, origins=origins)
+
     def section(self, name: str) -> dict[str, Any]:
         """A stage's own section; ``name`` must be registered in :data:`STAGE_SECTIONS`."""
         if name not in TYPED_SECTIONS and name not in STAGE_SECTIONS:

@@ -167,9 +167,8 @@ def _params(stage: str, params: Mapping[str, Any]) -> list[str]:
 def stages(params: Mapping[str, Any]) -> dict[str, Any]:
     """dvc.yaml's ``stages`` for resolved ``params``."""
     from pipeline.caches import cache_inputs, caches_read, featurized_modalities
-    from pipeline.provenance import trained_variants, variant_caches
+    from pipeline.provenance import trained_runs, variant_caches
 
-    variants = trained_variants(params)
     out: dict[str, Any] = {}
     out["scenes"] = {
         "cmd": "python -m pipeline generate --out datasets/scenes",
@@ -224,19 +223,22 @@ def stages(params: Mapping[str, Any]) -> dict[str, Any]:
         "plots": [{"reports/speech/confusion.png": {"cache": False}}],
     }
     train, evaluate = {}, {}
-    for v in variants:
+    runs = trained_runs(params)
+    for name, v, seed in runs:
         caches = variant_caches(params, v)
         modules = _modality_modules(caches_read(caches, params))
-        train[v] = {
+        train[name] = {
+            "vars": {"variant": v, "seed": seed},
             "deps": [
                 "datasets/scenes",
                 *(f"datasets/rollouts/{s}/{ROLLOUTS_META}" for s in ("train", "val")),
                 *(f"datasets/features/{s}/{c}" for c in caches for s in ("train", "val")),
                 *code_deps("train.commands", modules),
             ],
-            "params": _params(f"train@{v}", params),
+            "params": _params(f"train@{name}", params),
         }
-        evaluate[v] = {
+        evaluate[name] = {
+            "vars": {"variant": v, "seed": seed},
             "deps": [
                 "datasets/scenes",
                 f"datasets/rollouts/test/{ROLLOUTS_META}",
@@ -245,13 +247,14 @@ def stages(params: Mapping[str, Any]) -> dict[str, Any]:
                 "datasets/commands/commands.jsonl",
                 *code_deps("evaluate.commands", modules),
             ],
-            "params": _params(f"evaluate@{v}", params),
+            "params": _params(f"evaluate@{name}", params),
         }
     out["train"] = _foreach(
         train,
         {
-            "desc": "One stage per trained Table II row (train.variants).",
-            "cmd": "python -m pipeline train --variant ${key} --out datasets/models/${key}",
+            "desc": "One stage per trained Table II row (train.variants) and seed (train.seeds).",
+            "cmd": "python -m pipeline train --variant ${item.variant} --seed ${item.seed} "
+            "--out datasets/models/${key}",
             "outs": [
                 "datasets/models/${key}/checkpoints",
                 {"datasets/models/${key}/curves.json": {"cache": False}},
@@ -286,14 +289,15 @@ def stages(params: Mapping[str, Any]) -> dict[str, Any]:
         evaluate,
         {
             "desc": "Each trained row on the test split, told the true and the recognised target.",
-            "cmd": "python -m pipeline evaluate --agent policy --variant ${key} --overwrite "
+            "cmd": "python -m pipeline evaluate --agent policy --variant ${item.variant} "
+            "--seed ${item.seed} --overwrite "
             "--voice-from datasets/commands/commands.jsonl --out datasets/eval/${key} "
             "--timing reports/timing/${key}.json",
             "outs": ["datasets/eval/${key}"],
             "metrics": [{"reports/timing/${key}.json": {"cache": False}}],
         },
     )
-    evals = [*variants, *REFERENCE_AGENTS]
+    evals = [*(name for name, _, _ in runs), *REFERENCE_AGENTS]
     out["report"] = {
         "cmd": "python -m pipeline report --evals datasets/eval --out reports/eval --metrics "
         "reports/metrics.json --timing reports/timing",
@@ -330,6 +334,7 @@ def _foreach(items: dict[str, dict[str, list]], template: dict[str, Any]) -> dic
         do[field] = shared + [f"${{item.{field}[{i}]}}" for i in range(width)]
     for k in foreach:
         foreach[k] = {f: v for f, v in foreach[k].items() if v}
+        foreach[k].update(items[k].get("vars", {}))  # scalars the template names (${item.X})
     ordered = {key: do[key] for key in ("desc", "cmd", "deps", "params", "outs") if key in do}
     ordered.update({key: v for key, v in do.items() if key not in ordered})
     return {"foreach": foreach, "do": ordered}  # a mapping, so that ${key} names the item

@@ -59,6 +59,15 @@ def trained_variants(params: Mapping[str, Any]) -> list[str]:
     return list((params.get("train") or {}).get("variants") or every)
 
 
+def trained_runs(params: Mapping[str, Any]) -> list[tuple[str, str, int]]:
+    """(name, variant, seed) of every run a profile trains: each trained variant with each of
+    ``train.seeds`` (``pipeline.runs``)."""
+    from pipeline.runs import runs
+
+    seeds = list((params.get("train") or {}).get("seeds") or [0])
+    return runs(trained_variants(params), seeds)
+
+
 def variant_caches(params: Mapping[str, Any], variant: str) -> list[str]:
     """The feature caches variant ``variant``'s inputs read."""
     from pipeline.caches import input_cache
@@ -119,25 +128,36 @@ def stage_params(stage: str, params: Mapping[str, Any]) -> list[str]:
         return ["speech"]
     if name == "commands":
         return [*SCENE_SECTIONS, "episodes", "speech"]
-    # One variant's stages read every training setting but the list of variants trained.
-    train = [f"train.{k}" for k in params.get("train") or {} if k != "variants"]
-    if name == "train":
-        caches = variant_caches(params, item)
-        return [*SCENE_SECTIONS, *train, f"variants.{item}", *cache_check_keys(params, caches)]
-    if name == "evaluate":
-        caches = variant_caches(params, item)
+    # One run's stages (a variant and a seed, ``pipeline.runs.run_name``) read every training
+    # setting but the lists of variants and seeds trained; their command names the seed.
+    train = [f"train.{k}" for k in params.get("train") or {} if k not in RUN_LIST_KEYS]
+    if name in ("train", "evaluate"):
+        from pipeline.runs import parse_run_name
+
+        variant, _ = parse_run_name(item)
+        caches = variant_caches(params, variant)
+        extra = ["episodes"] if name == "evaluate" else []
         return [
             *SCENE_SECTIONS,
-            "episodes",
+            *extra,
             *train,
-            f"variants.{item}",
+            f"variants.{variant}",
             *cache_check_keys(params, caches),
         ]
     if name == "reference":
         return [*SCENE_SECTIONS, "episodes"]
     if name == "report":
-        return ["train.variants", *(f"variants.{v}" for v in trained_variants(params))]
+        return [
+            "train.variants",
+            "train.seeds",
+            *(f"variants.{v}" for v in trained_variants(params)),
+        ]
     raise KeyError(f"no stage {stage!r} in pipeline.provenance.stage_params")
+
+
+RUN_LIST_KEYS = ("variants", "seeds", "seed")
+"""``train`` keys a single run's stages do not depend on: which variants and seeds a profile
+trains, and ``seed``, which the stage's command gives (``--seed``)."""
 
 
 def select(params: Mapping[str, Any], keys: list[str]) -> dict[str, Any]:
@@ -158,9 +178,12 @@ def provenance(cfg: Any, stage: str, inputs: dict[str, Any] | None = None) -> di
     """What an output of ``stage`` (``train@baseline``, or ``train`` for every item) embeds:
     the settings it reads, package versions and its inputs' fingerprints."""
     params = _sections(cfg)
+    keys = stage_params(stage, params)
+    if stage.startswith(("train@", "evaluate@")):
+        keys.append("train.seed")  # the run's own seed (``--seed``): what made the output
     return {
         "stage": stage,
-        "config": select(params, stage_params(stage, params)),
+        "config": select(params, keys),
         "python": sys.version.split()[0],
         "packages": package_versions(),
         "inputs": inputs or {},

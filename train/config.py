@@ -39,9 +39,13 @@ class TrainConfig:
     learner: str = "savn"
     """``a3c`` (non-adaptive) or ``savn`` (learned interaction loss, inner SGD steps)."""
     variants: tuple[str, ...] = ()
-    """Variants this profile trains; the others' stages write a 'not trained' note."""
+    """Variants this profile trains (empty: every one); only these get DVC stages."""
     seed: int = 0
-    """Seed of episode sampling, action sampling and initial weights."""
+    """Seed of episode sampling, action sampling and initial weights of a direct
+    ``python -m pipeline train`` (``--seed`` overrides it; the DVC stages pass ``seeds``)."""
+    seeds: tuple[int, ...] = (0,)
+    """Seeds each trained variant is trained with: one DVC stage per (variant, seed), named
+    ``train@V`` for seed 0 and ``train@V-seedK`` otherwise (``pipeline.runs.run_name``)."""
     device: str = "cpu"
     """torch device (``cpu``, ``cuda``); with torchrun each rank takes ``cuda:<local rank>``."""
     episodes: int = 6_000_000
@@ -151,6 +155,10 @@ class TrainConfig:
             raise ConfigError("train.lr and adam_eps must be > 0, inner_lr >= 0")
         if not (0 < self.gamma <= 1 and 0 <= self.gae_tau <= 1 and 0 <= self.dropout < 1):
             raise ConfigError("train.gamma, gae_tau or dropout out of range")
+        if not self.seeds or len(set(self.seeds)) != len(self.seeds) or min(self.seeds) < 0:
+            raise ConfigError(
+                f"train.seeds must be distinct non-negative integers, at least one: {list(self.seeds)}"
+            )
 
 
 @dataclass(frozen=True)

@@ -35,6 +35,7 @@ from pipeline.config import dumps
 from pipeline.errors import UserError
 from pipeline.outputs import clean_stale_temporaries, output_lock
 from pipeline.provenance import provenance
+from pipeline.runs import run_name
 from pipeline.seeds import derive_seed
 from pipeline.sim.episodes import sample_episodes
 from train.checkpoint import check_resumable, load_checkpoint, save_checkpoint
@@ -62,6 +63,9 @@ from train.policy import (
 )
 
 __all__ = ["TrainingDiverged", "train"]
+
+RUN_LISTS = ("variants", "seeds")
+"""``train`` keys naming the other runs of a profile: not part of one run's record."""
 
 
 class TrainingDiverged(UserError):
@@ -221,7 +225,7 @@ class Run:
             "targets": p.targets.cpu(),
             "model": p.model.state_dict(), "interaction_loss": p.interaction_loss.state_dict(),
             "optimizer": self.opt.state_dict(),
-            "provenance": provenance(self.cfg, stage="train",
+            "provenance": provenance(self.cfg, stage=f"train@{self.resolved['run']}",
                                      inputs={"caches": dumps(p.inputs)}),
         })  # fmt: skip
 
@@ -268,10 +272,14 @@ def start_run(cfg, tc, vc, variant, out, fresh, scenes) -> Run:
         raise UserError(
             f"train and val caches differ in shape: {shapes} vs {array_shapes(val_split.caches)}"
         )
+    # What made this run, not which other runs the profile has (the lists of variants and
+    # seeds it trains), so that adding a run leaves this one's bytes alone.
+    train_settings = {k: v for k, v in dataclasses.asdict(tc).items() if k not in RUN_LISTS}
     resolved = {
         "profile": cfg.profile,
         "variant": variant,
-        "train": dataclasses.asdict(tc),
+        "run": run_name(variant, tc.seed),
+        "train": train_settings,
         "variants": {variant: dataclasses.asdict(vc)},
         "world_size": world,
     }

@@ -1,0 +1,181 @@
+"""Table II rows over seeds: each row's mean with an interval over seeds and episodes, and its
+paired difference to the baseline on the same episodes (``evaluate.stats``).
+
+An evaluation folder holds one run (a variant trained with one seed, ``pipeline.runs``); the
+rows group runs by variant. Every run of every row must have played the same episodes, so a
+difference between two rows is measured on identical episodes; a mismatch is an error.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from evaluate.stats import Interval, aligned, paired_difference, row_interval
+from pipeline.errors import UserError
+from pipeline.protocol import is_hard, spl_terms
+from pipeline.runs import parse_run_name
+
+BASELINE = "baseline"
+REFERENCE_AGENTS = ("random", "oracle")
+# The MVV-IN paper's Table II row of each variant (its success, All, in percent).
+PAPER_ROWS = {
+    "baseline": ("Baseline - SAVN", 40.20),
+    "segmentation": ("Segmentation", 45.50),
+    "depth": ("Depth", 43.40),
+    "region_feature": ("Region (Feature)", 46.00),
+    "region_attention": ("Region (Feature) with Self-Attention", 46.50),
+    "region_proposal": ("Region (Proposal)", 46.10),
+    "segmentation_proposal": ("Segmentation + Region (Proposal)", 47.00),
+    "segmentation_region": ("Segmentation + Region (Feature)", 48.70),
+}
+METRICS = ("success", "spl")
+BUCKETS = ("all", "hard")
+
+
+@dataclass(frozen=True)
+class Row:
+    """One Table II row: its runs' seeds, and per (metric, bucket) its interval and, when a
+    baseline was evaluated, the paired difference to it."""
+
+    variant: str
+    seeds: tuple[int, ...]
+    episodes: dict[str, int]
+    value: dict[tuple[str, str], Interval]
+    difference: dict[tuple[str, str], Interval]
+
+    def verdict(self, metric: str = "success", bucket: str = "all") -> str:
+        d = self.difference.get((metric, bucket))
+        if d is None:
+            return "-"
+        if d.low > 0:
+            return "better"
+        if d.high < 0:
+            return "worse"
+        return "not shown"
+
+
+def runs_of(evals: Mapping[str, dict]) -> dict[str, dict[int, str]]:
+    """variant -> seed -> evaluation name, for every policy evaluation in ``evals``."""
+    out: dict[str, dict[int, str]] = {}
+    for name, e in evals.items():
+        if name in REFERENCE_AGENTS:
+            continue
+        m = e["metrics"]
+        variant, seed = parse_run_name(name)
+        variant, seed = m.get("variant", variant), int(m.get("train_seed", seed))
+        if seed in out.setdefault(variant, {}):
+            raise UserError(
+                f"two evaluations of {variant} with seed {seed}: {out[variant][seed]} and {name}"
+            )
+        out[variant][seed] = name
+    return out
+
+
+def episode_values(episodes: list[dict], metric: str, bucket: str) -> dict[str, float]:
+    """{episode_id: value} of one evaluation (``bucket`` hard: the L >= 5 episodes only)."""
+    keep = [r for r in episodes if bucket == "all" or is_hard(r["optimal_length"])]
+    if metric == "success":
+        values = [float(r["success"]) for r in keep]
+    else:
+        values = spl_terms(
+            np.array([r["success"] for r in keep], dtype=float),
+            np.array([r["episode_length"] for r in keep]),
+            np.array([r["optimal_length"] for r in keep]),
+        ).tolist()
+    return {r["episode_id"]: v for r, v in zip(keep, values, strict=True)}
+
+
+def _matrix(evals, names: dict[int, str], metric: str, bucket: str, ids=None):
+    per_seed = {s: episode_values(evals[n]["episodes"], metric, bucket) for s, n in names.items()}
+    try:
+        return aligned(per_seed, ids)
+    except ValueError as e:
+        raise UserError(
+            f"{sorted(names.values())}: {e} (re-run their evaluations with the same episodes)"
+        ) from None
+
+
+def table_rows(evals: Mapping[str, dict], seed: int = 0) -> list[Row]:
+    """Every variant evaluated in ``evals`` as a Row, the baseline first."""
+    runs = runs_of(evals)
+    order = sorted(
+        runs, key=lambda v: (v != BASELINE, list(PAPER_ROWS).index(v) if v in PAPER_ROWS else 99, v)
+    )
+    rows = []
+    for variant in order:
+        value, difference, counts = {}, {}, {}
+        for metric in METRICS:
+            for bucket in BUCKETS:
+                ids, x = _matrix(evals, runs[variant], metric, bucket)
+                counts[bucket] = len(ids)
+                if not ids:
+                    continue
+                value[(metric, bucket)] = row_interval(x, seed=seed)
+                if variant != BASELINE and BASELINE in runs:
+                    _, base = _matrix(evals, runs[BASELINE], metric, bucket, ids)
+                    difference[(metric, bucket)] = paired_difference(x, base, seed=seed)
+        rows.append(Row(variant, tuple(sorted(runs[variant])), counts, value, difference))
+    return rows
+
+
+def _pct(iv: Interval | None, signed: bool = False) -> str:
+    if iv is None:
+        return "-"
+    f = "+.1f" if signed else ".1f"
+    return f"{100 * iv.mean:{f}} [{100 * iv.low:{f}}, {100 * iv.high:{f}}]"
+
+
+def markdown(rows: list[Row]) -> list[str]:
+    """The rows table, then our ordering of the rows beside the paper's."""
+    if not rows:
+        return []
+    lines = [
+        "| row | seeds | episodes | Success (All) | SPL (All) | Success (L>=5) | "
+        "Success vs baseline | SPL vs baseline | paired verdict |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r.variant} | {len(r.seeds)} ({', '.join(map(str, r.seeds))}) | "
+            f"{r.episodes['all']} | {_pct(r.value.get(('success', 'all')))} | "
+            f"{_pct(r.value.get(('spl', 'all')))} | {_pct(r.value.get(('success', 'hard')))} | "
+            f"{_pct(r.difference.get(('success', 'all')), True)} | "
+            f"{_pct(r.difference.get(('spl', 'all')), True)} | {r.verdict()} |"
+        )
+    ours = sorted(rows, key=lambda r: -r.value[("success", "all")].mean)
+    paper = sorted(
+        (r for r in rows if r.variant in PAPER_ROWS), key=lambda r: -PAPER_ROWS[r.variant][1]
+    )
+    lines += [
+        "",
+        "Rows ordered by success (All), ours against the paper's Table II (same rows only):",
+        "",
+        "| rank | ours | success | paper | paper's success |",
+        "|---|---|---|---|---|",
+    ]
+    for i in range(len(ours)):
+        p = paper[i].variant if i < len(paper) else "-"
+        ps = f"{PAPER_ROWS[p][1]:.1f}" if p in PAPER_ROWS else "-"
+        lines.append(
+            f"| {i + 1} | {ours[i].variant} | {100 * ours[i].value[('success', 'all')].mean:.1f} "
+            f"| {p} | {ps} |"
+        )
+    return lines
+
+
+def metrics(rows: list[Row]) -> dict[str, dict[str, float]]:
+    """Numbers for DVC: per row, mean and interval of each figure and of its difference."""
+    out = {}
+    for r in rows:
+        d: dict[str, float] = {"seeds": float(len(r.seeds))}
+        for (metric, bucket), iv in r.value.items():
+            key = f"{metric}_{bucket}"
+            d[key], d[f"{key}_low"], d[f"{key}_high"] = (round(100 * v, 2) for v in iv.as_list())
+        for (metric, bucket), iv in r.difference.items():
+            key = f"{metric}_{bucket}_vs_baseline"
+            d[key], d[f"{key}_low"], d[f"{key}_high"] = (round(100 * v, 2) for v in iv.as_list())
+        out[r.variant] = d
+    return out
