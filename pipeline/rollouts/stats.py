@@ -21,9 +21,17 @@ _DTYPES = (np.uint8, np.uint16)
 def value_counts(columns: np.ndarray, levels: int) -> np.ndarray:
     """(C, levels) int64: how often each value 0..levels-1 occurs in each column, where
     ``columns`` is (..., C) of non-negative integers below ``levels``."""
+    return _value_major_counts(columns, levels).T
+
+
+def _value_major_counts(columns: np.ndarray, levels: int | None = None) -> np.ndarray:
+    """(V, C) int64 counts of the values 0..V-1 per column, V = ``levels`` or the largest value
+    + 1 (value-major keys: the counts are only as long as the values are large)."""
     c = columns.shape[-1]
-    keys = columns.reshape(-1, c).astype(np.int64) + np.arange(c, dtype=np.int64) * levels
-    return np.bincount(keys.ravel(), minlength=c * levels).reshape(c, levels)
+    flat = columns.reshape(-1, c)
+    v = int(flat.max()) + 1 if levels is None else levels
+    keys = flat.astype(np.int64) * c + np.arange(c, dtype=np.int64)
+    return np.bincount(keys.ravel(), minlength=v * c).reshape(v, c)
 
 
 def channel_counts(rgb: np.ndarray) -> np.ndarray:
@@ -80,14 +88,19 @@ class EpisodeCounts:
         self.frames = 0
 
     def add(self, frames: list[dict]) -> None:
-        for k, levels in self.levels.items():
-            c = value_counts(np.stack([f[k] for f in frames]), levels)
-            self.counts[k] = c if k not in self.counts else self.counts[k] + c
+        for k in self.levels:
+            new = _value_major_counts(np.stack([f[k] for f in frames]))
+            old = self.counts.get(k)
+            if old is not None and len(old) > len(new):
+                old, new = new, old
+            if old is not None:
+                new[: len(old)] += old
+            self.counts[k] = new
         self.frames += len(frames)
 
     def feature_stats(self, key: str, frames: int) -> dict[str, np.ndarray]:
         if self.frames != frames:
             raise RuntimeError(f"{key}: counted {self.frames} frames, the episode has {frames}")
-        stats = stats_from_counts(self.counts[key])
+        stats = stats_from_counts(self.counts[key].T)
         stats["count"] = np.array([frames])
         return stats
