@@ -287,9 +287,10 @@ def write_evaluation(
     out: Path, metrics: dict, records: list, cfg, scene_list: list, figures=None
 ) -> None:
     """Write an evaluation folder atomically (temporary folder, then rename)."""
-    prov = provenance(
-        cfg, stage="evaluate", inputs={"agent": metrics.get("agent"), "scenes": scene_list}
-    )
+    agent = metrics.get("agent")
+    # A policy's evaluation reads its run's settings; a reference agent's only the episodes'.
+    stage = f"reference@{agent}" if "variant" not in metrics else f"evaluate@{agent}"
+    prov = provenance(cfg, stage=stage, inputs={"agent": agent, "scenes": scene_list})
     with writing_folder(out) as tmp:
         for f in figures or []:
             shutil.copy(f, tmp / Path(f).name)

@@ -461,7 +461,7 @@ def _run_splits(cfg, fcfg, modality, spec, rollouts, out, device, on_shard, prog
             # Only this modality's settings (and those of the caches it reads), so another
             # modality's settings never change this cache's bytes.
             "featurize": {**own, "settings": settings},
-            "provenance": provenance(cfg, stage="featurize", inputs=inputs),
+            "provenance": provenance(cfg, stage=f"featurize@{modality}", inputs=inputs),
         }
         path = cache_path(out, split, modality)
         paths.append(featurize_split(frames, encoder, path, fcfg, meta, on_shard, progress))

@@ -340,6 +340,28 @@ def _foreach(items: dict[str, dict[str, list]], template: dict[str, Any]) -> dic
     return {"foreach": foreach, "do": ordered}  # a mapping, so that ${key} names the item
 
 
+def expanded(data: Mapping[str, Any]) -> dict[str, dict]:
+    """Every stage item of a dvc.yaml's data (``{"stages": ...}``) by its DVC name
+    (``train@baseline``), with ``${key}`` and ``${item...}`` filled in as DVC fills them."""
+    import json
+
+    out = {}
+    for name, stage in data["stages"].items():
+        if "foreach" not in stage:
+            out[name] = stage
+            continue
+        for key, item in stage["foreach"].items():
+            text = json.dumps(stage["do"]).replace("${key}", key)
+            for field, values in item.items():
+                if not isinstance(values, list):
+                    text = text.replace(f"${{item.{field}}}", str(values))
+                    continue
+                for i, v in enumerate(values):
+                    text = text.replace(f"${{item.{field}[{i}]}}", v)
+            out[f"{name}@{key}"] = json.loads(text)
+    return out
+
+
 def render(params: Mapping[str, Any]) -> str:
     text = yaml.safe_dump({"stages": stages(params)}, sort_keys=False, width=100)
     return HEADER + text

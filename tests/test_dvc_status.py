@@ -29,19 +29,9 @@ def _outs(stage: dict) -> list[str]:
 
 
 def _expanded(dvc_yaml: dict) -> dict[str, dict]:
-    out = {}
-    for name, stage in dvc_yaml["stages"].items():
-        if "foreach" not in stage:
-            out[name] = stage
-            continue
-        items = stage["foreach"]
-        for key in items:
-            text = json.dumps(stage["do"]).replace("${key}", key)
-            for field, values in (items[key] if isinstance(items, dict) else {}).items():
-                for i, v in enumerate(values):
-                    text = text.replace(f"${{item.{field}[{i}]}}", v)
-            out[f"{name}@{key}"] = json.loads(text)
-    return out
+    from pipeline.dvcgen import expanded
+
+    return expanded(dvc_yaml)
 
 
 def _write(root: Path, params: dict) -> None:

@@ -42,23 +42,19 @@ def test_committed_dvc_yaml_is_the_generated_one():
 
 
 def _stages() -> dict[str, dict]:
-    """One item of every stage of dvc.yaml: name -> {cmd, deps}, with ${key} and ${item...}
-    filled in."""
-    data = yaml.safe_load((REPO / "dvc.yaml").read_text())["stages"]
+    """One item of every stage of dvc.yaml (two of featurize): name -> {cmd, deps}, with
+    ${key} and ${item...} filled in."""
+    from pipeline.dvcgen import expanded
+
+    data = yaml.safe_load((REPO / "dvc.yaml").read_text())
+    every = expanded(data)
     out = {}
-    for name, stage in data.items():
-        if "foreach" not in stage:
-            out[name] = stage
-            continue
-        items = stage["foreach"]
-        keys = list(items)
+    for name, stage in data["stages"].items():
+        keys = list(stage["foreach"]) if "foreach" in stage else []
+        if not keys:
+            out[name] = every[name]
         for key in keys[:2] if name == "featurize" else keys[:1]:
-            item = items[key] if isinstance(items, dict) else {}
-            text = json.dumps(stage["do"]).replace("${key}", key)
-            for field, values in item.items():
-                for i, v in enumerate(values):
-                    text = text.replace(f"${{item.{field}[{i}]}}", v)
-            out[f"{name}@{key}"] = json.loads(text)
+            out[f"{name}@{key}"] = every[f"{name}@{key}"]
     return out
 
 
