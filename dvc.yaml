@@ -343,6 +343,34 @@ stages:
         - variants.baseline
         variant: baseline
         seed: 0
+      segmentation:
+        deps:
+        - datasets/features/train/segmentation
+        - datasets/features/val/segmentation
+        - featurize/modalities/segmentation.py
+        - datasets/features/train/segmentation
+        - datasets/features/train/segmentation
+        - datasets/features/train/segmentation
+        params:
+        - variants.segmentation
+        - featurize.segmentation
+        - variants.segmentation
+        variant: segmentation
+        seed: 0
+      region_attention:
+        deps:
+        - datasets/features/train/region
+        - datasets/features/val/region
+        - featurize/modalities/region.py
+        - datasets/features/train/region
+        - datasets/features/train/region
+        - datasets/features/train/region
+        params:
+        - variants.region_attention
+        - featurize.region
+        - variants.region_attention
+        variant: region_attention
+        seed: 0
       segmentation_region:
         deps:
         - datasets/features/train/segmentation
@@ -727,6 +755,30 @@ stages:
         - variants.baseline
         variant: baseline
         seed: 0
+      segmentation:
+        deps:
+        - datasets/features/test/segmentation
+        - featurize/modalities/segmentation.py
+        - datasets/features/test/segmentation
+        - datasets/features/test/segmentation
+        params:
+        - variants.segmentation
+        - featurize.segmentation
+        - variants.segmentation
+        variant: segmentation
+        seed: 0
+      region_attention:
+        deps:
+        - datasets/features/test/region
+        - featurize/modalities/region.py
+        - datasets/features/test/region
+        - datasets/features/test/region
+        params:
+        - variants.region_attention
+        - featurize.region
+        - variants.region_attention
+        variant: region_attention
+        seed: 0
       segmentation_region:
         deps:
         - datasets/features/test/segmentation
@@ -897,10 +949,14 @@ stages:
       --timing reports/timing
     deps:
     - datasets/eval/baseline
+    - datasets/eval/segmentation
+    - datasets/eval/region_attention
     - datasets/eval/segmentation_region
     - datasets/eval/random
     - datasets/eval/oracle
     - reports/timing/baseline.json
+    - reports/timing/segmentation.json
+    - reports/timing/region_attention.json
     - reports/timing/segmentation_region.json
     - reports/timing/random.json
     - reports/timing/oracle.json
@@ -1000,6 +1056,8 @@ stages:
     - train.variants
     - train.seeds
     - variants.baseline
+    - variants.segmentation
+    - variants.region_attention
     - variants.segmentation_region
     outs:
     - reports/eval

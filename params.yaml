@@ -132,6 +132,8 @@ train:
   learner: a3c
   variants:
   - baseline
+  - segmentation
+  - region_attention
   - segmentation_region
   seed: 0
   seeds:

@@ -34,11 +34,13 @@ featurize:
   region: {backbone: cache}
   workers: 1
   max_frames: 0
-# The baseline and the paper's best row, warm-started from the shortest-path expert (not in
+# Four Table II rows (the baseline, segmentation, the region self-attention module and the
+# paper's best row), about 5 minutes each, warm-started from the shortest-path expert (not in
 # the paper): behaviour cloning on single states, DAgger, then a3c. Why this recipe and what
 # was measured: train/README.md, "Training recipe of the default profile". The caches cover
 # every state, so a missing row is an error.
-train: {variants: [baseline, segmentation_region], learner: a3c, lr: 0.0005, episodes: 14000,
+train: {variants: [baseline, segmentation, region_attention, segmentation_region], learner: a3c,
+  lr: 0.0005, episodes: 14000,
   num_envs: 32, eval_every: 1000, val_per_room_type: 25, hidden_size: 128, threads: 2,
   missing_features: error, pretrain_updates: 1500, pretrain_batch: 256,
   imitation_episodes: 8000, imitation_lr: 0.002, normalize_features: true,
