@@ -479,7 +479,10 @@ def test_stage_on_rollouts(rollout_env):
         c = open_cache(root / "features" / "train" / modality,
                        expect=expected_for(env["cfg"], modality, "train", root / "rollouts"))  # fmt: skip
         assert c.meta["rows"] == len(set(keys)) <= len(keys)
-        assert c.meta["provenance"]["stage"] == "featurize"
+        assert c.meta["provenance"]["stage"] == f"featurize@{modality}"
+        # Only this modality's settings (and the shared ones), not the other modalities'.
+        others = {"rgb", "segmentation", "depth", "region"} - {modality}
+        assert not others & set(c.meta["provenance"]["config"]["featurize"])
         assert len(c.meta["frame_rows"]) == len(keys)
     depth = open_cache(root / "features" / "train" / "depth")
     s = graph.index(keys[3])
@@ -625,17 +628,21 @@ def test_region_stage_pools_from_the_rgb_cache(rollout_env, tmp_path, monkeypatc
 
 def test_dvc_region_stage_runs_after_rgb():
     """featurize@MODALITY for every modality of params; region depends on every split's rgb
-    cache (it pools from them), no stage on its own outputs."""
+    cache (it pools from them) and on its own and rgb's modality modules, rgb on neither the
+    region cache nor region's module; no stage on its own outputs."""
+    from pipeline.dvcgen import expanded
+
     dvc = yaml.safe_load((REPO / "dvc.yaml").read_text())
     params = yaml.safe_load((REPO / "params.yaml").read_text())
-    inputs = next(v["featurize_inputs"] for v in dvc["vars"] if "featurize_inputs" in v)
-    assert list(inputs) == params["featurize"]["modalities"]
-    stage = dvc["stages"]["featurize"]
-    assert stage["foreach"] == "${featurize_inputs}"
-    for m, extra in inputs.items():
-        deps = [d.replace("${item.", "").rstrip("}") for d in stage["do"]["deps"]]
-        deps = [extra.get(d, d) for d in deps]
-        outs = [o.replace("${key}", m) for o in stage["do"]["outs"]]
-        assert "datasets/rollouts" in deps and not set(deps) & set(outs), m
-        if m == "region":
-            assert {f"datasets/features/{s}/rgb" for s in ("train", "val", "test")} <= set(deps)
+    stages = expanded(dvc)
+    featurize = {k.partition("@")[2]: v for k, v in stages.items() if k.startswith("featurize@")}
+    assert list(featurize) == params["featurize"]["modalities"]
+    for m, stage in featurize.items():
+        deps, outs = set(stage["deps"]), set(stage["outs"])
+        assert "datasets/rollouts" in deps and not deps & outs, m
+        assert f"featurize/modalities/{m}.py" in deps, m
+    region, rgb = set(featurize["region"]["deps"]), set(featurize["rgb"]["deps"])
+    assert {f"datasets/features/{s}/rgb" for s in ("train", "val", "test")} <= region
+    assert "featurize/modalities/rgb.py" in region
+    assert "featurize/modalities/region.py" not in rgb
+    assert not any(d.startswith("datasets/features/") for d in rgb)
