@@ -20,9 +20,10 @@ speech: {dev_per_target: 3, test_per_target: 6, max_eval_per_split: 144}
 # That fits the hour on 2 cores because EfficientNet-Lite0 runs once per state (rgb, ~45-55
 # frames/s here when the cores are free: ~7 min), region pools from the rgb cache (~1 min)
 # and each stage decodes only the video stream it needs (segmentation, depth ~2 min each).
-# Rollouts: workers 1 (rendering in the writing process), as 2 render workers were slower
-# (38-40 against 43-45 frames/s in `python -m pipeline bench rollouts`), and so was one
-# separate render process (30.6 against 49.9) on the shared 2-core machine.
+# Rollouts: workers 1, one render process beside the writing process (which encodes the RGB
+# video in its own thread and writes parquet while the next chunk renders): on 2 cores that
+# overlaps rendering with encoding (`python -m pipeline bench rollouts`: end to end 0.6-0.7
+# of render alone, against 0.42 with rendering in the writing process).
 rollouts: {policy: coverage, workers: 1}
 featurize:
   # RGB in bfloat16 (autocast on channels_last; AMX here), measured against float32 side by

@@ -14,8 +14,7 @@ scenes: {train_per_room_type: 1, val_per_room_type: 1, test_per_room_type: 1, si
 render: {width: 64, height: 64}
 episodes: {per_room_type: 8}
 speech: {room_types: [bathroom], dev_per_target: 1, test_per_target: 1, snrs_db: [10.0], noises: [white], reverb: false}
-# workers 1: on 2 cores the encoder threads need the second core (rendering is not the
-# bottleneck; `python -m pipeline bench rollouts`).
+# workers 1: one render process beside the writing one, as in the default profile.
 rollouts: {policy: random, random_steps: 40, workers: 1}
 featurize:
   depth: {map_size: [64, 64]}
