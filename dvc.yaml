@@ -319,6 +319,8 @@ stages:
     - datasets/speech
     - reports/speech/results.jsonl
     - reports/speech/provenance.json
+    - reports/speech/breakdown.json:
+        cache: false
     metrics:
     - reports/speech/metrics.json:
         cache: false
@@ -738,6 +740,8 @@ stages:
       - episodes
       outs:
       - datasets/eval/${key}
+      - reports/timing/${key}.steps.json:
+          cache: false
       metrics:
       - reports/timing/${key}.json:
           cache: false
@@ -941,6 +945,8 @@ stages:
       - ${item.params[2]}
       outs:
       - datasets/eval/${key}
+      - reports/timing/${key}.steps.json:
+          cache: false
       metrics:
       - reports/timing/${key}.json:
           cache: false
@@ -948,6 +954,7 @@ stages:
     cmd: python -m pipeline report --evals datasets/eval --out reports/eval --metrics reports/metrics.json
       --timing reports/timing
     deps:
+    - datasets/scenes
     - datasets/eval/baseline
     - datasets/eval/segmentation
     - datasets/eval/region_attention
@@ -955,11 +962,17 @@ stages:
     - datasets/eval/random
     - datasets/eval/oracle
     - reports/timing/baseline.json
+    - reports/timing/baseline.steps.json
     - reports/timing/segmentation.json
+    - reports/timing/segmentation.steps.json
     - reports/timing/region_attention.json
+    - reports/timing/region_attention.steps.json
     - reports/timing/segmentation_region.json
+    - reports/timing/segmentation_region.steps.json
     - reports/timing/random.json
+    - reports/timing/random.steps.json
     - reports/timing/oracle.json
+    - reports/timing/oracle.steps.json
     - evaluate/__init__.py
     - evaluate/agents.py
     - evaluate/attention.py

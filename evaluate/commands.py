@@ -19,9 +19,10 @@ from pipeline.sim.store import DEFAULT_STORE
 
 EVAL_ROOT = Path("datasets/eval")
 TIMING_ROOT = Path("reports/timing")
-"""Wall-clock measurements of each evaluation (per-step decision times, speech seconds): kept
-apart from the evaluation folder, which holds only what the same inputs reproduce byte for
-byte, so DVC sees an unchanged evaluation when it is run again."""
+"""Wall-clock measurements of each evaluation, kept apart from the evaluation folder, which
+holds only what the same inputs reproduce byte for byte, so DVC sees an unchanged evaluation
+when it is run again: ``NAME.json`` the summary (a DVC metrics file, numbers only) and
+``NAME.steps.json`` every episode's per-step decision times (a plain output)."""
 COMMANDS_FILE = Path("datasets/commands/commands.jsonl")
 SPEECH_KEYS = (
     "command",
@@ -50,8 +51,8 @@ def register(sub) -> None:
     p.add_argument(
         "--timing",
         type=Path,
-        help="wall-clock measurements (default: reports/timing/NAME.json, or OUT.timing.json "
-        "beside an --out folder)",
+        help="wall-clock summary (default: reports/timing/NAME.json, or OUT.timing.json "
+        "beside an --out folder); the per-step times go beside it, in NAME.steps.json",
     )
     p.add_argument("--overwrite", action="store_true", help="replace an existing output folder")
     p.set_defaults(func=cmd_evaluate)
@@ -79,8 +80,8 @@ def register(sub) -> None:
     p.add_argument(
         "--timing",
         type=Path,
-        help="folder of the evaluations' NAME.json timing files (default: EVALS/NAME.timing.json "
-        "where it exists, else reports/timing)",
+        help="folder of the evaluations' NAME.json and NAME.steps.json timing files "
+        "(default: EVALS/NAME.timing.json where it exists, else reports/timing)",
     )
     p.add_argument("--scenes", type=Path, default=DEFAULT_STORE)
     p.set_defaults(func=cmd_report)
@@ -176,8 +177,8 @@ def _hear(cfg, episodes) -> list[dict]:
 
 def _latency(timings: list[list[float]]) -> dict:
     step_s = np.array([t for ts in timings for t in ts])
-    if not len(step_s):
-        return {"steps": 0, "mean_ms": None, "p50_ms": None, "p95_ms": None, "total_s": 0.0}
+    if not len(step_s):  # no step to time: no mean or percentile (a metric is a number)
+        return {"steps": 0, "total_s": 0.0}
     return {
         "steps": int(len(step_s)),
         "mean_ms": float(step_s.mean() * 1e3),
@@ -202,6 +203,7 @@ def cmd_evaluate(args) -> int:
 
 def _evaluate(args, cfg, out: Path) -> int:
     from evaluate.metrics import evaluate_metrics
+    from evaluate.report import steps_file
 
     split = args.split or cfg.episodes.split
     if out.exists() and not args.overwrite:
@@ -221,7 +223,7 @@ def _evaluate(args, cfg, out: Path) -> int:
     metrics = {"agent": name, "split": split, "true_target": evaluate_metrics(records)}
     if args.variant:
         metrics.update(variant=args.variant, train_seed=args.seed or 0)
-    timing = {"agent": name, "latency": _latency(timings), "episode_step_seconds": timings}
+    timing = {"latency": _latency(timings)}  # DVC's metrics: numbers only
     if heard is not None:
         metrics["voice"] = evaluate_metrics([{**r, **r["voice"]} for r in records])
         metrics["speech"] = {
@@ -234,7 +236,10 @@ def _evaluate(args, cfg, out: Path) -> int:
         _attention_figure(agent, scenes, records, split, cfg) if hasattr(agent, "play") else []
     )
     write_evaluation(out, metrics, records, cfg, [s.id for s in scenes], figures)
-    write_text(timing_path(args, out), json.dumps(timing))
+    summary = timing_path(args, out)
+    steps = {"agent": name, "episode_step_seconds": timings}
+    write_text(steps_file(summary), json.dumps(steps))
+    write_text(summary, json.dumps(timing, indent=1))
     a, h = metrics["true_target"]["all"], metrics["true_target"]["hard"]
     line = f"{name}: {a['episodes']} episodes, success {100 * a['success']:.1f}%, SPL {100 * a['spl']:.1f}% (L>=5: {100 * h['success']:.1f}%, {100 * h['spl']:.1f}%)"
     if heard is not None:
@@ -274,8 +279,9 @@ def _attention_figure(agent, scenes, records, split, cfg) -> list[Path]:
 
 
 def timing_path(args, out: Path) -> Path:
-    """``--timing``, else ``reports/timing/NAME.json`` for the default output folder, else
-    ``OUT.timing.json`` beside an output folder given with ``--out``."""
+    """The timing summary: ``--timing``, else ``reports/timing/NAME.json`` for the default
+    output folder, else ``OUT.timing.json`` beside an output folder given with ``--out``; the
+    per-step times go beside it (:func:`evaluate.report.steps_file`)."""
     if args.timing:
         return args.timing
     if args.out:

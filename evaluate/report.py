@@ -50,7 +50,8 @@ def _read_json(path: Path, name: str):
 
 def check_evaluation(d: Path, metrics: dict, episodes: list[dict], timing: Path, steps) -> None:
     """Refuse an evaluation whose files disagree: the table comes from metrics.json, the plots
-    from episodes.jsonl and the timing file, so they must describe the same episodes."""
+    from episodes.jsonl and the per-step times of the steps file ``timing``, so they must
+    describe the same episodes."""
     from evaluate.metrics import evaluate_metrics
 
     name = d.name
@@ -76,16 +77,61 @@ def check_evaluation(d: Path, metrics: dict, episodes: list[dict], timing: Path,
 
 
 def timing_file(evals_root: Path, name: str, timing_root: Path | None) -> Path:
-    """Where the evaluation ``name`` keeps its wall-clock figures (see ``evaluate --timing``)."""
+    """Where the evaluation ``name`` keeps its wall-clock summary (see ``evaluate --timing``)."""
     if timing_root is not None:
         return Path(timing_root) / f"{name}.json"
     beside = Path(evals_root) / f"{name}.timing.json"
     return beside if beside.exists() else Path("reports/timing") / f"{name}.json"
 
 
+def steps_file(timing: Path) -> Path:
+    """The per-step decision times beside the timing summary ``timing`` (``NAME.json`` ->
+    ``NAME.steps.json``): a plain output, as DVC's metrics files hold summary numbers only."""
+    timing = Path(timing)
+    return timing.with_name(f"{timing.stem}.steps.json")
+
+
+def _numbers(tree) -> bool:
+    if isinstance(tree, dict):
+        return all(_numbers(v) for v in tree.values())
+    return isinstance(tree, int | float) and not isinstance(tree, bool)
+
+
+def read_timing(tfile: Path, name: str) -> tuple[dict, list[list[float]], Path]:
+    """The summary in ``tfile`` and the per-step times of its steps file, checked to belong
+    together; (summary, one list of step seconds per episode, the steps file)."""
+    summary = _read_json(tfile, name)
+    sfile = steps_file(tfile)
+    if not isinstance(summary, dict) or not _numbers(summary) or "latency" not in summary:
+        raise UserError(
+            f"{tfile} is not a timing summary of numbers only (the per-step times belong in "
+            f"{sfile}): an older or damaged file; {_rerun(name)}"
+        )
+    data = _read_json(sfile, name)
+    steps = data.get("episode_step_seconds") if isinstance(data, dict) else None
+    if not isinstance(steps, list) or not all(
+        isinstance(ts, list) and all(_numbers(t) for t in ts) for ts in steps
+    ):
+        raise UserError(
+            f"{sfile} has no list of per-step seconds per episode (episode_step_seconds); "
+            f"{_rerun(name)}"
+        )
+    lat = summary["latency"]
+    flat = [t for ts in steps for t in ts]
+    if lat.get("steps") != len(flat) or not np.isclose(
+        lat.get("total_s", np.nan), sum(flat), rtol=1e-6, atol=1e-9
+    ):
+        raise UserError(
+            f"{tfile} summarises {lat.get('steps')} steps ({lat.get('total_s')} s), {sfile} "
+            f"times {len(flat)} ({sum(flat)} s): they come from different runs; {_rerun(name)}"
+        )
+    return summary, steps, sfile
+
+
 def load_evaluations(root: Path, timing_root: Path | None = None) -> dict[str, dict]:
-    """Every finished evaluation under ``root`` with its timing file (``timing_root/NAME.json``),
-    each checked for agreement between its files."""
+    """Every finished evaluation under ``root`` with its timing summary (``timing_root/NAME.json``)
+    and per-step times (``NAME.steps.json`` beside it), each checked for agreement between its
+    files."""
     from pipeline.jsonl import read_jsonl
 
     out = {}
@@ -94,15 +140,13 @@ def load_evaluations(root: Path, timing_root: Path | None = None) -> dict[str, d
             continue
         metrics = _read_json(d / "metrics.json", d.name)
         episodes = read_jsonl(d / "episodes.jsonl", _rerun(d.name))
-        tfile = timing_file(root, d.name, timing_root)
-        timing = _read_json(tfile, d.name)
-        steps = timing.get("episode_step_seconds", [])
-        check_evaluation(d, metrics, episodes, tfile, steps)
+        timing, steps, sfile = read_timing(timing_file(root, d.name, timing_root), d.name)
+        check_evaluation(d, metrics, episodes, sfile, steps)
         out[d.name] = {
             "metrics": metrics,
             "episodes": episodes,
             "timing": steps,
-            "latency": timing.get("latency", {}),
+            "latency": timing["latency"],
             "speech_seconds": timing.get("speech_seconds_mean"),
         }
     if not out:

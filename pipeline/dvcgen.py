@@ -215,6 +215,7 @@ def stages(params: Mapping[str, Any]) -> dict[str, Any]:
             "datasets/speech",
             "reports/speech/results.jsonl",
             "reports/speech/provenance.json",
+            {"reports/speech/breakdown.json": {"cache": False}},
         ],
         "metrics": [
             {"reports/speech/metrics.json": {"cache": False}},
@@ -271,6 +272,9 @@ def stages(params: Mapping[str, Any]) -> dict[str, Any]:
         "params": _params("commands", params),
         "outs": ["datasets/commands/commands.jsonl"],
     }
+    # An evaluation's wall-clock summary is a metrics file (numbers only); its per-step times,
+    # one list per episode, a plain output beside it that git tracks as it does the summary.
+    steps = "reports/timing/${key}.steps.json"
     reference = {
         a: {"deps": ["datasets/scenes", *code_deps("evaluate.commands")]} for a in REFERENCE_AGENTS
     }
@@ -281,7 +285,7 @@ def stages(params: Mapping[str, Any]) -> dict[str, Any]:
             "cmd": "python -m pipeline evaluate --agent ${key} --overwrite --out "
             "datasets/eval/${key} --timing reports/timing/${key}.json",
             "params": _params("reference", params),
-            "outs": ["datasets/eval/${key}"],
+            "outs": ["datasets/eval/${key}", {steps: {"cache": False}}],
             "metrics": [{"reports/timing/${key}.json": {"cache": False}}],
         },
     )
@@ -293,7 +297,7 @@ def stages(params: Mapping[str, Any]) -> dict[str, Any]:
             "--seed ${item.seed} --overwrite "
             "--voice-from datasets/commands/commands.jsonl --out datasets/eval/${key} "
             "--timing reports/timing/${key}.json",
-            "outs": ["datasets/eval/${key}"],
+            "outs": ["datasets/eval/${key}", {steps: {"cache": False}}],
             "metrics": [{"reports/timing/${key}.json": {"cache": False}}],
         },
     )
@@ -302,8 +306,9 @@ def stages(params: Mapping[str, Any]) -> dict[str, Any]:
         "cmd": "python -m pipeline report --evals datasets/eval --out reports/eval --metrics "
         "reports/metrics.json --timing reports/timing",
         "deps": [
+            "datasets/scenes",  # the sample trajectories' floor plans
             *(f"datasets/eval/{e}" for e in evals),
-            *(f"reports/timing/{e}.json" for e in evals),
+            *(f"reports/timing/{e}{x}.json" for e in evals for x in ("", ".steps")),
             *code_deps("evaluate.commands"),
         ],
         "params": _params("report", params),

@@ -211,9 +211,48 @@ def test_timing_goes_beside_an_out_folder(tmp_path, store):
     args = ["evaluate", "--agent", "oracle", "--profile", "tiny", "--params", PARAMS]
     assert main([*args, "--scenes", str(store), "--out", str(out)]) == 0
     timing = json.loads((tmp_path / "evals" / "oracle.timing.json").read_text())
-    assert len(timing["episode_step_seconds"]) == 32 and timing["latency"]["steps"] > 0
+    steps = json.loads((tmp_path / "evals" / "oracle.timing.steps.json").read_text())
+    assert len(steps["episode_step_seconds"]) == 32 and timing["latency"]["steps"] > 0
+    assert "episode_step_seconds" not in timing
     # The evaluation folder itself holds no wall-clock figure.
     assert not (out / "timing.json").exists()
     assert "latency" not in json.loads((out / "metrics.json").read_text())
     evals = load_evaluations(tmp_path / "evals")
     assert list(evals) == ["oracle"] and evals["oracle"]["latency"]["steps"] > 0
+
+
+def test_timing_files_that_disagree_are_refused_by_name(tmp_path, store):
+    """The summary (DVC's metrics) and the per-step times (a plain output beside it) must
+    come from one run of one evaluation; a missing, old or mixed file names itself."""
+    from evaluate.report import load_evaluations
+    from pipeline.errors import UserError
+
+    code, out = evaluate(tmp_path, store, "random")
+    assert code == 0
+    timing_root = tmp_path / "timing"
+    summary, steps_file = timing_root / "random.json", timing_root / "random.steps.json"
+    good_summary, good_steps = summary.read_text(), steps_file.read_text()
+    assert load_evaluations(tmp_path / "eval", timing_root)["random"]["latency"]["steps"] > 0
+
+    def refused(match: str) -> None:
+        with pytest.raises(UserError, match=match) as e:
+            load_evaluations(tmp_path / "eval", timing_root)
+        assert "dvc repro reference@random" in str(e.value)
+        summary.write_text(good_summary)
+        steps_file.write_text(good_steps)
+
+    steps_file.unlink()
+    refused(f"{steps_file} is missing")
+    # The layout before the split: the lists and the agent's name inside the metrics file.
+    old = {**json.loads(good_summary), "agent": "random", **json.loads(good_steps)}
+    summary.write_text(json.dumps(old))
+    refused(f"{summary} is not a timing summary of numbers only")
+    per_episode = json.loads(good_steps)["episode_step_seconds"]
+    steps_file.write_text(json.dumps({"episode_step_seconds": per_episode[:-1]}))
+    refused("they come from different runs")
+    # Same steps in all, but not those of episodes.jsonl's episodes.
+    i = next(k for k, ts in enumerate(per_episode) if len(ts) > 1)
+    moved = [list(ts) for ts in per_episode]
+    moved[i - 1 if i else i + 1].append(moved[i].pop())
+    steps_file.write_text(json.dumps({"episode_step_seconds": moved}))
+    refused(f"{steps_file} does not time the steps of")

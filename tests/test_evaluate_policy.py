@@ -116,7 +116,8 @@ def test_policy_evaluation_logs_every_episode_with_measured_step_times(trained):
         assert len(log) == metrics["true_target"]["all"]["episodes"] == 4 * 8
         assert metrics["agent"] == v
         measured = json.loads(timing_of(folder).read_text())
-        timing = measured["episode_step_seconds"]
+        steps_file = timing_of(folder).with_name(f"{v}.steps.json")
+        timing = json.loads(steps_file.read_text())["episode_step_seconds"]
         for rec, steps in zip(log, timing, strict=True):
             assert len(steps) == rec["episode_length"] <= max_steps(rec["room_type"])
             assert rec["success"] == (rec["actions"][-1:] == ["Done"] and rec["success"])
@@ -124,6 +125,10 @@ def test_policy_evaluation_logs_every_episode_with_measured_step_times(trained):
         # Each step is timed on its own: the times differ (not an episode's mean repeated).
         assert len(set(flat)) > len(timing)
         assert measured["latency"]["steps"] == len(flat)
+        # DVC's metrics file holds summary numbers only; the lists are in the steps file.
+        assert set(measured) == {"latency"} and all(
+            isinstance(x, int | float) for x in measured["latency"].values()
+        )
         # The evaluation folder holds nothing that changes from run to run.
         assert "latency" not in metrics and not (folder / "timing.json").exists()
 

@@ -159,23 +159,32 @@ def test_speech_stage_tiny(tmp_path):
     argv += ["--metrics", str(metrics), "--plot", str(plot), "--results", str(tmp_path / "r.jsonl")]
     assert main(argv) == 0
     m = json.loads(metrics.read_text())
-    assert set(m["backends"]) == {"whisper", "pocketsphinx"}
-    for key in ("target_accuracy", "target_accuracy_clean", "target_accuracy_white_snr10", "wer"):
-        assert 0.0 <= m[key] <= 1.0 + 1e-9
-    assert m["target_accuracy"] + m["refusal_rate"] + m["wrong_rate"] == pytest.approx(1.0)
-    by = m["backends"]["whisper"]["by"]
-    assert set(by) >= {"room_type", "voice", "noise"}
-    assert set(by["noise"]) == {"clean", "white_snr10"}
-    assert set(by["noise"]["clean"]) == {"clips", "accuracy", "refusal_rate", "wrong_rate"}
+    # DVC's metrics: per backend, the headline figures overall and per noise condition.
+    assert set(m) == {"whisper", "pocketsphinx"}
+    w = m["whisper"]
+    assert set(w) == {"clips", "target_accuracy", "refusal_rate", "wrong_rate", "noise"}
+    assert w["target_accuracy"] + w["refusal_rate"] + w["wrong_rate"] == pytest.approx(1.0)
+    assert set(w["noise"]) == {"clean", "white_snr10"}
+    for rates in w["noise"].values():
+        assert set(rates) == {"accuracy", "refusal_rate", "wrong_rate"}
+        assert sum(rates.values()) == pytest.approx(1.0)
     assert plot.stat().st_size > 1000
-    # DVC's metrics: numbers only; what made them and the latency lie beside them.
+    # Numbers only, and few; what made them, the breakdowns and the latency lie beside them.
     leaves = []
     todo = [m]
     while todo:
         for v in todo.pop().values():
             (todo if isinstance(v, dict) else leaves).append(v)
     assert all(isinstance(v, int | float) and not isinstance(v, bool) for v in leaves)
-    assert "latency_s" not in m and "provenance" not in m
+    assert len(leaves) == 2 * (4 + 2 * 3)
+    breakdown = json.loads((tmp_path / "breakdown.json").read_text())
+    assert set(breakdown) == {"whisper", "pocketsphinx"}
+    assert breakdown["whisper"]["wer"] >= 0.0 and breakdown["whisper"]["refused"] >= 0
+    by = breakdown["whisper"]["by"]
+    assert set(by) == {"room_type", "voice", "noise", "split", "target"}
+    assert set(by["noise"]["clean"]) == {"clips", "accuracy", "refusal_rate", "wrong_rate"}
+    assert sum(r["clips"] for r in by["voice"].values()) == w["clips"]
+    assert by["noise"]["white_snr10"]["accuracy"] == w["noise"]["white_snr10"]["accuracy"]
     prov = json.loads((tmp_path / "provenance.json").read_text())
     assert prov["backend"] == "whisper" and prov["config"] == {"speech": prov["config"]["speech"]}
     assert "latency_s" in json.loads((tmp_path / "timing.json").read_text())["whisper"]

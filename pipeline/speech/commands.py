@@ -21,7 +21,13 @@ def register(sub) -> None:
     )
     add_profile_args(p)
     p.add_argument("--corpus", type=Path, default=Path("datasets/speech"))
-    p.add_argument("--metrics", type=Path, default=Path("reports/speech/metrics.json"))
+    p.add_argument(
+        "--metrics",
+        type=Path,
+        default=Path("reports/speech/metrics.json"),
+        help="headline figures per backend (DVC metrics); breakdown.json (by room type, voice, "
+        "target, split), provenance.json and timing.json go beside it",
+    )
     p.add_argument("--plot", type=Path, default=Path("reports/speech/confusion.png"))
     p.add_argument(
         "--results",
@@ -60,27 +66,16 @@ def cmd_speech(args) -> int:
         return _run_speech(args)
 
 
-def speech_metrics(metrics: dict, primary: str) -> dict:
-    """DVC's metrics file, numbers only: the first backend's figures at the top level and every
-    backend's (with its breakdown ``by`` room type, voice and noise) under ``backends``; the
-    latency is a measurement and goes to ``timing.json``."""
-
-    def numbers(m: dict) -> dict:
-        out = {}
-        for k, v in m.items():
-            if isinstance(v, dict) and k != "latency_s":
-                out[k] = numbers(v)
-            elif isinstance(v, int | float) and not isinstance(v, bool):
-                out[k] = v
-        return out
-
-    top = {k: v for k, v in numbers(metrics[primary]).items() if k != "by"}
-    return {**top, "backends": {b: numbers(m) for b, m in metrics.items()}}
-
-
 def _run_speech(args) -> int:
     from pipeline.speech.corpus import build_corpus, read_manifest
-    from pipeline.speech.evaluate import evaluate, evaluation_rows, plot_confusion, write_json
+    from pipeline.speech.evaluate import (
+        breakdown,
+        evaluate,
+        evaluation_rows,
+        headline,
+        plot_confusion,
+        write_json,
+    )
 
     cfg_all = load_config(args.profile, args.params)
     cfg = speech_config(cfg_all)
@@ -89,9 +84,11 @@ def _run_speech(args) -> int:
         write_json(args.corpus / "provenance.json", provenance(cfg_all, stage="speech"))
     metrics, per_clip = evaluate(cfg, args.corpus, rows)
     primary = cfg.backends[0]
-    write_json(args.metrics, speech_metrics(metrics, primary))
-    # Beside the metrics: what made them (DVC tracks it as an output; metrics hold numbers
-    # only) and the wall-clock latency (a measurement, not a result: another DVC metric).
+    # DVC's metrics: each backend's headline figures, numbers only. Beside them: the
+    # breakdowns by room type, voice, target, split (a plain output), what made them (an
+    # output) and the wall-clock latency (a measurement, not a result: another DVC metric).
+    write_json(args.metrics, headline(metrics))
+    write_json(args.metrics.with_name("breakdown.json"), breakdown(metrics))
     write_json(
         args.metrics.with_name("provenance.json"),
         {

@@ -133,18 +133,11 @@ def summarise(rows: list[ClipRow], results: list[Result]) -> dict:
         errors, words = errors + e, words + n
     seconds = np.array([r.seconds for r in results]) if results else np.zeros(1)
     overall = rates(results)
-    clean = groups["noise"].get("clean", [])
     return {
         "clips": len(results),
         "target_accuracy": overall["accuracy"],
         "refusal_rate": overall["refusal_rate"],
         "wrong_rate": overall["wrong_rate"],
-        "target_accuracy_clean": rates(clean)["accuracy"] if clean else None,
-        **{
-            f"target_accuracy_{k}": rates(v)["accuracy"]
-            for k, v in sorted(groups["noise"].items())
-            if k != "clean"
-        },
         "wer": errors / words if words else 0.0,
         "refused": sum(r.predicted == NO_TARGET for r in results),
         "latency_s": {
@@ -154,6 +147,30 @@ def summarise(rows: list[ClipRow], results: list[Result]) -> dict:
             "max": float(seconds.max()),
         },
         "by": {key: {k: rates(v) for k, v in sorted(g.items())} for key, g in groups.items()},
+    }
+
+
+HEADLINE = ("clips", "target_accuracy", "refusal_rate", "wrong_rate")
+NOISE_RATES = ("accuracy", "refusal_rate", "wrong_rate")
+
+
+def headline(metrics: dict[str, dict]) -> dict[str, dict]:
+    """DVC's metrics file, numbers only, a few per backend: clips, target accuracy, refusal and
+    wrong-target rates overall and per noise condition (``metrics``: backend -> summary)."""
+    return {
+        b: {
+            **{k: m[k] for k in HEADLINE},
+            "noise": {c: {k: r[k] for k in NOISE_RATES} for c, r in m["by"]["noise"].items()},
+        }
+        for b, m in metrics.items()
+    }
+
+
+def breakdown(metrics: dict[str, dict]) -> dict[str, dict]:
+    """The rest of each backend's summary, for the breakdown file: WER, refusals counted, and
+    the rates with their clips by room type, voice, noise condition, split and target."""
+    return {
+        b: {"wer": m["wer"], "refused": m["refused"], "by": m["by"]} for b, m in metrics.items()
     }
 
 
