@@ -243,15 +243,18 @@ def write_report(
     matplotlib.use("Agg")
     evals = load_evaluations(evals_root, timing_root)
     check_complete(cfg, evals_root, evals)
+    rows = rows_of(evals)
+    flat = json.dumps(flat_metrics(evals, rows), indent=1)
     with writing_folder(out) as tmp:
-        _write_report_files(cfg, evals, evals_root, tmp, scenes_store)
-    flat = json.dumps(flat_metrics(evals, rows_of(evals)), indent=1)
+        _write_report_files(cfg, evals, evals_root, tmp, scenes_store, rows, flat)
     if metrics_path is not None:  # DVC's metrics file, outside the report folder (an output)
         write_text(metrics_path, flat)
     return out / "report.md"
 
 
-def _write_report_files(cfg, evals: dict, evals_root: Path, tmp: Path, scenes_store: Path) -> None:
+def _write_report_files(
+    cfg, evals: dict, evals_root: Path, tmp: Path, scenes_store: Path, rows: list, flat: str
+) -> None:
     plot_bars(evals, tmp / "bars.png")
     plot_success_by_length(evals, tmp / "success_by_length.png")
     plot_inference_time(evals, tmp / "inference_time.png")
@@ -262,9 +265,8 @@ def _write_report_files(cfg, evals: dict, evals_root: Path, tmp: Path, scenes_st
         if src.exists():
             shutil.copy(src, tmp / f"attention_{name}.png")
             extra.append(f"![attention of {name}](attention_{name}.png)")
-    rows = rows_of(evals)
     (tmp / "report.md").write_text(render_markdown(cfg, evals, samples, extra, rows))
-    (tmp / "metrics.json").write_text(json.dumps(flat_metrics(evals, rows), indent=1))
+    (tmp / "metrics.json").write_text(flat)
     (tmp / "provenance.json").write_text(
         json.dumps(provenance(cfg, stage="report", inputs={"evaluations": sorted(evals)}), indent=1)
     )

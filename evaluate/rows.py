@@ -13,23 +13,23 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from evaluate.report import PAPER_TABLE_II, REFERENCE_AGENTS
 from evaluate.stats import Interval, aligned, paired_difference, row_interval
 from pipeline.errors import UserError
 from pipeline.protocol import is_hard, spl_terms
 from pipeline.runs import parse_run_name
 
 BASELINE = "baseline"
-REFERENCE_AGENTS = ("random", "oracle")
-# The MVV-IN paper's Table II row of each variant (its success, All, in percent).
-PAPER_ROWS = {
-    "baseline": ("Baseline - SAVN", 40.20),
-    "segmentation": ("Segmentation", 45.50),
-    "depth": ("Depth", 43.40),
-    "region_feature": ("Region (Feature)", 46.00),
-    "region_attention": ("Region (Feature) with Self-Attention", 46.50),
-    "region_proposal": ("Region (Proposal)", 46.10),
-    "segmentation_proposal": ("Segmentation + Region (Proposal)", 47.00),
-    "segmentation_region": ("Segmentation + Region (Feature)", 48.70),
+# The row of the MVV-IN paper's Table II (``evaluate.report.PAPER_TABLE_II``) of each variant.
+PAPER_ROW_OF = {
+    "baseline": "Baseline - SAVN (RGB)",
+    "segmentation": "Segmentation",
+    "depth": "Depth",
+    "region_feature": "Region (Feature)",
+    "region_attention": "Region (Feature) with Self-Attention",
+    "region_proposal": "Region (Proposal)",
+    "segmentation_proposal": "Segmentation + Region (Proposal)",
+    "segmentation_region": "Segmentation + Region (Feature)",
 }
 METRICS = ("success", "spl")
 BUCKETS = ("all", "hard")
@@ -102,7 +102,8 @@ def table_rows(evals: Mapping[str, dict], seed: int = 0) -> list[Row]:
     """Every variant evaluated in ``evals`` as a Row, the baseline first."""
     runs = runs_of(evals)
     order = sorted(
-        runs, key=lambda v: (v != BASELINE, list(PAPER_ROWS).index(v) if v in PAPER_ROWS else 99, v)
+        runs,
+        key=lambda v: (v != BASELINE, list(PAPER_ROW_OF).index(v) if v in PAPER_ROW_OF else 99, v),
     )
     rows = []
     for variant in order:
@@ -147,7 +148,7 @@ def markdown(rows: list[Row]) -> list[str]:
         )
     ours = sorted(rows, key=lambda r: -r.value[("success", "all")].mean)
     paper = sorted(
-        (r for r in rows if r.variant in PAPER_ROWS), key=lambda r: -PAPER_ROWS[r.variant][1]
+        (r for r in rows if r.variant in PAPER_ROW_OF), key=lambda r: -_paper_success(r.variant)
     )
     lines += [
         "",
@@ -158,12 +159,17 @@ def markdown(rows: list[Row]) -> list[str]:
     ]
     for i in range(len(ours)):
         p = paper[i].variant if i < len(paper) else "-"
-        ps = f"{PAPER_ROWS[p][1]:.1f}" if p in PAPER_ROWS else "-"
+        ps = f"{_paper_success(p):.1f}" if p in PAPER_ROW_OF else "-"
         lines.append(
             f"| {i + 1} | {ours[i].variant} | {100 * ours[i].value[('success', 'all')].mean:.1f} "
             f"| {p} | {ps} |"
         )
     return lines
+
+
+def _paper_success(variant: str) -> float:
+    """The paper's success (All, percent) of ``variant``'s row."""
+    return PAPER_TABLE_II[PAPER_ROW_OF[variant]][1]
 
 
 def metrics(rows: list[Row]) -> dict[str, dict[str, float]]:
