@@ -41,7 +41,10 @@ class SpeechConfig:
     backend: str = "whisper"
     """Recogniser of ``say`` and ``listen``."""
     whisper_model: str = ""
-    """faster-whisper model folder or cached name; empty: the bundled tiny.en."""
+    """``tiny.en``, ``base`` (:mod:`pipeline.speech.models`) or a faster-whisper model folder;
+    empty: tiny.en."""
+    whisper_trim: bool = False
+    """Encode the command's own audio (plus 1 s of padding) rather than Whisper's 30 s window."""
     whisper_beam_size: int = 1
     """Beam width (1: greedy, fastest)."""
     whisper_prompt: bool = True
@@ -111,6 +114,14 @@ class SpeechConfig:
             )
         if not 0.0 < self.min_confidence <= 1.0:
             raise ConfigError(f"speech.min_confidence must be in (0, 1], got {self.min_confidence}")
+        from pipeline.speech.models import WHISPER_MODELS
+
+        if self.whisper_model and self.whisper_model not in WHISPER_MODELS:
+            if "/" not in self.whisper_model and not self.whisper_model.startswith("."):
+                raise ConfigError(
+                    f"speech.whisper_model: unknown {self.whisper_model!r}; valid: "
+                    f"{list(WHISPER_MODELS)} or a faster-whisper model folder"
+                )
         if self.threads < 1 or self.whisper_beam_size < 1:
             raise ConfigError("speech.threads and speech.whisper_beam_size must be >= 1")
         if bad := [s for s in self.eval_splits if s not in ("dev", "test")]:
