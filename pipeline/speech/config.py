@@ -116,12 +116,12 @@ class SpeechConfig:
             raise ConfigError(f"speech.min_confidence must be in (0, 1], got {self.min_confidence}")
         from pipeline.speech.models import WHISPER_MODELS
 
-        if self.whisper_model and self.whisper_model not in WHISPER_MODELS:
-            if "/" not in self.whisper_model and not self.whisper_model.startswith("."):
-                raise ConfigError(
-                    f"speech.whisper_model: unknown {self.whisper_model!r}; valid: "
-                    f"{list(WHISPER_MODELS)} or a faster-whisper model folder"
-                )
+        model = self.whisper_model
+        if model and model not in WHISPER_MODELS and "/" not in model and model[0] != ".":
+            raise ConfigError(
+                f"speech.whisper_model: unknown {model!r}; valid: {list(WHISPER_MODELS)} or a "
+                "faster-whisper model folder"
+            )
         if self.threads < 1 or self.whisper_beam_size < 1:
             raise ConfigError("speech.threads and speech.whisper_beam_size must be >= 1")
         if bad := [s for s in self.eval_splits if s not in ("dev", "test")]:
