@@ -46,3 +46,21 @@ def test_every_lever_is_compared_on_and_off_with_the_half_a_grammar():
         (d, s) for d in (True, False) for s in ("pocketsphinx", "")
     }
     assert all(c.grammar_phrasings == "dev_a" for _, c in variants.values())
+
+
+def test_held_out_check_shares_nothing_with_the_corpus_or_the_bench():
+    from pipeline.speech.devcheck import CHECK_TEMPLATES, CHECK_VOICES, check_commands
+
+    cfg = speech_config(load_config("default"))
+    assert not set(CHECK_TEMPLATES) & (set(DEV_TEMPLATES) | set(TEST_TEMPLATES))
+    assert not set(CHECK_VOICES) & (set(cfg.dev_voices) | set(cfg.test_voices))
+    commands = check_commands(cfg, 1)
+    kinds = {c["kind"] for c in commands}
+    assert kinds == {"target", "composed", "non_target"}
+    # Negated commands have an answer; a choice between two targets is a refusal.
+    for c in commands:
+        if c["kind"] == "composed":
+            assert (c["target"] == "none") == (" or " in c["text"]), c
+    # The other Whisper model is measured at the configured levers.
+    names = list(lever_variants(cfg))
+    assert any(n.startswith("whisper base") for n in names)

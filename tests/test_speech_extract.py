@@ -177,3 +177,17 @@ def test_rescore_refuses_when_the_transcript_beats_every_target():
             _FakeWhisper("toilet paper", 5.0, 20.0), audio, "go to the toilet", "bathroom"
         )
     assert "ToiletPaper" in str(e.value) and "SoapBottle" in str(e.value)
+
+
+@pytest.mark.parametrize(
+    ("text", "room_type"),
+    [("go to the toilet", "bathroom"), ("go to the oven", "kitchen"), ("find the coffee", None)],
+)
+def test_part_of_a_name_is_another_thing_not_a_sound_alike(text, room_type):
+    # "toilet" is the first word of "toilet paper", yet a toilet is no toilet roll.
+    with pytest.raises(NoTargetError, match="name one of") as e:
+        extract_target(text, room_type)
+    if room_type == "bathroom":
+        assert "Sink, ToiletPaper, SoapBottle, LightSwitch" in str(e.value)
+    # A mishearing of the whole name still counts.
+    assert extract_target("find the toilet role", "bathroom").target == "ToiletPaper"

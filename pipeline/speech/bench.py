@@ -9,8 +9,11 @@ command is phrased from half B, in the development voices and babble talkers, pl
 is heard clean and under every noise condition of the profile (``speech.noises`` x
 ``speech.snrs_db``, reverberation); each variant (Whisper with ``speech.denoise`` on / off and
 ``speech.second_opinion`` pocketsphinx / none, and pocketsphinx alone) hears the same noisy
-audio, so the differences are the levers', not the noise draws'. ``--quick``: one command per
-target, the lowest SNR only.
+audio, so the differences are the levers', not the noise draws'. The configured pipeline and
+the other Whisper model (tiny.en / base) are also measured on a second held-out check
+(:mod:`devcheck`: phrasings, voices and babble of neither corpus split, plus negated and
+two-choice commands), which nothing is tuned on. ``--quick``: one command per target, the
+lowest SNR only.
 """
 
 from __future__ import annotations
@@ -30,10 +33,13 @@ from pipeline.constants import TARGETS
 from pipeline.speech.audio import to_mono_16k
 from pipeline.speech.config import SpeechConfig, speech_config
 from pipeline.speech.corpus import babble_talkers, condition_name, conditions, degrade
+from pipeline.speech.devcheck import CHECK_SEED, check_commands, check_talkers
+from pipeline.speech.models import DEFAULT_WHISPER_MODEL, WHISPER_MODELS
 from pipeline.speech.synth import synthesize
 from pipeline.speech.vocabulary import DEV_NON_TARGETS, DEV_TEMPLATES_B, TARGET_NAMES
 
 NON_TARGET = "none"
+TARGET_KIND, NON_TARGET_KIND, COMPOSED_KIND = "target", "non_target", "composed"
 BENCH_SEED = 20240
 
 
@@ -80,15 +86,25 @@ def score(results: list[tuple[str, str]]) -> dict:
 
 
 def lever_variants(cfg: SpeechConfig) -> dict[str, tuple[str, SpeechConfig]]:
-    """Name -> (backend, config) of every variant the bench compares; grammars from half A."""
+    """Name -> (backend, config) of every variant the bench compares; grammars from half A.
+
+    Whisper with ``speech.denoise`` and ``speech.second_opinion`` on and off, the other Whisper
+    model at the configured levers, and pocketsphinx alone."""
     base = dataclasses.replace(cfg, grammar_phrasings="dev_a")
+    model = cfg.whisper_model or DEFAULT_WHISPER_MODEL
     out = {}
     for denoise in (True, False):
         for second in ("pocketsphinx", ""):
-            name = f"whisper denoise={'on' if denoise else 'off'} second={second or 'none'}"
+            name = f"whisper {model} denoise={'on' if denoise else 'off'} second={second or 'none'}"
             out[name] = (
                 "whisper",
                 dataclasses.replace(base, denoise=denoise, second_opinion=second),
+            )
+    for other in WHISPER_MODELS:
+        if other != model:
+            out[f"whisper {other} as configured"] = (
+                "whisper",
+                dataclasses.replace(base, whisper_model=other),
             )
     for denoise in (True, False):
         name = f"pocketsphinx denoise={'on' if denoise else 'off'}"
@@ -96,44 +112,42 @@ def lever_variants(cfg: SpeechConfig) -> dict[str, tuple[str, SpeechConfig]]:
     return out
 
 
-@benchmark("speech")
-def bench_speech(args) -> dict:
-    """Held-out (half B) accuracy / refusal / wrong-target rate per noise condition and
-    latency, for every lever variant."""
+def configured_variant(variants: dict) -> str:
+    """The variant that runs as params.yaml says (denoise and second opinion as configured)."""
+    return next(iter(variants))
+
+
+def measure(
+    commands: list[dict],
+    conds: list,
+    talkers: list[np.ndarray],
+    variants: dict[str, tuple[str, SpeechConfig]],
+    seed: int,
+    desc: str,
+) -> dict:
+    """Every variant on every command under every condition (the same noisy audio for all):
+    rates per condition, over all target commands, of negated / two-choice commands and the
+    share of non-target commands refused, and CPU seconds per command."""
     from pipeline.speech.understand import understand_audio
 
-    cfg = speech_config(load_config(args.profile, args.params))
-    conds = conditions(cfg)
-    if args.quick:
-        low = min(cfg.snrs_db) if cfg.snrs_db else None
-        conds = [c for c in conds if c[1] in (None, low)]
-    commands = dev_commands(cfg, 1 if args.quick else 2)
-    variants = lever_variants(cfg)
-    talkers = babble_talkers("dev")
-    rng = np.random.default_rng(BENCH_SEED + 1)
-    figures: dict = {
-        "threads": cfg.threads,
-        "commands": len(commands),
-        "data": "dev half B (synthesised); grammar from dev half A",
-        "variants": {},
-    }
-    warm = to_mono_16k(*_frames(synthesize("go to the fridge")))
-    for backend, vcfg in variants.values():
-        with contextlib.suppress(ValueError):  # load the models, WordNet and the CMU dictionary
-            understand_audio(warm, vcfg, None, backend)
+    rng = np.random.default_rng(seed)
     by: dict[str, dict[str, list]] = {v: defaultdict(list) for v in variants}
     # Wall time depends on what else runs on the machine; CPU time of this one-thread
     # process is what a command costs on one free core.
     cpu_seconds: dict[str, list[float]] = {v: [] for v in variants}
-    jobs = [(c, k) for c in commands for k in (conds if c["target"] != NON_TARGET else conds[:2])]
+    jobs = []
+    for c in commands:
+        kind = c.get("kind", NON_TARGET_KIND if c["target"] == NON_TARGET else TARGET_KIND)
+        # Commands that are not one plain target: clean and the first noise condition.
+        jobs += [(c, kind, k) for k in (conds if kind == TARGET_KIND else conds[:2])]
     clean_cache: dict[int, tuple] = {}
-    for c, (kind, snr) in tqdm(jobs, desc="bench speech", file=sys.stderr):
+    for c, kind, (noise, snr) in tqdm(jobs, desc=desc, file=sys.stderr):
         key = id(c)
         if key not in clean_cache:
             clean_cache[key] = synthesize(c["text"], c["voice"], c["speed"], c["pitch"])
         clean, rate = clean_cache[key]
-        x = to_mono_16k(degrade(clean, rate, kind, snr, rng, talkers)[:, None], rate)
-        group = "non_target" if c["target"] == NON_TARGET else condition_name(kind, snr)
+        x = to_mono_16k(degrade(clean, rate, noise, snr, rng, talkers)[:, None], rate)
+        group = kind if kind != TARGET_KIND else condition_name(noise, snr)
         for name, (backend, vcfg) in variants.items():
             c0 = time.process_time()
             try:
@@ -142,29 +156,74 @@ def bench_speech(args) -> dict:
                 predicted = NON_TARGET
             cpu_seconds[name].append(time.process_time() - c0)
             by[name][group].append((c["target"], predicted))
+    out = {}
     for name in variants:
         groups = by[name]
-        figures["variants"][name] = {
-            "by_condition": {k: score(v) for k, v in groups.items() if k != "non_target"},
-            "targets": score([r for k, v in groups.items() if k != "non_target" for r in v]),
-            "non_target_refused": score(groups["non_target"])["refusal_rate"],
+        plain = {k: v for k, v in groups.items() if k not in (NON_TARGET_KIND, COMPOSED_KIND)}
+        out[name] = {
+            "by_condition": {k: score(v) for k, v in plain.items()},
+            "targets": score([r for v in plain.values() for r in v]),
+            "non_target_refused": score(groups[NON_TARGET_KIND])["refusal_rate"],
             "cpu_seconds_per_command_mean": round(float(np.mean(cpu_seconds[name])), 4),
             "cpu_seconds_per_command_p95": round(float(np.percentile(cpu_seconds[name], 95)), 4),
         }
-    _print_table(figures["variants"])
+        if groups.get(COMPOSED_KIND):
+            out[name]["composed"] = score(groups[COMPOSED_KIND])
+    return out
+
+
+@benchmark("speech")
+def bench_speech(args) -> dict:
+    """Accuracy / refusal / wrong-target rate per noise condition and latency, for every lever
+    variant on development half B, and for the configured pipeline and the other Whisper model
+    on the second held-out check (:mod:`devcheck`)."""
+    from pipeline.speech.understand import understand_audio
+
+    cfg = speech_config(load_config(args.profile, args.params))
+    conds = conditions(cfg)
+    if args.quick:
+        low = min(cfg.snrs_db) if cfg.snrs_db else None
+        conds = [c for c in conds if c[1] in (None, low)]
+    per_target = 1 if args.quick else 2
+    commands = dev_commands(cfg, per_target)
+    variants = lever_variants(cfg)
+    warm = to_mono_16k(*_frames(synthesize("go to the fridge")))
+    for backend, vcfg in variants.values():
+        with contextlib.suppress(ValueError):  # load the models, WordNet and the CMU dictionary
+            understand_audio(warm, vcfg, None, backend)
+    figures: dict = {
+        "threads": cfg.threads,
+        "commands": len(commands),
+        "data": "dev half B (synthesised); grammar from dev half A",
+        "variants": measure(
+            commands, conds, babble_talkers("dev"), variants, BENCH_SEED + 1, "bench dev B"
+        ),
+    }
+    _print_table("development half B", figures["variants"])
+    check = check_commands(cfg, per_target)
+    configured = configured_variant(variants)
+    chosen = {n: v for n, v in variants.items() if n == configured or "as configured" in n}
+    figures["check"] = {
+        "commands": len(check),
+        "data": "held-out check: phrasings, voices, speeds and babble of neither corpus split",
+        "variants": measure(check, conds, check_talkers(), chosen, CHECK_SEED + 1, "bench check"),
+    }
+    _print_table("held-out check", figures["check"]["variants"])
     return figures
 
 
-def _print_table(variants: dict) -> None:
+def _print_table(title: str, variants: dict) -> None:
     """accuracy/refused/wrong per condition (rows) and variant (columns)."""
     names = list(variants)
     conds = list(next(iter(variants.values()))["by_condition"])
-    print("held-out half B: accuracy / refused / wrong per condition")
+    print(f"{title}: accuracy / refused / wrong per condition")
     for i, name in enumerate(names):
         print(f"  [{i}] {name}")
     print(f"{'condition':<14}" + "".join(f"{f'[{i}]':>18}" for i in range(len(names))))
     rows = [(k, [variants[n]["by_condition"][k] for n in names]) for k in conds]
     rows.append(("all targets", [variants[n]["targets"] for n in names]))
+    if all("composed" in variants[n] for n in names):
+        rows.append(("negation/or", [variants[n]["composed"] for n in names]))
     for k, cells in rows:
         text = "".join(
             f"{v['accuracy']:>6.2f}/{v['refusal_rate']:.2f}/{v['wrong_rate']:.2f}" for v in cells

@@ -13,7 +13,8 @@ with NLTK. Here, in order of trust:
 
 Without a room type every target class is a candidate; with one, only that room type's targets
 (SAVN's protocol: the agent is told what to look for in the room it is in). Nothing matching
-well enough raises :class:`NoTargetError`, never a guess.
+well enough raises :class:`NoTargetError` naming the allowed targets, never a guess; a word
+that is only part of a multi-word name ("toilet" of "toilet paper") names something else.
 """
 
 from __future__ import annotations
@@ -119,8 +120,27 @@ def extract_target(
     found = _by_wordnet(words, allowed) or _by_sound(words, allowed)
     if found is None or found.confidence < min_confidence:
         hint = f"; closest: {found.target} ({found.confidence:.2f})" if found else ""
-        raise NoTargetError(f"no known target{where} in '{text}'{hint}")
+        raise NoTargetError(
+            f"no known target{where} in '{text}'{hint}; name one of {', '.join(allowed)}"
+        )
     return found
+
+
+@cache
+def partial_names() -> frozenset[str]:
+    """Runs of words inside a multi-word name that are no name themselves: "toilet" of "toilet
+    paper", "oven" of "microwave oven". Said on their own they name another thing (a toilet,
+    an oven), so the sound-alike matcher never takes them for the whole name."""
+    names = all_names()
+    out = set()
+    for name in names:
+        words = name.split()
+        for n in range(1, len(words)):
+            for i in range(len(words) - n + 1):
+                part = " ".join(words[i : i + n])
+                if part not in names:
+                    out.add(part)
+    return frozenset(out)
 
 
 @dataclass(frozen=True)
@@ -309,8 +329,13 @@ def _by_sound(words: list[str], allowed: tuple[str, ...]) -> Extraction | None:
         for i in range(len(words) - n + 1):
             span = words[i : i + n]
             # A span never starts or ends with a command word: "to the" is no "tv".
-            if span[0] not in COMMAND_WORDS and span[-1] not in COMMAND_WORDS:
-                spans.append(" ".join(span))
+            phrase = " ".join(span)
+            if (
+                span[0] not in COMMAND_WORDS
+                and span[-1] not in COMMAND_WORDS
+                and phrase not in partial_names()
+            ):
+                spans.append(phrase)
     best: Extraction | None = None
     for span in spans:
         for target in allowed:
