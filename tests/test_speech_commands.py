@@ -114,3 +114,26 @@ def test_second_opinion_vetoes_and_confirms(monkeypatch, transcript, heard, gap,
     else:
         with pytest.raises(NoTargetError, match=expect):
             understand._decide(_Scorer(heard, gap), audio, transcript, cfg, "kitchen", audio)
+
+
+def test_two_recognisers_naming_one_target_skip_the_scoring(monkeypatch):
+    import numpy as np
+
+    from pipeline.speech import understand
+    from pipeline.speech.config import SpeechConfig
+
+    class _NoScoring(_Scorer):
+        def sentence_logprobs(self, encoded, sentences):
+            raise AssertionError("scored although both recognisers named the Fridge")
+
+    audio = np.zeros(16000, np.float32)
+    cfg = SpeechConfig()
+    monkeypatch.setattr(understand, "_second_opinion", lambda audio, cfg, room_type: "Fridge")
+    rec = _NoScoring("bowl", 5.0)
+    assert understand._decide(rec, audio, "go to the fridge", cfg, "kitchen", audio).target == (
+        "Fridge"
+    )
+    # Disagreement still goes to the audio (and here the audio fits the Bowl: a refusal).
+    monkeypatch.setattr(understand, "_second_opinion", lambda audio, cfg, room_type: None)
+    with pytest.raises(NoTargetError, match="fits Bowl better"):
+        understand._decide(_Scorer("bowl", 5.0), audio, "go to the fridge", cfg, "kitchen", audio)

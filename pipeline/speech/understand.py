@@ -8,7 +8,8 @@
    audio (:mod:`rescore`), and a second recogniser (``speech.second_opinion``, pocketsphinx
    with its command grammar: independent errors) hears the command too. A name read in the
    transcript is kept only when the audio agrees (it is the best class) and the second
-   opinion names no other class; a transcript naming nothing gets the best class when both
+   opinion names no other class (when the second opinion names the transcript's target, the
+   scoring is skipped); a transcript naming nothing gets the best class when both
    recognisers agree on it, or when it wins clearly and the second opinion does not object;
    else a refusal. On development data the veto cut wrong targets about threefold and the
    agreement added refused commands back. Commands with negations are not rescored: one name
@@ -63,10 +64,14 @@ def _decide(
         raise NoTargetError(f"no known target in '{text}' (a negation, and no target named)")
     if encoded is None:
         return extract_target(text, room_type, cfg.min_confidence)
+    second = _second_opinion(audio, cfg, room_type)
+    if named is not None and second == named.target:
+        # Two recognisers with independent errors name the same target: scoring the names
+        # (a third of a command's time) changed no development answer when they agreed.
+        return named
     phrase = named.phrase if named else _fuzzy_phrase(text, room_type, cfg.min_confidence)
     scores = score_classes(rec, encoded, text, room_type, phrase)
     best = scores.ranked()[0][0]
-    second = _second_opinion(audio, cfg, room_type)
     where = f" of room type {room_type}" if room_type else ""
     targets = ", ".join(candidate_targets(room_type))
     if named is not None and best != named.target:
