@@ -33,11 +33,8 @@ class Recognizer(Protocol):
 RECOGNIZERS: dict[str, Callable[[SpeechConfig], Recognizer]] = {}
 MAX_COMMAND_TOKENS = 40
 POCKETSPHINX_DITHER = 3e-3
-# Whisper reads 30 s windows of 10 ms mel frames. With ``speech.whisper_trim`` the encoder sees
-# the command's own frames plus a margin of padding instead: its cost grows with the window, and
-# a command lasts a few seconds.
+# Whisper reads 30 s windows of 10 ms mel frames.
 WHISPER_WINDOW_FRAMES = 3000
-TRIM_MARGIN_FRAMES = 100
 
 
 def recognizer(name: str):
@@ -81,7 +78,6 @@ class WhisperRecognizer:
                 "base, or give a faster-whisper model folder"
             ) from e
         self.beam_size = cfg.whisper_beam_size
-        self.trim = cfg.whisper_trim
         self.prompt = vocabulary_prompt() if cfg.whisper_prompt else None
         self._tokenizer = None
 
@@ -93,11 +89,11 @@ class WhisperRecognizer:
         from faster_whisper.audio import pad_or_trim
 
         features = self.model.feature_extractor(audio.astype(np.float32))
+        # The whole 30 s window, though the encoder would take the command's own frames at a
+        # tenth of the cost: on development commands tiny.en then fell from 0.85 to 0.67 right
+        # on clean audio and looped ("find the ball, find the ball, ...").
         frames = min(features.shape[-1] - 1, WHISPER_WINDOW_FRAMES)
-        window = WHISPER_WINDOW_FRAMES
-        if self.trim:
-            window = min(window, frames + TRIM_MARGIN_FRAMES + frames % 2)
-        return EncodedAudio(self.model.encode(pad_or_trim(features, window)), frames)
+        return EncodedAudio(self.model.encode(pad_or_trim(features)), frames)
 
     def decode(self, encoded: EncodedAudio) -> str:
         """Greedy (or beam) transcript of encoded audio, for a short command.

@@ -43,8 +43,6 @@ class SpeechConfig:
     whisper_model: str = ""
     """``tiny.en``, ``base`` (:mod:`pipeline.speech.models`) or a faster-whisper model folder;
     empty: tiny.en."""
-    whisper_trim: bool = False
-    """Encode the command's own audio (plus 1 s of padding) rather than Whisper's 30 s window."""
     whisper_beam_size: int = 1
     """Beam width (1: greedy, fastest)."""
     whisper_prompt: bool = True
