@@ -92,7 +92,8 @@ class _Scorer:
     [
         ("go to the fridge", "fridge", 5.0, None, "Fridge"),  # named, the audio agrees
         ("go to the fridge", "fridge", 5.0, "Fridge", "Fridge"),
-        ("go to the fridge", "fridge", 5.0, "Bowl", "pocketsphinx heard Bowl"),  # veto
+        # The transcript and the audio agree: a second opinion naming another class is outvoted.
+        ("go to the fridge", "fridge", 5.0, "Bowl", "Fridge"),
         ("go to the fridge", "bowl", 5.0, None, "the audio fits Bowl better"),
         ("go to the fritch", "fridge", 0.5, "Fridge", "Fridge"),  # close call, both agree
         ("go to the fritch", "fridge", 0.5, None, "only 0.5 nats ahead"),

@@ -60,8 +60,9 @@ class SpeechConfig:
     denoise: bool = True
     """Spectral subtraction of steady noise before recognition (``audio.denoise``)."""
     second_opinion: str = "pocketsphinx"
-    """A second recogniser heard on every Whisper command ("" for none): a target is refused
-    when it names another class, and taken when it agrees with the audio's best class."""
+    """A second recogniser heard on every Whisper command ("" for none): the audio's best class
+    is refused when the transcript names nothing and it names another class, and taken when
+    it agrees."""
     min_confidence: float = 0.72
     """Below this the extractor reports no target rather than a guess."""
     eval_splits: tuple[str, ...] = ("test",)

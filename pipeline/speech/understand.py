@@ -7,12 +7,10 @@
 3. With Whisper and ``speech.rescore``, the room type's names are scored on the same encoded
    audio (:mod:`rescore`), and a second recogniser (``speech.second_opinion``, pocketsphinx
    with its command grammar: independent errors) hears the command too. A name read in the
-   transcript is kept only when the audio agrees (it is the best class) and the second
-   opinion names no other class (when the second opinion names the transcript's target, the
-   scoring is skipped); a transcript naming nothing gets the best class when both
-   recognisers agree on it, or when it wins clearly and the second opinion does not object;
-   else a refusal. On development data the veto cut wrong targets about threefold and the
-   agreement added refused commands back. Commands with negations are not rescored: one name
+   transcript is kept only when the audio agrees (it is the best class; when the second
+   opinion names the same target, the scoring is skipped). A transcript naming nothing gets
+   the best class when both recognisers agree on it, or when it wins clearly and the second
+   opinion does not object; else a refusal. Commands with negations are not rescored: one name
    in one place cannot stand for them.
 """
 
@@ -82,7 +80,11 @@ def _decide(
     if named is None and second == best:  # two recognisers agree: the margins are not needed
         return Extraction(best, 0.8, scores.names[best], "scored")
     found = named if named is not None else choose(scores, room_type)
-    if second is not None and second != found.target:
+    # The veto is for the audio's best class alone: where the transcript names the class and
+    # the audio agrees, pocketsphinx's grammar (cut from development phrasings) mishears
+    # unfamiliar phrasings more often than the two agree on a wrong target (development half
+    # B: 0.72 -> 0.76 of targets right, wrong targets 0 -> 1 of 210).
+    if named is None and second is not None and second != found.target:
         raise NoTargetError(
             f"no sure target{where} in '{text}': the audio fits {found.target} best, "
             f"{cfg.second_opinion} heard {second}; say one of {targets} again"
