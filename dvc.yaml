@@ -184,6 +184,7 @@ stages:
       - featurize/encoders.py
       - featurize/frames.py
       - featurize/modalities/__init__.py
+      - featurize/openvino.py
       - featurize/registry.py
       - featurize/stage.py
       - pipeline/__init__.py
@@ -307,6 +308,7 @@ stages:
     - pipeline/speech/errors.py
     - pipeline/speech/evaluate.py
     - pipeline/speech/extract.py
+    - pipeline/speech/models.py
     - pipeline/speech/rescore.py
     - pipeline/speech/synth.py
     - pipeline/speech/understand.py
@@ -406,6 +408,7 @@ stages:
       - featurize/frames.py
       - featurize/modalities/__init__.py
       - featurize/modalities/rgb.py
+      - featurize/openvino.py
       - featurize/registry.py
       - featurize/stage.py
       - pipeline/__init__.py
@@ -549,6 +552,7 @@ stages:
     - featurize/config.py
     - featurize/encoders.py
     - featurize/frames.py
+    - featurize/openvino.py
     - featurize/registry.py
     - featurize/stage.py
     - pipeline/__init__.py
@@ -608,6 +612,7 @@ stages:
     - pipeline/speech/errors.py
     - pipeline/speech/evaluate.py
     - pipeline/speech/extract.py
+    - pipeline/speech/models.py
     - pipeline/speech/rescore.py
     - pipeline/speech/synth.py
     - pipeline/speech/understand.py
@@ -659,6 +664,7 @@ stages:
       - featurize/config.py
       - featurize/encoders.py
       - featurize/frames.py
+      - featurize/openvino.py
       - featurize/registry.py
       - featurize/stage.py
       - pipeline/__init__.py
@@ -718,6 +724,7 @@ stages:
       - pipeline/speech/errors.py
       - pipeline/speech/evaluate.py
       - pipeline/speech/extract.py
+      - pipeline/speech/models.py
       - pipeline/speech/rescore.py
       - pipeline/speech/synth.py
       - pipeline/speech/understand.py
@@ -825,6 +832,7 @@ stages:
       - featurize/frames.py
       - featurize/modalities/__init__.py
       - featurize/modalities/rgb.py
+      - featurize/openvino.py
       - featurize/registry.py
       - featurize/stage.py
       - pipeline/__init__.py
@@ -884,6 +892,7 @@ stages:
       - pipeline/speech/errors.py
       - pipeline/speech/evaluate.py
       - pipeline/speech/extract.py
+      - pipeline/speech/models.py
       - pipeline/speech/rescore.py
       - pipeline/speech/synth.py
       - pipeline/speech/understand.py
@@ -991,6 +1000,7 @@ stages:
     - featurize/config.py
     - featurize/encoders.py
     - featurize/frames.py
+    - featurize/openvino.py
     - featurize/registry.py
     - featurize/stage.py
     - pipeline/__init__.py
@@ -1050,6 +1060,7 @@ stages:
     - pipeline/speech/errors.py
     - pipeline/speech/evaluate.py
     - pipeline/speech/extract.py
+    - pipeline/speech/models.py
     - pipeline/speech/rescore.py
     - pipeline/speech/synth.py
     - pipeline/speech/understand.py

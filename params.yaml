@@ -3,7 +3,7 @@ featurize:
     source: model
     encoder: efficientnet_lite0
     weights: pretrained
-    precision: bfloat16
+    precision: openvino_bfloat16
   segmentation:
     source: sensor
   depth:

@@ -7,9 +7,10 @@ pyav), the bare forward pass on batches already in memory, and the whole stage
 size per 1000 frames.
 
 Then the rgb encoder's numeric paths side by side (``bench_rgb_paths``): float32 with
-per-frame decoding (the stage as it was), float32 with batched decoding, and the fast path
-(the profile's ``precision``, bfloat16 if that is float32), each end to end and bare, and the
-fast path's features against float32's. The last JSON object holds ``fp32_frames_per_s``,
+per-frame decoding (the stage as it was), float32 with batched decoding, the fast path (the
+profile's ``precision``, ``openvino_bfloat16`` if that is float32) and torch's bfloat16
+autocast when the fast path is another one, each end to end and bare, and their features
+against float32's. The last JSON object holds ``fp32_frames_per_s``,
 ``frames_per_s``, ``speedup_vs_fp32``, ``end_to_end_over_bare`` and ``cosine_vs_fp32``.
 
 Frames come from ``datasets/rollouts/val`` when it is there (the validation split), else from
@@ -153,12 +154,14 @@ def bench_rgb_paths(frames_root: Path, spec, fcfg, out: Path, limit: int, repeat
     from featurize.frames import RolloutFrames
 
     fast_spec = spec if spec.precision != "float32" else dataclasses.replace(
-        spec, precision="bfloat16")  # fmt: skip
+        spec, precision="openvino_bfloat16")  # fmt: skip
     paths = {
         "fp32": (dataclasses.replace(spec, precision="float32"), False),
         "fp32_batch_decode": (dataclasses.replace(spec, precision="float32"), True),
         "fast": (fast_spec, True),
     }
+    if fast_spec.precision != "bfloat16":
+        paths["torch_bf16"] = (dataclasses.replace(spec, precision="bfloat16"), True)
     encs = {k: build_encoder("rgb", s, fcfg.device) for k, (s, _) in paths.items()}
     frames = {}
     for k, (_, batched) in paths.items():
@@ -176,7 +179,7 @@ def bench_rgb_paths(frames_root: Path, spec, fcfg, out: Path, limit: int, repeat
             e2e[k] = max(e2e[k], _end_to_end(frames[k], encs[k], cfg_w, path))
     loader = torch.utils.data.DataLoader(frames["fp32"], batch_size=fcfg.batch_size)
     batches = [{k: v for k, v in b.items() if k != "row"} for b in loader]
-    bare = {k: 0.0 for k in ("fp32", "fast")}
+    bare = {k: 0.0 for k in ("fp32", "fast", "torch_bf16") if k in paths}
     for _ in range(repeats):
         for k in bare:
             bare[k] = max(bare[k], _bare(encs[k], batches))
@@ -185,6 +188,14 @@ def bench_rgb_paths(frames_root: Path, spec, fcfg, out: Path, limit: int, repeat
     got = open_cache(out / "fast" / "train" / "rgb").features
     same = open_cache(out / "fp32_batch_decode" / "train" / "rgb").features
     fid = fidelity(got, ref)
+    torch_bf16 = {}
+    if "torch_bf16" in paths:
+        tb = open_cache(out / "torch_bf16" / "train" / "rgb").features
+        torch_bf16 = {
+            "torch_bf16_frames_per_s": round(e2e["torch_bf16"], 2),
+            "torch_bf16_forward_fps": round(bare["torch_bf16"], 2),
+            "torch_bf16_cosine_vs_fp32": fidelity(tb, ref)["cosine_mean"],
+        }
     return {
         "frames": n,
         "repeats": repeats,
@@ -204,6 +215,7 @@ def bench_rgb_paths(frames_root: Path, spec, fcfg, out: Path, limit: int, repeat
         "cosine_min_vs_fp32": fid["cosine_min"],
         "relative_error_vs_fp32": fid["relative_error"],
         "batch_decode_same_features": bool(np.array_equal(same, ref)),
+        **torch_bf16,
     }
 
 

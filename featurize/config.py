@@ -20,7 +20,7 @@ from pipeline.config import ConfigError, PipelineConfig, Section, build, did_you
 from pipeline.constants import SPLITS
 
 SOURCES: tuple[str, ...] = ("model", "sensor")
-PRECISIONS: tuple[str, ...] = ("float32", "bfloat16")
+PRECISIONS: tuple[str, ...] = ("float32", "bfloat16", "openvino_bfloat16")
 """Numeric paths of a network encoder (``ModalityConfig.precision``; ``featurize.stage``
 documents each one)."""
 
@@ -46,9 +46,11 @@ class ModalityConfig:
     precision: str = "float32"
     """What the network computes in: ``float32`` (true float32: no autocast, no TF32) or
     ``bfloat16`` (``torch.autocast`` bfloat16 on channels_last tensors: AMX/AVX-512 BF16 on
-    Xeons, tensor cores on GPUs; features within ~3 % of float32, README). Recorded in the
-    cache as ``compute_precision``, so training refuses a cache of another precision. Only
-    encoders that run a network take ``bfloat16``."""
+    Xeons, tensor cores on GPUs; features within ~3 % of float32, README) or
+    ``openvino_bfloat16`` (the network compiled by OpenVINO for the CPU in bf16, pre-processing
+    in the graph; ``featurize.openvino``). Recorded in the cache as ``compute_precision`` and
+    ``compute_path``, so training refuses a cache of another precision or runtime. Only
+    encoders that run a network take the bfloat16 paths."""
     extra: Mapping[str, Any] = field(default_factory=dict)
     """Keys the settings class lacks, for a modality that allows them (``Modality.extra_keys``);
     recorded in the cache's ``spec`` like every other key."""

@@ -20,16 +20,18 @@ import hashlib
 import io
 import json
 import os
+import queue
 import shutil
 import sys
+import threading
 import zipfile
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from featurize import registry
+from featurize import openvino, registry
 from featurize.cache import CacheError, write_cache
 from featurize.config import FeaturizeConfig, ModalityConfig, settings_record
 from featurize.encoders import Encoder, storage_dtype
@@ -63,11 +65,10 @@ def spec_record(spec: ModalityConfig) -> dict:
 
 def numeric_meta(fcfg: FeaturizeConfig, precision: str) -> dict:
     """The numeric path of a cache: float storage type and the encoder's compute precision."""
-    return {
-        "storage_dtype": fcfg.dtype,
-        "compute_precision": precision,
-        "compute_path": COMPUTE_PATHS[precision],
-    }
+    # OpenVINO's path names its version, the precision it runs and this machine's CPU.
+    ov = precision == openvino.PRECISION
+    path = openvino.compute_path() if ov else COMPUTE_PATHS[precision]
+    return {"storage_dtype": fcfg.dtype, "compute_precision": precision, "compute_path": path}
 
 
 def expected_meta(encoder_cls_or_enc, spec, dataset_fingerprint: str) -> dict:
@@ -108,6 +109,45 @@ def shard_batches(
         lo, hi = k * shard_size, min((k + 1) * shard_size, rows)
         out += [list(range(i, min(i + batch_size, hi))) for i in range(lo, hi, batch_size)]
     return out
+
+
+def prefetched(items: Iterable, depth: int = 2) -> Iterator:
+    """``items`` produced by a background thread up to ``depth`` ahead of the consumer: with no
+    loader processes, decoding the next batch (PyAV decodes without the GIL) overlaps the
+    encoder's pass over this one (torch and OpenVINO also run without it). An exception in the
+    producer is raised here; a consumer that stops early stops the producer."""
+    q: queue.Queue = queue.Queue(maxsize=depth)
+    stop = threading.Event()
+    done = object()
+
+    def produce():
+        try:
+            for item in items:
+                while not stop.is_set():
+                    try:
+                        q.put((item, None), timeout=0.1)
+                        break
+                    except queue.Full:
+                        continue
+                if stop.is_set():
+                    return
+            q.put((done, None))
+        except BaseException as e:  # noqa: BLE001 - re-raised in the consumer
+            q.put((done, e))
+
+    thread = threading.Thread(target=produce, name="featurize-prefetch", daemon=True)
+    thread.start()
+    try:
+        while True:
+            item, error = q.get()
+            if item is done:
+                if error is not None:
+                    raise error
+                return
+            yield item
+    finally:
+        stop.set()
+        thread.join()
 
 
 def _worker_init(_):
@@ -304,7 +344,7 @@ def _featurize_locked(
         )
         pending: dict[str, list[np.ndarray]] = {k: [] for k in dtypes}
         filled, shard = 0, None
-        for batch in loader:
+        for batch in loader if fcfg.workers else prefetched(loader):
             row = batch.pop("row").numpy()
             k = int(row[0]) // fcfg.shard_size
             if shard is None:

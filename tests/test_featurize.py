@@ -206,6 +206,85 @@ def test_bfloat16_path_is_close_to_float32(name):
     assert float((got - ref).norm() / ref.norm()) < 0.15
 
 
+@pytest.mark.parametrize("name", ["resnet18", "efficientnet_lite0"])
+def test_openvino_path_is_close_to_float32_and_batch_independent(name):
+    """openvino_bfloat16 (the network compiled by OpenVINO, resize and normalisation in its
+    graph) gives float32 maps close to torch's float32 path on (B, H, W, 3) uint8 frames,
+    upsampled (OpenVINO's pre-processing) or downsampled (torch's antialiased resize traced
+    into the graph), and a frame's map does not depend on its batch: a cache is the same
+    bytes whatever the batch size or the rank that made a shard."""
+    from featurize.stage import float32_compute
+
+    b = {"rgb": hand_batch(4)["rgb"]}  # 48x64 frames
+    weights = {"weights": "pretrained"} if name != "resnet18" else {}
+    for size, bound in (((64, 96), 0.15), ((32, 32), 0.6)):
+        kw = {**weights, "input_size": size}
+        with float32_compute():
+            ref = build_encoder("rgb", tiny_spec("model", name, **kw))(b)["features"]
+            spec = tiny_spec("model", name, precision="openvino_bfloat16", **kw)
+            enc = build_encoder("rgb", spec)
+            got = enc(b)["features"]
+            halves = torch.cat([enc({"rgb": b["rgb"][:1]})["features"],
+                                enc({"rgb": b["rgb"][1:]})["features"]])  # fmt: skip
+        assert got.dtype == torch.float32 and got.shape == ref.shape
+        assert not torch.equal(got, ref)
+        cos = torch.nn.functional.cosine_similarity(got.flatten(1), ref.flatten(1))
+        assert cos.min() > 0.97, (size, cos)
+        assert float((got - ref).norm() / ref.norm()) < bound
+        assert torch.equal(halves, got)
+    with pytest.raises(ValueError, match="uint8"):
+        enc({"rgb": b["rgb"].float()})
+
+
+def test_openvino_cache_records_its_runtime(sim_frames, tmp_path):
+    """The cache's compute_path names OpenVINO, its version and the precision the CPU ran;
+    training asks for the same path, so another runtime's cache is refused."""
+    import openvino as ov
+
+    from featurize.openvino import compute_path
+
+    spec = tiny_spec("model", "resnet18", precision="openvino_bfloat16")
+    fcfg = small_cfg().with_settings(rgb=spec)
+    path = featurize_split(sim_frames, build_encoder("rgb", spec), tmp_path / "train" / "rgb",
+                           fcfg, progress=False)  # fmt: skip
+    meta = open_cache(path).meta
+    assert meta["compute_precision"] == "openvino_bfloat16"
+    assert meta["compute_path"] == compute_path()
+    assert ov.get_version().split("-")[0] in meta["compute_path"]
+    assert "inference precision bf16" in meta["compute_path"]  # this CPU has bf16 kernels
+    with pytest.raises(CacheError, match="compute_path"):
+        open_cache(path, expect={"compute_path": "openvino 0.0 CPU, inference precision f32"})
+
+
+def test_prefetched_yields_in_order_raises_and_stops():
+    from featurize.stage import prefetched
+
+    assert list(prefetched(iter(range(50)), depth=2)) == list(range(50))
+
+    def broken():
+        yield 1
+        raise OSError("video torn")
+
+    got = []
+    with pytest.raises(OSError, match="video torn"):
+        for x in prefetched(broken()):
+            got.append(x)
+    assert got == [1]
+    made = []
+
+    def endless():
+        i = 0
+        while True:
+            made.append(i)
+            yield i
+            i += 1
+
+    for x in prefetched(endless(), depth=2):
+        if x == 3:
+            break  # the producer stops: at most depth + 2 items made past the last taken
+    assert len(made) <= 3 + 1 + 2 + 2
+
+
 def test_precision_is_recorded_and_checked(sim_frames, tmp_path):
     from pipeline.config import ConfigError
 

@@ -26,11 +26,11 @@ speech: {dev_per_target: 3, test_per_target: 6, max_eval_per_split: 144}
 # of render alone, against 0.42 with rendering in the writing process).
 rollouts: {policy: coverage, workers: 1}
 featurize:
-  # RGB in bfloat16 (autocast on channels_last; AMX here), measured against float32 side by
-  # side (README, Featurize): stored features at cosine 0.994, relative error 10 % on rendered
-  # frames; bare forward 1.3-1.85x float32's in alternated runs on a loaded machine (one
-  # `bench featurize` run under load: 0.86x). `precision: float32` is the exact path.
-  rgb: {precision: bfloat16}
+  # RGB through OpenVINO in bf16 (AMX here), its pre-processing in the compiled graph,
+  # measured against float32 and torch's bfloat16 autocast side by side (README, Featurize:
+  # `python -m pipeline bench featurize`). `precision: float32` is the exact path,
+  # `precision: bfloat16` torch's autocast (also on GPUs).
+  rgb: {precision: openvino_bfloat16}
   depth: {map_size: [128, 128]}
   region: {backbone: cache}
   workers: 1

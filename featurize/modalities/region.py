@@ -20,7 +20,7 @@ from torch import nn
 from featurize import registry
 from featurize.config import ModalityConfig
 from featurize.encoders import RANDOM_SEED, Encoder, load_state, to_float_images
-from featurize.modalities.rgb import RGB_BACKBONES
+from featurize.modalities.rgb import RGB_BACKBONES, RGBMapEncoder
 from pipeline.config import ConfigError
 from pipeline.constants import CLASS_INDEX, CLASSES
 from train.processors import A_CHANNELS, Standardised, tile
@@ -178,7 +178,7 @@ class GroundTruthRegions(RegionEncoder):
 
     OBJECT_KEYS = ("objects.class", "objects.box", "objects.pixels", "objects.distance")
     needs = ("rgb", *OBJECT_KEYS)
-    precisions = ("float32", "bfloat16")  # the backbone's; RoIAlign itself runs in float32
+    precisions = RGBMapEncoder.precisions  # the backbone's; RoIAlign itself runs in float32
 
     @classmethod
     def backbone_of(cls, spec: RegionConfig) -> tuple[str, bool]:

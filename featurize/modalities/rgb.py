@@ -3,6 +3,9 @@ conv5 block, 512x7x7 at 224x224), and the training input ``rgb`` (Table I's visu
 
 Settings: ``featurize.rgb`` is a plain ``ModalityConfig`` (source, encoder, weights, input_size,
 precision). Its encoders are also the backbones the region sensor pools from (``RGB_BACKBONES``).
+Every one runs three numeric paths: ``float32``, ``bfloat16`` (torch autocast on channels_last)
+and ``openvino_bfloat16`` (the same network compiled by OpenVINO, its pre-processing in the
+graph: ``featurize.openvino``).
 """
 
 from __future__ import annotations
@@ -12,9 +15,11 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from featurize import registry
+from featurize import openvino, registry
 from featurize.config import ModalityConfig
 from featurize.encoders import (
+    IMAGENET_MEAN,
+    IMAGENET_STD,
     RANDOM_SEED,
     Encoder,
     WeightsMissingError,
@@ -32,13 +37,25 @@ class RGBMapEncoder(Encoder):
     """An RGB network's last conv feature map, (C, H/32, W/32)."""
 
     channels: int
-    precisions = ("float32", "bfloat16")
+    precisions = ("float32", "bfloat16", openvino.PRECISION)
+    pixel_mean: tuple[float, ...]
+    pixel_scale: tuple[float, ...]
+    """``preprocess`` as ``(pixel - mean) / scale`` per channel on 0..255 pixels (OpenVINO's
+    pre-processing of the network's input)."""
 
     def __init__(self, spec, device="cpu"):
         super().__init__(spec, device)
         self.net = self.build(self.weights_path(spec)).eval().to(self.device)
         if self.bfloat16:  # oneDNN's AMX convolutions want NHWC: no reorder around each one
             self.net = self.net.to(memory_format=torch.channels_last)
+        self.compiled = None
+        if spec.precision == openvino.PRECISION:
+            if self.device.type != "cpu":
+                raise ValueError(
+                    f"featurize.rgb: precision {openvino.PRECISION} runs on the CPU, not "
+                    f"{self.device}; use `precision: bfloat16` on a GPU"
+                )
+            self.compiled = openvino.CompiledNetwork(self, torch.get_num_threads())
         h, w = (halvings(n, 5) for n in spec.input_size)
         self.outputs = {"features": ((self.channels, h, w), "float")}
 
@@ -47,14 +64,20 @@ class RGBMapEncoder(Encoder):
 
     def feature_map(self, rgb: torch.Tensor) -> torch.Tensor:
         """(B, H, W, 3) uint8 -> (B, C, h, w) float32 map (contiguous whatever the path)."""
-        x = self.preprocess(to_float_images(rgb, self.spec.input_size))
+        if self.compiled is not None:
+            return self.compiled(rgb)
         if not self.bfloat16:
-            return self.forward(x)
+            return self.float32_map(rgb)
+        x = self.preprocess(to_float_images(rgb, self.spec.input_size))
         # Autocast here, not around the whole encoder: what follows the map (a region sensor's
         # RoIAlign) stays float32. Pre-processing (resize, normalise) is float32 on both paths.
         with torch.autocast(self.device.type, dtype=torch.bfloat16):
             y = self.forward(x.contiguous(memory_format=torch.channels_last))
         return y.float().contiguous()
+
+    def float32_map(self, rgb: torch.Tensor) -> torch.Tensor:
+        """The float32 path, uint8 frames to map (what OpenVINO traces and compiles)."""
+        return self.forward(self.preprocess(to_float_images(rgb, self.spec.input_size)))
 
     def preprocess(self, x: torch.Tensor) -> torch.Tensor:
         """(B, 3, h, w) float in [0, 1] -> what the network takes."""
@@ -82,6 +105,8 @@ class ResNet18(RGBMapEncoder):
 
     channels = 512
     HUB_FILES = ("resnet18-f37072fd.pth", "resnet18-5c106cde.pth")
+    pixel_mean = tuple(255.0 * m for m in IMAGENET_MEAN)
+    pixel_scale = tuple(255.0 * s for s in IMAGENET_STD)
 
     def build(self, path):
         import torchvision
@@ -104,6 +129,8 @@ class EfficientNetLite0(RGBMapEncoder):
     """EfficientNet-Lite0's head conv, 1280x7x7 at 224x224; ImageNet weights ship on PyPI."""
 
     channels = 1280
+    pixel_mean = (127.0, 127.0, 127.0)
+    pixel_scale = (128.0, 128.0, 128.0)
 
     @classmethod
     def weights_path(cls, spec):
