@@ -170,8 +170,12 @@ class ArrayStore:
     def __init__(self, arrays):
         self.arrays = arrays
 
-    def gather(self, states):
-        return {m: {k: v[states] for k, v in a.items()} for m, a in self.arrays.items()}
+    def gather(self, states, dtype=torch.float32):
+        return {m: {k: _as(v[states], dtype) for k, v in a.items()} for m, a in self.arrays.items()}
+
+
+def _as(v: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
+    return v.to(dtype) if v.is_floating_point() else v
 
 
 FORCED_ACTIONS = torch.tensor([[4, 1], [1, 0], [0, 3], [3, 0], [0, 5], [5, 5]])
@@ -372,8 +376,8 @@ def test_imitation_loss_is_expert_nll():
     obs = fake_obs(shapes, 1)
 
     class Store:
-        def gather(self, states):
-            return {m: {k: v.expand(len(states), *v.shape[1:]) for k, v in a.items()}
+        def gather(self, states, dtype=torch.float32):
+            return {m: {k: _as(v.expand(len(states), *v.shape[1:]), dtype) for k, v in a.items()}
                     for m, a in obs.items()}  # fmt: skip
 
     cfg = TrainConfig(learner="a3c")

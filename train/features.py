@@ -162,13 +162,17 @@ class FeatureStore:
             covered = min(covered, float((rows >= 0).mean()))
         return covered
 
-    def gather(self, states: torch.Tensor) -> dict[str, dict[str, torch.Tensor]]:
-        """``{modality: {array: (N, *shape)}}`` for global ``states`` (N,)."""
+    def gather(
+        self, states: torch.Tensor, dtype: torch.dtype = torch.float32
+    ) -> dict[str, dict[str, torch.Tensor]]:
+        """``{modality: {array: (N, *shape)}}`` for global ``states`` (N,). ``features`` in
+        ``dtype`` (bfloat16 for a forward pass under bfloat16 autocast: one conversion from
+        the stored float16, not two), other float arrays (boxes, masks) in float32."""
         if self.tensors is not None:
             out = {}
             for m, arrays in self.tensors.items():
                 r = self.row_tensors[m][states]
-                out[m] = {k: a[r].float() if a.is_floating_point() else a[r]
+                out[m] = {k: a[r].to(_dtype(k, dtype)) if a.is_floating_point() else a[r]
                           for k, a in arrays.items()}  # fmt: skip
             return out
         idx = states.cpu().numpy()
@@ -180,5 +184,10 @@ class FeatureStore:
             for k, a in arrs.items():
                 rows = np.asarray(a[np.maximum(r, 0)])
                 rows[~keep] = 0
-                out[m][k] = self._to_torch(rows)
+                t = self._to_torch(rows)
+                out[m][k] = t.to(_dtype(k, dtype)) if t.is_floating_point() else t
         return out
+
+
+def _dtype(array: str, features: torch.dtype) -> torch.dtype:
+    return features if array == "features" else torch.float32

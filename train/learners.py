@@ -178,6 +178,8 @@ def rollout(
     cx = torch.zeros_like(hx)
     prev = torch.zeros(n, NUM_ACTIONS, device=dev, dtype=dtype)  # SAVN: no previous action
     emb = target_table[env.target].to(dtype)
+    # The cached features go to the network in the dtype its first products run in.
+    features = torch.bfloat16 if cfg.precision == "bfloat16" else dtype
     params, adapt = None, inner is not None
     create_graph = inner is None or inner.create_graph
     if adapt:
@@ -207,10 +209,7 @@ def rollout(
             rows = active.nonzero().squeeze(1)
             every = len(rows) == n
             pick = partial(_take, rows=None if every else rows)
-            obs = {
-                m: {k: v.to(dtype) if v.is_floating_point() else v for k, v in a.items()}
-                for m, a in store.gather(pick(env.state)).items()
-            }
+            obs = store.gather(pick(env.state), features)
             mine = None if params is None else {k: pick(v) for k, v in params.items()}
             with autocast(cfg, dev):
                 logits, value, h, c = forward(model, mine, obs, pick(emb), pick(prev),
