@@ -24,7 +24,7 @@ featurize:
   - val
   - test
   batch_size: 16
-  workers: 1
+  workers: 0
   device: cpu
   threads: 0
   shard_size: 256

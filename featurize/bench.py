@@ -2,8 +2,8 @@
 
 For each encoder, side by side on the same frames and batch size: decoding alone (LeRobot,
 pyav), the bare forward pass on batches already in memory, and the whole stage
-(``featurize_split``: decode, encode, shard, write) with no loader workers and with
-``featurize.workers`` workers (decoding overlapping the forward pass). Also the cache's disk
+(``featurize_split``: decode, encode, shard, write) with no loader processes (decoding in a
+thread ahead of the encoder) and with one (``workers1``). Also the cache's disk
 size per 1000 frames.
 
 Then the rgb encoder's numeric paths side by side (``bench_rgb_paths``): float32 with
@@ -146,7 +146,7 @@ def fidelity(a: np.ndarray, ref: np.ndarray) -> dict:
 def bench_rgb_paths(frames_root: Path, spec, fcfg, out: Path, limit: int, repeats: int) -> dict:
     """The rgb encoder's float32 path as it was (per-frame decoding) against the fast path
     (``spec``'s precision, a batch's frames decoded in one pass), side by side: end to end
-    with ``featurize.workers`` loader workers and the bare forward pass of each, alternated
+    with ``featurize.workers`` loader processes and the bare forward pass of each, alternated
     ``repeats`` times (best of each kept: the machine is shared), and the stored features'
     fidelity against float32."""
     from featurize.cache import open_cache
@@ -170,8 +170,8 @@ def bench_rgb_paths(frames_root: Path, spec, fcfg, out: Path, limit: int, repeat
     n = len(frames["fp32"])
     for k in paths:
         _warm_up(encs[k], frames[k], fcfg)
-    workers = max(fcfg.workers, 1)
-    cfg_w = dataclasses.replace(fcfg, workers=workers)
+    workers = fcfg.workers
+    cfg_w = fcfg
     e2e = {k: 0.0 for k in paths}
     for _ in range(repeats):
         for k in paths:

@@ -33,7 +33,9 @@ featurize:
   rgb: {precision: openvino_bfloat16}
   depth: {map_size: [128, 128]}
   region: {backbone: cache}
-  workers: 1
+  # No loader processes: a thread decodes a batch or two ahead of the encoder (faster for
+  # every modality on 2 cores than one decoding process: `bench featurize`, workers0 vs 1).
+  workers: 0
   max_frames: 0
 # Four Table II rows (the baseline, segmentation, the region self-attention module and the
 # paper's best row), about 5 minutes each, warm-started from the shortest-path expert (not in

@@ -19,7 +19,7 @@ rollouts: {policy: random, random_steps: 40, workers: 1}
 featurize:
   depth: {map_size: [64, 64]}
   region: {backbone: cache}
-  workers: 1
+  workers: 0
   max_frames: 48
 # Seconds per variant; the caches cover only the visited states (zero rows elsewhere);
 # savn adapts all but the LSTM (per-episode copies of its 6.4M weights do not fit 2 cores).
