@@ -222,6 +222,10 @@ def flat_metrics(evals: dict[str, dict], rows: list | None = None) -> dict:
                 row[f"{pre}success_all"] = round(100 * m[which]["all"]["success"], 2)
                 row[f"{pre}spl_l5"] = round(100 * m[which]["hard"]["spl"], 2)
                 row[f"{pre}success_l5"] = round(100 * m[which]["hard"]["success"], 2)
+        if "voice" in m and "true_target" in m:  # what mishearing costs, on the same episodes
+            row["voice_minus_true_success_all"] = round(
+                row["voice_success_all"] - row["success_all"], 2
+            )
         out[name] = row
     if rows:
         from evaluate.rows import metrics
@@ -311,15 +315,24 @@ def render_markdown(
             "",
         ]
         lines += [
-            "| agent | speech target accuracy | speech seconds per command |",
-            "|---|---|---|",
+            "Success by voice minus success told the true target, on the same episodes, in "
+            "points: what mishearing costs navigation.",
+            "",
+            "| agent | speech target accuracy | success by voice - true target (points) "
+            "| speech seconds per command |",
+            "|---|---|---|---|",
         ]
         for name in _order(evals):
-            s = evals[name]["metrics"].get("speech")
+            m = evals[name]["metrics"]
+            s = m.get("speech")
             if s:
                 sec = evals[name].get("speech_seconds")
+                gap = "-"
+                if "voice" in m and "true_target" in m:
+                    diff = m["voice"]["all"]["success"] - m["true_target"]["all"]["success"]
+                    gap = f"{100 * diff:+.1f}"
                 lines.append(
-                    f"| {name} | {100 * s['target_accuracy']:.1f} | "
+                    f"| {name} | {100 * s['target_accuracy']:.1f} | {gap} | "
                     f"{'-' if sec is None else f'{sec:.3f}'} |"
                 )
         lines.append("")

@@ -109,3 +109,20 @@ def test_rows_on_other_episodes_are_refused():
     }
     with pytest.raises(UserError, match="two evaluations of baseline with seed 0"):
         runs_of(twice)
+
+
+def test_flat_metrics_give_what_mishearing_costs():
+    """An agent evaluated by voice too gets the success gap to the true target, in points."""
+    from evaluate.report import flat_metrics
+
+    def block(success, spl):
+        return {"all": {"success": success, "spl": spl}, "hard": {"success": 0.1, "spl": 0.05}}
+
+    evals = {
+        "baseline": {"metrics": {"true_target": block(0.40, 0.2), "voice": block(0.355, 0.18)}},
+        "random": {"metrics": {"true_target": block(0.05, 0.01)}},
+    }
+    out = flat_metrics(evals)
+    assert out["baseline"]["voice_minus_true_success_all"] == -4.5
+    assert out["baseline"]["voice_success_all"] == 35.5 and out["baseline"]["success_all"] == 40.0
+    assert "voice_minus_true_success_all" not in out["random"]
