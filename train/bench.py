@@ -86,7 +86,10 @@ def bench_train(args) -> dict:
     quick = getattr(args, "quick", False)
     # 256 episodes per update: at 64 the per-step work that does not grow with the batch
     # (Python, small ops, the 30-step loop) held a3c to ~1,100 env steps/s here, at 256 ~1,650.
-    n_env, rounds = (16, 1) if quick else (256, 4)
+    # Warm-up rounds: bfloat16's oneDNN kernels are made per shape, and the number of running
+    # episodes (a product's row count) changes every step, so the first updates of a process
+    # are slower on that path.
+    n_env, warm, rounds = (16, 1, 1) if quick else (256, 3, 8)
     runs = {}
     for learner in ("a3c", "savn"):
         for precision in ("bfloat16", "float32"):
@@ -105,10 +108,10 @@ def bench_train(args) -> dict:
     }
     seconds = {k: 0.0 for k in runs}
     steps = {k: 0 for k in runs}
-    for u in range(rounds + 1):
+    for u in range(warm + rounds):
         for key, run in runs.items():
             dt, n = timed_update(*run, u, device)
-            if u > 0:  # the first round warms up
+            if u >= warm:
                 seconds[key] += dt
                 steps[key] += n
     for learner in ("a3c", "savn"):
