@@ -207,6 +207,14 @@ def rows_of(evals: dict[str, dict]) -> list:
     return table_rows(evals)
 
 
+def voice_gap(metrics: dict) -> float | None:
+    """Success (All) by voice minus success told the true target, in points, on the same
+    episodes: what mishearing costs navigation (None without a voice evaluation)."""
+    if "voice" not in metrics or "true_target" not in metrics:
+        return None
+    return 100 * (metrics["voice"]["all"]["success"] - metrics["true_target"]["all"]["success"])
+
+
 def flat_metrics(evals: dict[str, dict], rows: list | None = None) -> dict:
     """For ``dvc metrics show/diff``: one flat dict per agent, in percent; with ``rows``, also
     each Table II row over its seeds (``rows``: mean, interval, paired difference to the
@@ -222,10 +230,9 @@ def flat_metrics(evals: dict[str, dict], rows: list | None = None) -> dict:
                 row[f"{pre}success_all"] = round(100 * m[which]["all"]["success"], 2)
                 row[f"{pre}spl_l5"] = round(100 * m[which]["hard"]["spl"], 2)
                 row[f"{pre}success_l5"] = round(100 * m[which]["hard"]["success"], 2)
-        if "voice" in m and "true_target" in m:  # what mishearing costs, on the same episodes
-            row["voice_minus_true_success_all"] = round(
-                row["voice_success_all"] - row["success_all"], 2
-            )
+        gap = voice_gap(m)
+        if gap is not None:
+            row["voice_minus_true_success_all"] = round(gap, 2)
         out[name] = row
     if rows:
         from evaluate.rows import metrics
@@ -327,12 +334,10 @@ def render_markdown(
             s = m.get("speech")
             if s:
                 sec = evals[name].get("speech_seconds")
-                gap = "-"
-                if "voice" in m and "true_target" in m:
-                    diff = m["voice"]["all"]["success"] - m["true_target"]["all"]["success"]
-                    gap = f"{100 * diff:+.1f}"
+                gap = voice_gap(m)
                 lines.append(
-                    f"| {name} | {100 * s['target_accuracy']:.1f} | {gap} | "
+                    f"| {name} | {100 * s['target_accuracy']:.1f} | "
+                    f"{'-' if gap is None else f'{gap:+.1f}'} | "
                     f"{'-' if sec is None else f'{sec:.3f}'} |"
                 )
         lines.append("")

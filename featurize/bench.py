@@ -170,13 +170,11 @@ def bench_rgb_paths(frames_root: Path, spec, fcfg, out: Path, limit: int, repeat
     n = len(frames["fp32"])
     for k in paths:
         _warm_up(encs[k], frames[k], fcfg)
-    workers = fcfg.workers
-    cfg_w = fcfg
     e2e = {k: 0.0 for k in paths}
     for _ in range(repeats):
         for k in paths:
             path = out / k / "train" / "rgb"
-            e2e[k] = max(e2e[k], _end_to_end(frames[k], encs[k], cfg_w, path))
+            e2e[k] = max(e2e[k], _end_to_end(frames[k], encs[k], fcfg, path))
     loader = torch.utils.data.DataLoader(frames["fp32"], batch_size=fcfg.batch_size)
     batches = [{k: v for k, v in b.items() if k != "row"} for b in loader]
     bare = {k: 0.0 for k in ("fp32", "fast", "torch_bf16") if k in paths}
@@ -199,7 +197,7 @@ def bench_rgb_paths(frames_root: Path, spec, fcfg, out: Path, limit: int, repeat
     return {
         "frames": n,
         "repeats": repeats,
-        "workers": workers,
+        "workers": fcfg.workers,
         "batch_size": fcfg.batch_size,
         "precision": fast_spec.precision,
         "fp32_frames_per_s": round(e2e["fp32"], 2),

@@ -36,9 +36,14 @@ def _core():
     return ov.Core()
 
 
+@functools.cache
+def _cpu_capabilities() -> tuple[str, ...]:
+    return tuple(sorted(_core().get_property("CPU", "OPTIMIZATION_CAPABILITIES")))
+
+
 def cpu_bf16() -> bool:
     """Whether OpenVINO's CPU plugin has bf16 kernels on this machine."""
-    return "BF16" in _core().get_property("CPU", "OPTIMIZATION_CAPABILITIES")
+    return "BF16" in _cpu_capabilities()
 
 
 @functools.cache
@@ -46,8 +51,7 @@ def compute_path() -> str:
     """What a cache computed through OpenVINO on this machine records as its numeric path."""
     import openvino as ov
 
-    core = _core()
-    caps = ",".join(sorted(core.get_property("CPU", "OPTIMIZATION_CAPABILITIES")))
+    caps = ",".join(_cpu_capabilities())
     effective = "bf16" if cpu_bf16() else "f32"
     return (
         f"openvino {ov.get_version().split('-')[0]} CPU, inference precision {effective}; "

@@ -120,20 +120,24 @@ def prefetched(items: Iterable, depth: int = 2) -> Iterator:
     stop = threading.Event()
     done = object()
 
+    def put(entry) -> bool:
+        """Queue ``entry`` unless the consumer has stopped (then it never takes one again)."""
+        while not stop.is_set():
+            try:
+                q.put(entry, timeout=0.1)
+                return True
+            except queue.Full:
+                continue
+        return False
+
     def produce():
         try:
             for item in items:
-                while not stop.is_set():
-                    try:
-                        q.put((item, None), timeout=0.1)
-                        break
-                    except queue.Full:
-                        continue
-                if stop.is_set():
+                if not put((item, None)):
                     return
-            q.put((done, None))
+            put((done, None))
         except BaseException as e:  # noqa: BLE001 - re-raised in the consumer
-            q.put((done, e))
+            put((done, e))
 
     thread = threading.Thread(target=produce, name="featurize-prefetch", daemon=True)
     thread.start()

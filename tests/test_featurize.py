@@ -283,6 +283,9 @@ def test_prefetched_yields_in_order_raises_and_stops():
         if x == 3:
             break  # the producer stops: at most depth + 2 items made past the last taken
     assert len(made) <= 3 + 1 + 2 + 2
+    for _ in range(50):  # the producer may be done, its last put waiting on a full queue
+        for _x in prefetched(iter(range(2)), depth=1):
+            break  # returns: the producer does not wait forever to say it is done
 
 
 def test_precision_is_recorded_and_checked(sim_frames, tmp_path):

@@ -60,14 +60,6 @@ def _part_dirs() -> tuple[Path, Path]:
     return Path(p1.__file__).parent / "data", Path(p2.__file__).parent / "data"
 
 
-def sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with path.open("rb") as f:
-        while chunk := f.read(1 << 22):
-            h.update(chunk)
-    return h.hexdigest()
-
-
 def assemble_whisper_base(root: Path | None = None) -> Path:
     """The joined base model's folder, joining and checking it when it is not there yet."""
     out = (root or models_root()) / "whisper-base"
