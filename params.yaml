@@ -128,6 +128,7 @@ rollouts:
   - val
   - test
   scenes: []
+  appearances: 1
 train:
   learner: a3c
   variants:
@@ -214,4 +215,15 @@ variants:
     - segmentation
     - region_feature
     description: Segmentation + Region (Feature)
+  baseline_savn:
+    inputs:
+    - rgb
+    learner: savn
+    description: Baseline - SAVN (learner savn)
+  segmentation_savn:
+    inputs:
+    - rgb
+    - segmentation
+    learner: savn
+    description: Segmentation (learner savn)
 profile: default

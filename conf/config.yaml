@@ -92,6 +92,8 @@ rollouts:
   chunk_frames: 128
   splits: [train, val, test]
   scenes: []
+  # Appearance samples of each training scene (materials, colours, lighting; pipeline/sim/appearance.py).
+  appearances: 1
 
 # Per-frame tensors of each visual modality, cached once per split (featurize/config.py documents
 # every key; featurize/encoders.py lists the encoders). `dvc repro featurize@MODALITY` runs one.
@@ -153,3 +155,6 @@ variants:
   region_proposal: {inputs: [rgb, region_proposal], description: Region (Proposal)}
   segmentation_proposal: {inputs: [rgb, segmentation, region_proposal], description: Segmentation + Region (Proposal)}
   segmentation_region: {inputs: [rgb, segmentation, region_feature], description: Segmentation + Region (Feature)}
+  # The same rows trained by savn whatever train.learner says: a3c against savn on one budget.
+  baseline_savn: {inputs: [rgb], learner: savn, description: Baseline - SAVN (learner savn)}
+  segmentation_savn: {inputs: [rgb, segmentation], learner: savn, description: Segmentation (learner savn)}

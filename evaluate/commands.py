@@ -78,6 +78,12 @@ def register(sub) -> None:
     p.add_argument("--out", type=Path, default=Path("reports/eval"))
     p.add_argument("--metrics", type=Path, default=Path("reports/metrics.json"))
     p.add_argument(
+        "--models",
+        type=Path,
+        help="training outputs (datasets/models): each row's training success from its "
+        "runs' curves.json, beside its test success",
+    )
+    p.add_argument(
         "--timing",
         type=Path,
         help="folder of the evaluations' NAME.json and NAME.steps.json timing files "
@@ -347,6 +353,8 @@ def cmd_report(args) -> int:
     cfg = load_config(args.profile, args.params)
     with output_lock(args.out, "report"):
         clean_stale_temporaries(args.out)
-        path = write_report(cfg, args.evals, args.out, args.scenes, args.metrics, args.timing)
+        path = write_report(
+            cfg, args.evals, args.out, args.scenes, args.metrics, args.timing, args.models
+        )
     print(path)
     return 0

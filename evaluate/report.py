@@ -200,11 +200,37 @@ def table_rows(evals: dict[str, dict], which: str = "true_target") -> list[str]:
     return rows
 
 
-def rows_of(evals: dict[str, dict]) -> list:
-    """The Table II rows of ``evals`` over their seeds, paired against the baseline."""
+TRAIN_SUCCESS_POINTS = 3
+"""Curve points averaged for a run's training success (each point is one update's episodes)."""
+
+
+def training_success(models: Path | None, names) -> dict[str, float]:
+    """Each run's success on its training episodes at the end of training: the mean of the
+    last ``TRAIN_SUCCESS_POINTS`` curve points of ``models/NAME/curves.json`` (runs without
+    one are left out)."""
+    out = {}
+    for name in names if models is not None else ():
+        path = Path(models) / name / "curves.json"
+        if not path.exists():
+            continue
+        try:
+            curve = json.loads(path.read_text())
+        except json.JSONDecodeError as e:
+            raise UserError(
+                f"{path} is corrupt ({e.msg}); re-run its training (`dvc repro train@{name}`)"
+            ) from None
+        points = [p["train_success"] for p in curve if p.get("train_success") is not None]
+        if points:
+            out[name] = float(np.mean(points[-TRAIN_SUCCESS_POINTS:]))
+    return out
+
+
+def rows_of(evals: dict[str, dict], models: Path | None = None) -> list:
+    """The Table II rows of ``evals`` over their seeds, paired against the baseline, with
+    their training success when ``models`` (the training outputs' folder) is given."""
     from evaluate.rows import table_rows
 
-    return table_rows(evals)
+    return table_rows(evals, training=training_success(models, evals))
 
 
 def voice_gap(metrics: dict) -> float | None:
@@ -248,13 +274,14 @@ def write_report(
     scenes_store: Path,
     metrics_path: Path | None = None,
     timing_root: Path | None = None,
+    models_root: Path | None = None,
 ) -> Path:
     import matplotlib
 
     matplotlib.use("Agg")
     evals = load_evaluations(evals_root, timing_root)
     check_complete(cfg, evals_root, evals)
-    rows = rows_of(evals)
+    rows = rows_of(evals, models_root)
     flat = json.dumps(flat_metrics(evals, rows), indent=1)
     with writing_folder(out) as tmp:
         _write_report_files(cfg, evals, evals_root, tmp, scenes_store, rows, flat)

@@ -45,6 +45,15 @@ class Row:
     episodes: dict[str, int]
     value: dict[tuple[str, str], Interval]
     difference: dict[tuple[str, str], Interval]
+    train_success: float | None = None
+    """Success on the training scenes at the end of training (mean over seeds), when known."""
+
+    @property
+    def train_minus_test(self) -> float | None:
+        """Training success minus test success (All): the generalisation gap."""
+        if self.train_success is None or ("success", "all") not in self.value:
+            return None
+        return self.train_success - self.value[("success", "all")].mean
 
     def verdict(self, metric: str = "success", bucket: str = "all") -> str:
         d = self.difference.get((metric, bucket))
@@ -98,9 +107,13 @@ def _matrix(evals, names: dict[int, str], metric: str, bucket: str, ids=None):
         ) from None
 
 
-def table_rows(evals: Mapping[str, dict], seed: int = 0) -> list[Row]:
-    """Every variant evaluated in ``evals`` as a Row, the baseline first."""
+def table_rows(
+    evals: Mapping[str, dict], seed: int = 0, training: Mapping[str, float] | None = None
+) -> list[Row]:
+    """Every variant evaluated in ``evals`` as a Row, the baseline first; ``training``: each
+    run's (evaluation name's) success on the training scenes, averaged over a row's seeds."""
     runs = runs_of(evals)
+    training = training or {}
     order = sorted(
         runs,
         key=lambda v: (v != BASELINE, list(PAPER_ROW_OF).index(v) if v in PAPER_ROW_OF else 99, v),
@@ -118,7 +131,9 @@ def table_rows(evals: Mapping[str, dict], seed: int = 0) -> list[Row]:
                 if variant != BASELINE and BASELINE in runs:
                     _, base = _matrix(evals, runs[BASELINE], metric, bucket, ids)
                     difference[(metric, bucket)] = paired_difference(x, base, seed=seed)
-        rows.append(Row(variant, tuple(sorted(runs[variant])), counts, value, difference))
+        known = [training[n] for n in runs[variant].values() if n in training]
+        train = float(np.mean(known)) if len(known) == len(runs[variant]) else None
+        rows.append(Row(variant, tuple(sorted(runs[variant])), counts, value, difference, train))
     return rows
 
 
@@ -135,16 +150,19 @@ def markdown(rows: list[Row]) -> list[str]:
         return []
     lines = [
         "| row | seeds | episodes | Success (All) | SPL (All) | Success (L>=5) | "
-        "Success vs baseline | SPL vs baseline | paired verdict |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "Success vs baseline | SPL vs baseline | paired verdict | training success | "
+        "training - test |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
+        train = "-" if r.train_success is None else f"{100 * r.train_success:.1f}"
+        gap = "-" if r.train_minus_test is None else f"{100 * r.train_minus_test:+.1f}"
         lines.append(
             f"| {r.variant} | {len(r.seeds)} ({', '.join(map(str, r.seeds))}) | "
             f"{r.episodes['all']} | {_pct(r.value.get(('success', 'all')))} | "
             f"{_pct(r.value.get(('spl', 'all')))} | {_pct(r.value.get(('success', 'hard')))} | "
             f"{_pct(r.difference.get(('success', 'all')), True)} | "
-            f"{_pct(r.difference.get(('spl', 'all')), True)} | {r.verdict()} |"
+            f"{_pct(r.difference.get(('spl', 'all')), True)} | {r.verdict()} | {train} | {gap} |"
         )
     ours = sorted(rows, key=lambda r: -r.value[("success", "all")].mean)
     paper = sorted(
@@ -177,6 +195,9 @@ def metrics(rows: list[Row]) -> dict[str, dict[str, float]]:
     out = {}
     for r in rows:
         d: dict[str, float] = {"seeds": float(len(r.seeds))}
+        if r.train_success is not None:
+            d["train_success"] = round(100 * r.train_success, 2)
+            d["train_minus_test_success"] = round(100 * r.train_minus_test, 2)
         for (metric, bucket), iv in r.value.items():
             key = f"{metric}_{bucket}"
             d[key], d[f"{key}_low"], d[f"{key}_high"] = (round(100 * v, 2) for v in iv.as_list())

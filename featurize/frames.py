@@ -34,6 +34,7 @@ import torch
 
 from pipeline.config import dumps
 from pipeline.constants import (
+    APPEARANCE,
     CLASS_INDEX,
     OBS_DEPTH,
     OBS_OBJECTS,
@@ -42,6 +43,7 @@ from pipeline.constants import (
     SCENE_ID,
     STATE_KEY,
 )
+from pipeline.sim.appearance import appearance_key, split_appearance_key
 
 FRAME_KEYS = (
     "rgb",  # (H, W, 3) uint8
@@ -78,6 +80,7 @@ class FrameSource(torch.utils.data.Dataset):
     num_states: dict[str, int]
     keys: tuple[str, ...]
     rgb_cache = None  # the FeatureCache ``rgb_map`` rows come from (use_rgb_cache)
+    aliases: dict[str, str] = {}  # index key -> the key whose rows it shares
 
     def __len__(self) -> int:
         return len(self.items)
@@ -87,7 +90,9 @@ class FrameSource(torch.utils.data.Dataset):
         index = {sid: [-1] * n for sid, n in self.num_states.items()}
         for row, (sid, s) in enumerate(self.items):
             index[sid][s] = row
-        return index
+        for key, same in self.aliases.items():
+            index[key] = index[same]
+        return dict(sorted(index.items()))
 
     def fingerprint(self) -> str:
         raise NotImplementedError
@@ -149,14 +154,29 @@ class RolloutFrames(FrameSource):
         self.max_frames = max_frames
         items, frames, self.num_states, graphs = [], {}, {}, {}
         table = self.dataset.table
+        # Rows are indexed by scene and appearance sample (``appearance_key``: the scene id
+        # itself for the scene as generated).
+        # Keys that do not see the RGB frame read the same arrays under every sample: their
+        # rows are made once, from the scene as generated, and the other samples' keys share them.
+        invariant = not {"rgb", "rgb_map"} & set(self.keys)
+        pairs = zip(table[SCENE_ID], table[APPEARANCE], strict=True)
+        keyed = [appearance_key(s, int(a)) for s, a in pairs]
+        table = table.assign(_key=keyed)
+        self.aliases = {}
         for sid in self.dataset.scene_ids:
             graph = graphs[sid] = self.dataset.scene(sid).graph
-            self.num_states[sid] = graph.num_states
-            sel = table[table[SCENE_ID] == sid].drop_duplicates(STATE_KEY, keep="first")
-            for key, frame in zip(sel[STATE_KEY], sel["index"], strict=True):
-                s = graph.index(key)
-                frames[(sid, s)] = int(frame)
-                items.append((sid, s))
+            # A scene without frames is indexed too (every state -1).
+            for a in sorted({0, *table[APPEARANCE][table[SCENE_ID] == sid]}):
+                k = appearance_key(sid, int(a))
+                if invariant and a > 0:
+                    self.aliases[k] = sid
+                    continue
+                self.num_states[k] = graph.num_states
+                sel = table[table["_key"] == k].drop_duplicates(STATE_KEY, keep="first")
+                for key, frame in zip(sel[STATE_KEY], sel["index"], strict=True):
+                    s = graph.index(key)
+                    frames[(k, s)] = int(frame)
+                    items.append((k, s))
         self.items = evenly(sorted(items), max_frames)
         # Opened and warmed here (imports, metadata, parquet rows; no video decoded, see LeRobot's
         # note on decoding before forking) so forked loader workers inherit it, not redo it.
@@ -168,10 +188,10 @@ class RolloutFrames(FrameSource):
         row_of = {it: r for r, it in enumerate(self.items)}
         keys = table[STATE_KEY].to_numpy()
         self._frame_rows = [  # every recorded frame (duplicates included) -> its row or -1
-            row_of.get((sid, graphs[sid].index(k)), -1)
-            for sid, k in zip(table[SCENE_ID].to_numpy(), keys, strict=True)
+            row_of.get((ak, graphs[sid].index(k)), -1)
+            for sid, ak, k in zip(table[SCENE_ID], table["_key"], keys, strict=True)
         ]
-        self._keys = [graphs[sid].key(s) for sid, s in self.items]
+        self._keys = [graphs[split_appearance_key(k)[0]].key(s) for k, s in self.items]
         self._rgb_at = self._video_locations(OBS_RGB) if "rgb" in self.keys else None
 
     def _video_locations(self, key: str) -> list[tuple[str, float]]:

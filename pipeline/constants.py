@@ -124,6 +124,8 @@ ACTION = "action"
 # view as fixed-size arrays padded with -1 (LeRobot features have one shape for every frame).
 SCENE_ID = "scene_id"
 STATE_KEY = "state_key"
+APPEARANCE = "appearance"
+"""Frame column: the appearance sample it was rendered under (``pipeline.sim.appearance``)."""
 OBS_OBJECTS = (
     "observation.objects"  # prefix: .count .instance .class .box .pixels .distance .visible
 )

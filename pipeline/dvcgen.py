@@ -304,10 +304,11 @@ def stages(params: Mapping[str, Any]) -> dict[str, Any]:
     evals = [*(name for name, _, _ in runs), *REFERENCE_AGENTS]
     out["report"] = {
         "cmd": "python -m pipeline report --evals datasets/eval --out reports/eval --metrics "
-        "reports/metrics.json --timing reports/timing",
+        "reports/metrics.json --timing reports/timing --models datasets/models",
         "deps": [
             "datasets/scenes",  # the sample trajectories' floor plans
             *(f"datasets/eval/{e}" for e in evals),
+            *(f"datasets/models/{name}/curves.json" for name, _, _ in runs),
             *(f"reports/timing/{e}{x}.json" for e in evals for x in ("", ".steps")),
             *code_deps("evaluate.commands"),
         ],

@@ -225,7 +225,7 @@ def _real_dataset(env, tmp_path):
     cfg, rcfg = env["cfg"], rollouts_config(env["cfg"])
     ds = _create(tmp_path / "ds", "train", cfg, rcfg)
     scene_dir = str(env["root"] / "scenes" / "FloorPlan1")
-    (frame,) = render_frames((scene_dir, cfg.render, rcfg.max_objects, (0,), (0,)))
+    (frame,) = render_frames((scene_dir, cfg.render, rcfg.max_objects, (0,), (0,), 0, 0, False))
     return ds, {**frame, "task": "explore the kitchen"}
 
 

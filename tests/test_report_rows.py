@@ -126,3 +126,29 @@ def test_flat_metrics_give_what_mishearing_costs():
     assert out["baseline"]["voice_minus_true_success_all"] == -4.5
     assert out["baseline"]["voice_success_all"] == 35.5 and out["baseline"]["success_all"] == 40.0
     assert "voice_minus_true_success_all" not in out["random"]
+
+
+def test_training_success_and_gap_from_the_runs_curves(tmp_path):
+    import json
+
+    from evaluate.report import training_success
+
+    evals = {
+        "baseline": _eval("baseline", [True, False, False, False]),
+        "baseline-seed1": _eval("baseline-seed1", [True, True, False, False]),
+    }
+    for name, points in (("baseline", [None, 0.2, 0.9, 0.8, 0.7]), ("baseline-seed1", [0.6])):
+        (tmp_path / name).mkdir()
+        curve = [{"update": i, "train_success": p} for i, p in enumerate(points)]
+        (tmp_path / name / "curves.json").write_text(json.dumps(curve))
+    got = training_success(tmp_path, evals)
+    assert got == {"baseline": pytest.approx(0.8), "baseline-seed1": pytest.approx(0.6)}
+    (row,) = table_rows(evals, training=got)
+    assert row.train_success == pytest.approx(0.7)
+    assert row.train_minus_test == pytest.approx(0.7 - 0.375)
+    assert "| 70.0 | +32.5 |" in "\n".join(markdown([row]))
+    assert metrics([row])["baseline"]["train_minus_test_success"] == pytest.approx(32.5)
+    # A run without its curves gives the row no training success (never a partial mean).
+    (row,) = table_rows(evals, training={"baseline": 0.8})
+    assert row.train_success is None and row.train_minus_test is None
+    assert training_success(None, evals) == {}

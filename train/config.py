@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 
@@ -169,8 +170,15 @@ class VariantConfig:
     """Visual inputs (keys of ``INPUT_CACHE``); target and previous action are always on."""
     description: str = ""
     """The Table II row this variant reproduces."""
+    learner: str | None = None
+    """The learner of this row in place of ``train.learner`` (a row trained both ways, e.g.
+    ``baseline`` with a3c beside ``baseline_savn`` with savn on the same budget)."""
 
     def __post_init__(self) -> None:
+        if self.learner is not None and self.learner not in LEARNERS:
+            raise ConfigError(
+                f"variant learner must be one of {list(LEARNERS)} (or absent), got {self.learner!r}"
+            )
         if not self.inputs:
             raise ConfigError("variant inputs are empty; name at least one")
         bad = [i for i in self.inputs if i not in INPUT_CACHE]
@@ -187,8 +195,12 @@ class VariantConfig:
         return tuple(dict.fromkeys(INPUT_CACHE[i] for i in self.inputs))
 
 
-def train_config(cfg) -> TrainConfig:
-    return build(TrainConfig, cfg.section("train"), "train")
+def train_config(cfg, variant: VariantConfig | None = None) -> TrainConfig:
+    """``train:`` of ``cfg``, with ``variant``'s learner in place of ``train.learner``."""
+    tc = build(TrainConfig, cfg.section("train"), "train")
+    if variant is not None and variant.learner is not None:
+        tc = dataclasses.replace(tc, learner=variant.learner)
+    return tc
 
 
 def variant_config(cfg, name: str) -> VariantConfig:

@@ -242,7 +242,8 @@ def train(
     """Train ``variant`` into ``out``: checkpoints/{last,best}.pt, curves.json, curves.png and
     metrics.json (DVC tracks the checkpoints folder as an output, the rest as metrics/plots).
     ``stop_after`` ends this run after that many updates (tests of resuming)."""
-    tc, vc = train_config(cfg), variant_config(cfg, variant)
+    vc = variant_config(cfg, variant)
+    tc = train_config(cfg, vc)
     rank, _ = _world()
     out = Path(out)
     if rank > 0:

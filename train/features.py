@@ -9,6 +9,7 @@ import torch
 
 from featurize.cache import CacheError, FeatureCache, open_cache
 from pipeline.errors import UserError
+from pipeline.sim.appearance import appearance_key
 
 
 def expected_cache(cfg, modality: str, split: str, scenes: list, rollouts: Path | str) -> dict:
@@ -92,12 +93,28 @@ def check_same_encoders(trained_on: dict[str, dict], caches: dict[str, FeatureCa
                 )
 
 
+def appearances_of(cache: FeatureCache, scene_ids: list[str]) -> int:
+    """How many appearance samples ``cache`` holds for every one of ``scene_ids`` (rows under
+    ``appearance_key(scene, a)`` for a = 0..A-1; 1 for a cache of scenes as generated)."""
+    index = cache.meta["index"]
+    a = 1
+    while scene_ids and all(appearance_key(s, a) in index for s in scene_ids):
+        a += 1
+    return a
+
+
 class FeatureStore:
     """Rows of every modality's cache for the global states of ``GraphTables``.
 
     Caches up to ``preload_bytes`` in all are copied to the device once, in their stored dtype
     (float16 stays float16: half the memory); ``gather`` indexes the rows of a batch of states
     and returns float32. Larger ones stay memory-mapped and are read row by row.
+
+    Caches of several appearance samples per scene (training caches of
+    ``rollouts.appearances`` > 1) hold a row per (appearance, state): ``gather`` reads each
+    state under an appearance drawn uniformly per state and call from torch's generator (which
+    training seeds per update, so a resumed run draws the same), or under ``appearance`` when
+    it is set.
     """
 
     def __init__(
@@ -106,12 +123,31 @@ class FeatureStore:
         scene_ids: list[str],
         device="cpu",
         preload_bytes: int = 6 << 30,
+        appearance: int | None = None,
     ):
         self.device = torch.device(device)
         self.rows, self.arrays = {}, {}
+        samples = {m: appearances_of(c, scene_ids) for m, c in caches.items()}
+        if len(set(samples.values())) > 1:
+            raise UserError(
+                f"the caches hold different numbers of appearance samples per scene "
+                f"({samples}): they were made from other rollouts; run `dvc repro featurize@M` "
+                f"for each of them"
+            )
+        self.appearances = next(iter(samples.values()), 1)
+        if appearance is not None and not 0 <= appearance < self.appearances:
+            raise UserError(
+                f"appearance {appearance}: the caches hold {self.appearances} sample(s) per scene"
+            )
+        self.appearance = appearance
         for m, cache in caches.items():
-            rows = np.concatenate([cache.rows_for(s) for s in scene_ids])
-            self.rows[m] = rows
+            # (appearances, states): the row of each global state under each sample.
+            self.rows[m] = np.stack(
+                [
+                    np.concatenate([cache.rows_for(appearance_key(s, a)) for s in scene_ids])
+                    for a in range(self.appearances)
+                ]
+            )
             self.arrays[m] = cache.arrays
         self.modalities = tuple(caches)
         # Small caches are copied to the device once, so a step gathers with one index_select
@@ -147,9 +183,9 @@ class FeatureStore:
         with ``missing="zero"``, read as all-zero rows. Returns the covered fraction."""
         covered = 1.0
         for m, rows in self.rows.items():
-            if len(rows) != num_states:
+            if rows.shape[-1] != num_states:
                 raise UserError(
-                    f"{m} cache indexes {len(rows)} states of these scenes, the scenes have "
+                    f"{m} cache indexes {rows.shape[-1]} states of these scenes, the scenes have "
                     f"{num_states}: the cache was made from other scenes; run "
                     f"`dvc repro featurize@{m}`"
                 )
@@ -168,17 +204,22 @@ class FeatureStore:
         """``{modality: {array: (N, *shape)}}`` for global ``states`` (N,). ``features`` in
         ``dtype`` (bfloat16 for a forward pass under bfloat16 autocast: one conversion from
         the stored float16, not two), other float arrays (boxes, masks) in float32."""
+        sample = self._samples(states)
         if self.tensors is not None:
             out = {}
             for m, arrays in self.tensors.items():
-                r = self.row_tensors[m][states]
+                r = self.row_tensors[m][0 if sample is None else sample, states]
                 out[m] = {k: a[r].to(_dtype(k, dtype)) if a.is_floating_point() else a[r]
                           for k, a in arrays.items()}  # fmt: skip
             return out
         idx = states.cpu().numpy()
+        if isinstance(sample, torch.Tensor):
+            sample = sample.cpu().numpy()
+        elif sample is None:
+            sample = 0
         out = {}
         for m, arrs in self.arrays.items():
-            r = self.rows[m][idx]
+            r = self.rows[m][sample, idx]
             keep = r >= 0
             out[m] = {}
             for k, a in arrs.items():
@@ -187,6 +228,14 @@ class FeatureStore:
                 t = self._to_torch(rows)
                 out[m][k] = t.to(_dtype(k, dtype)) if t.is_floating_point() else t
         return out
+
+    def _samples(self, states: torch.Tensor) -> torch.Tensor | int | None:
+        """The appearance sample each state is read under (None: the only one)."""
+        if self.appearances == 1:
+            return None
+        if self.appearance is not None:
+            return self.appearance
+        return torch.randint(self.appearances, states.shape, device=states.device)
 
 
 def _dtype(array: str, features: torch.dtype) -> torch.dtype:

@@ -48,6 +48,10 @@ class RolloutsConfig:
     """Splits to record, one dataset each."""
     scenes: tuple[str, ...] = ()
     """Only these scene ids of the profile (empty: all of them)."""
+    appearances: int = 1
+    """Appearance samples of every training scene (``pipeline.sim.appearance``): each training
+    episode is recorded once per sample, the same states under other materials and lighting
+    (1: as generated). Validation and test scenes are recorded as generated."""
 
     def __post_init__(self) -> None:
         from pipeline.rollouts.policies import POLICIES
@@ -58,6 +62,8 @@ class RolloutsConfig:
             )
         if self.random_steps < 1:
             raise ConfigError(f"rollouts.random_steps must be at least 1, got {self.random_steps}")
+        if not 1 <= self.appearances <= 64:
+            raise ConfigError(f"rollouts.appearances must be in 1..64, got {self.appearances}")
         if self.episodes_per_scene < 1:
             raise ConfigError("rollouts.episodes_per_scene must be at least 1")
         if self.workers < 0:

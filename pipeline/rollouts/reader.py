@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.constants import OBS_DEPTH, SCENE_ID, STATE_KEY
+from pipeline.constants import APPEARANCE, OBS_DEPTH, SCENE_ID, STATE_KEY
 from pipeline.rollouts.writer import ROLLOUTS_META, SCENES_META
 
 
@@ -191,13 +191,25 @@ class RolloutDataset:
 
     @cached_property
     def table(self):
-        """Per-frame scene id, state key and episode of every frame (no images), as pandas."""
+        """Per-frame scene id, state key, appearance sample (0 in a dataset recorded with one)
+        and episode of every frame (no images), as pandas."""
         import pandas as pd
 
         files = sorted((self.root / "data").glob("chunk-*/file-*.parquet"))
         cols = ["index", "episode_index", "frame_index", SCENE_ID, STATE_KEY]
-        df = pd.concat([pd.read_parquet(f, columns=cols) for f in files], ignore_index=True)
+        sampled = self.appearances > 1
+        df = pd.concat(
+            [pd.read_parquet(f, columns=cols + [APPEARANCE] * sampled) for f in files],
+            ignore_index=True,
+        )
+        if not sampled:
+            df[APPEARANCE] = 0
         return df.sort_values("index", kind="stable").reset_index(drop=True)
+
+    @property
+    def appearances(self) -> int:
+        """Appearance samples recorded per scene (``rollouts.appearances``; 1 when absent)."""
+        return int((self.meta.get("rollouts") or {}).get("appearances", 1))
 
     @property
     def scene_ids(self) -> list[str]:

@@ -43,6 +43,7 @@ import numpy as np
 from pipeline.config import ConfigError, PipelineConfig, RenderConfig
 from pipeline.constants import (
     ACTION,
+    APPEARANCE,
     CLASS_INDEX,
     OBS_DEPTH,
     OBS_INSTANCE,
@@ -87,10 +88,11 @@ def object_key(field: str) -> str:
     return f"{OBS_OBJECTS}.{field}"
 
 
-def features(render: RenderConfig, max_objects: int) -> dict:
-    """LeRobot features of one frame."""
+def features(render: RenderConfig, max_objects: int, appearances: int = 1) -> dict:
+    """LeRobot features of one frame (with its appearance sample when there are several)."""
     h, w, k = render.height, render.width, max_objects
     hwc = ["height", "width", "channels"]
+    sample = {APPEARANCE: {"dtype": "int64", "shape": (1,), "names": None}}
     return {
         OBS_RGB: {"dtype": "video", "shape": (h, w, 3), "names": hwc},
         # Whole millimetres in parquet: exact and the same bytes on every run. LeRobot's depth
@@ -112,6 +114,7 @@ def features(render: RenderConfig, max_objects: int) -> dict:
         object_key("distance"): {"dtype": "float32", "shape": (k,), "names": None},
         # SAVN visibility of the instance from this state (in view and within 1 m).
         object_key("visible"): {"dtype": "uint8", "shape": (k,), "names": None},
+        **(sample if appearances > 1 else {}),
     }
 
 
@@ -126,6 +129,8 @@ class EpisodePlan:
     actions: tuple[int, ...]
     states: tuple[int, ...]
     start_key: str
+    appearance: int = 0
+    """Appearance sample it is rendered under (``pipeline.sim.appearance``; 0: as generated)."""
 
 
 def scene_rng(seed: int, scene_id: str) -> np.random.Generator:
@@ -162,16 +167,22 @@ def plan_episodes(cfg: PipelineConfig, rcfg: RolloutsConfig, store: Path) -> lis
                     f"rollouts.max_objects={rcfg.max_objects}: raise it"
                 )
             rng = scene_rng(rcfg.seed, info.id)
-            for number in range(rcfg.episodes_per_scene):
+            walks = []
+            for _ in range(rcfg.episodes_per_scene):
                 start = start_state(scene.graph, rng)
                 actions = fn(scene.graph, start, rng, rcfg)
-                states = states_of(scene.graph, start, actions)
-                plans.append(
-                    EpisodePlan(
-                        split, info.id, info.room_type, str(scene_dir), number,
-                        tuple(actions), tuple(states), scene.graph.key(start),
-                    )
-                )  # fmt: skip
+                walks.append((start, actions, states_of(scene.graph, start, actions)))
+            # A training scene's appearance samples replay the same walks: the same states
+            # under other materials and lighting.
+            samples = rcfg.appearances if split == "train" else 1
+            for appearance in range(samples):
+                for number, (start, actions, states) in enumerate(walks):
+                    plans.append(
+                        EpisodePlan(
+                            split, info.id, info.room_type, str(scene_dir), number,
+                            tuple(actions), tuple(states), scene.graph.key(start), appearance,
+                        )
+                    )  # fmt: skip
     return plans
 
 
@@ -180,20 +191,20 @@ def plan_episodes(cfg: PipelineConfig, rcfg: RolloutsConfig, store: Path) -> lis
 _WORKER_SCENES: dict[str, tuple] = {}
 
 
-def _scene_and_renderer(scene_dir: str, render: RenderConfig):
+def _scene_and_renderer(scene_dir: str, render: RenderConfig, appearance: int, seed: int):
     # The Embree scene cannot be pickled, so each worker builds its own and keeps it.
-    key = f"{scene_dir}|{render}"
+    key = f"{scene_dir}|{render}|{appearance}|{seed}"
     if key not in _WORKER_SCENES:
         _WORKER_SCENES.clear()
         scene = load_scene(Path(scene_dir))
-        _WORKER_SCENES[key] = (scene, scene.renderer(render))
+        _WORKER_SCENES[key] = (scene, scene.renderer(render, appearance, seed))
     return _WORKER_SCENES[key]
 
 
 def render_frames(job: tuple) -> list[dict]:
     """Frames of one chunk of an episode, as LeRobot ``add_frame`` values (without the task)."""
-    scene_dir, render, max_objects, states, actions = job
-    scene, renderer = _scene_and_renderer(scene_dir, render)
+    scene_dir, render, max_objects, states, actions, appearance, seed, tagged = job
+    scene, renderer = _scene_and_renderer(scene_dir, render, appearance, seed)
     classes = np.array([CLASS_INDEX[i.cls] for i in scene.instances], np.int32)
     out = []
     for s, a in zip(states, actions, strict=True):
@@ -226,6 +237,7 @@ def render_frames(job: tuple) -> list[dict]:
                 object_key("pixels"): pix,
                 object_key("distance"): dist,
                 object_key("visible"): vis,
+                **({APPEARANCE: np.array([appearance], np.int64)} if tagged else {}),
             }
         )
     return out
@@ -243,7 +255,8 @@ def render_jobs(plans: list[EpisodePlan], render: RenderConfig, rcfg: RolloutsCo
     n = rcfg.chunk_frames
     for e, p in enumerate(plans):
         for i in range(0, len(p.states), n):
-            job = (p.scene_dir, render, rcfg.max_objects, p.states[i : i + n], p.actions[i : i + n])
+            job = (p.scene_dir, render, rcfg.max_objects, p.states[i : i + n],
+                   p.actions[i : i + n], p.appearance, rcfg.seed, rcfg.appearances > 1)  # fmt: skip
             yield e, i + n >= len(p.states), job
 
 
@@ -355,7 +368,7 @@ def _create(root: Path, split: str, cfg: PipelineConfig, rcfg: RolloutsConfig):
     ds = _recording_class().create(
         repo_id(split),
         rcfg.fps,
-        features(cfg.render, rcfg.max_objects),
+        features(cfg.render, rcfg.max_objects, rcfg.appearances),
         root=root,
         use_videos=True,
         video_backend=VIDEO_BACKEND,
@@ -497,7 +510,7 @@ def record(
     ds, split, index = None, None, 0
     jobs = list(render_jobs(plans, cfg.render, rcfg))
     render = ordered_map(render_frames, (j for _, _, j in jobs), workers)
-    counts = EpisodeCounts(features(cfg.render, rcfg.max_objects))
+    counts = EpisodeCounts(features(cfg.render, rcfg.max_objects, rcfg.appearances))
     with (
         render as results,
         skip_empty_embedding(),
@@ -530,6 +543,7 @@ def record(
                             "scene_id": p.scene_id,
                             "room_type": p.room_type,
                             "number": p.number,
+                            **({"appearance": p.appearance} if rcfg.appearances > 1 else {}),
                             "policy": rcfg.policy,
                             "start_key": p.start_key,
                             "length": len(p.states),

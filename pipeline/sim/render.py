@@ -74,8 +74,12 @@ class Renderer:
         instance_classes: np.ndarray,
         light: np.ndarray,
         config: RenderConfig,
+        diffuse_gain: float = 1.0,
+        ambient_gain: float = 1.0,
     ):
         self.config = config
+        # Lighting strengths (appearance samples scale them: ``pipeline.sim.appearance``).
+        self.diffuse, self.ambient = DIFFUSE * diffuse_gain, AMBIENT * ambient_gain
         tris, owner = scene_triangles(parts)
         self._embree = rtcore_scene.EmbreeScene()
         TriangleMesh(self._embree, tris)
@@ -113,11 +117,16 @@ class Renderer:
         self.num_triangles = len(tris)
 
     @classmethod
-    def for_scene(cls, scene, config: RenderConfig) -> Renderer:
+    def for_scene(cls, scene, config: RenderConfig, appearance: int = 0, seed: int = 0) -> Renderer:
         """For a Scene, or a layout still being built (anything with parts, materials,
-        instances and light)."""
+        instances and light); ``appearance`` > 0: one of its appearance samples
+        (``pipeline.sim.appearance``, drawn from ``seed``)."""
+        from pipeline.sim.appearance import sample_appearance
+
+        look = sample_appearance(scene, appearance, seed)
         classes = np.array([0] + [CLASS_INDEX[i.cls] for i in scene.instances])
-        return cls(scene.parts, scene.materials, classes, scene.light, config)
+        return cls(scene.parts, look["materials"], classes, look["light"], config,
+                   look["diffuse_gain"], look["ambient_gain"])  # fmt: skip
 
     def directions(self, rotation: int, horizon: int, width: int, height: int) -> np.ndarray:
         key = (rotation, horizon, width, height)
@@ -229,8 +238,8 @@ class Renderer:
         # |n . l|: faces are lit from whichever side the camera sees them (winding-free).
         ndl = np.abs(np.einsum("ij,ij->i", g[:, 0:3], to_light))
         light = ndl / (np.sqrt(dist2) * (1.0 + 0.04 * dist2))
-        light *= DIFFUSE
-        light += AMBIENT
+        light *= self.diffuse
+        light += self.ambient
         light += 0.08 * np.abs(g[:, 1])
         emissive = g[:, 10]
         light += emissive * (1.2 - light)

@@ -110,8 +110,9 @@ class Scene:
     def targets(self) -> tuple[str, ...]:
         return TARGETS[self.room_type]
 
-    def renderer(self, render_cfg) -> Renderer:
-        return Renderer.for_scene(self, render_cfg)
+    def renderer(self, render_cfg, appearance: int = 0, seed: int = 0) -> Renderer:
+        """Its renderer; ``appearance`` > 0 renders one of its appearance samples."""
+        return Renderer.for_scene(self, render_cfg, appearance, seed)
 
     def instances_of(self, cls: str) -> list[Instance]:
         return [i for i in self.instances if i.cls == cls]

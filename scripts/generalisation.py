@@ -1,0 +1,170 @@
+"""More training scenes or more appearance samples per scene, at equal featurize budget?
+
+Each arm is the ``default`` profile with other ``scenes.train_per_room_type`` and
+``rollouts.appearances``; the validation and test scenes are the same in every arm. Per arm,
+in its own workspace (a copy of this checkout's tracked files, sharing ``.venv``): scenes,
+rollouts, the rgb cache, the baseline trained with each seed, and its evaluation told the true
+target (no speech) on the test episodes and, by the same protocol, on episodes of the training
+scenes. The summary gives per arm the training frames
+featurized, training and test success with intervals over seeds and episodes, the gap between
+them, and each arm's paired difference to the first arm on the same test episodes.
+
+    python scripts/generalisation.py [--arms scenes2_app1 scenes4_app1 scenes2_app2]
+        [--seeds 0 1] [--work /work/arms] [--out docs/results/generalisation.json]
+
+Run on an otherwise idle machine: it takes about 20 minutes per arm on 2 cores.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+ARMS = {
+    "scenes2_app1": {"scenes.train_per_room_type": 2, "rollouts.appearances": 1},
+    "scenes4_app1": {"scenes.train_per_room_type": 4, "rollouts.appearances": 1},
+    "scenes2_app2": {"scenes.train_per_room_type": 2, "rollouts.appearances": 2},
+}
+
+
+def run(cmd: list[str], cwd: Path, log) -> float:
+    t = time.perf_counter()
+    print("$", " ".join(cmd), file=log, flush=True)
+    env = {**os.environ, "PATH": f"{REPO / '.venv' / 'bin'}:{os.environ['PATH']}"}
+    subprocess.run(cmd, cwd=cwd, check=True, stdout=log, stderr=subprocess.STDOUT, env=env)
+    return time.perf_counter() - t
+
+
+def workspace(work: Path, arm: str) -> Path:
+    """A copy of the tracked files of this checkout (with its uncommitted edits)."""
+    ws = work / arm
+    ws.mkdir(parents=True, exist_ok=True)
+    files = subprocess.run(["git", "ls-files", "-co", "--exclude-standard"], cwd=REPO,
+                           check=True, capture_output=True, text=True).stdout.split()  # fmt: skip
+    for f in files:
+        src, dst = REPO / f, ws / f
+        if src.is_file():
+            dst.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(src, dst)
+    if not (ws / ".venv").exists():
+        (ws / ".venv").symlink_to(REPO / ".venv")
+    return ws
+
+
+def arm_run(ws: Path, overrides: dict, seeds: list[int], log) -> dict:
+    py = [str(REPO / ".venv" / "bin" / "python"), "-m", "pipeline"]
+    sets = [f"{k}={v}" for k, v in overrides.items()]
+    seconds = {}
+    run([*py, "profile", "default", *sets, "train.variants=[baseline]"], ws, log)
+    if not (ws / "datasets" / "scenes").exists():
+        seconds["scenes"] = run([*py, "generate"], ws, log)
+    if not (ws / "datasets" / "rollouts" / "test").exists():
+        seconds["rollouts"] = run([*py, "rollouts", "--overwrite"], ws, log)
+    if not (ws / "datasets" / "features" / "test" / "rgb").exists():
+        seconds["featurize_rgb"] = run([*py, "featurize", "--modality", "rgb"], ws, log)
+    out = {"seconds": seconds, "seeds": {}}
+    for seed in seeds:
+        name = "baseline" if seed == 0 else f"baseline-seed{seed}"
+        model = ws / "datasets" / "models" / name
+        if not (model / "metrics.json").exists():
+            seconds[f"train_{seed}"] = run(
+                [*py, "train", "--variant", "baseline", "--seed", str(seed)], ws, log
+            )
+        ev = ws / "datasets" / "eval" / name
+        if not (ev / "metrics.json").exists():
+            seconds[f"evaluate_{seed}"] = run(
+                [*py, "evaluate", "--agent", "policy", "--variant", "baseline", "--seed",
+                 str(seed), "--overwrite"], ws, log,
+            )  # fmt: skip
+        # The same protocol on the training scenes (as generated): the generalisation gap.
+        tr = ws / "datasets" / "eval_train" / name
+        if not (tr / "metrics.json").exists():
+            seconds[f"evaluate_train_{seed}"] = run(
+                [*py, "evaluate", "--agent", "policy", "--variant", "baseline", "--seed",
+                 str(seed), "--split", "train", "--overwrite", "--out", str(tr), "--timing",
+                 str(tr) + ".timing.json"], ws, log,
+            )  # fmt: skip
+        out["seeds"][seed] = {"model": str(model), "eval": str(ev), "eval_train": str(tr)}
+    return out
+
+
+def episodes_of(ev: Path) -> dict[str, float]:
+    rows = [json.loads(x) for x in (ev / "episodes.jsonl").read_text().splitlines() if x]
+    return {r["episode_id"]: float(r["success"]) for r in rows}
+
+
+def summarise(results: dict, work: Path) -> dict:
+    from evaluate.stats import aligned, paired_difference, row_interval
+
+    per_arm, matrices = {}, {}
+    for arm, res in results.items():
+        seeds = {int(s): v for s, v in res["seeds"].items()}
+        train_success = [
+            json.loads((Path(v["model"]) / "metrics.json").read_text())["final"]["train_success"]
+            for v in seeds.values()
+        ]
+        best_val = [
+            json.loads((Path(v["model"]) / "metrics.json").read_text())["best_val_success"]
+            for v in seeds.values()
+        ]
+        ids, x = aligned({s: episodes_of(Path(v["eval"])) for s, v in seeds.items()})
+        matrices[arm] = (ids, x)
+        test = row_interval(x, seed=0)
+        _, xt = aligned({s: episodes_of(Path(v["eval_train"])) for s, v in seeds.items()})
+        train_eval = row_interval(xt, seed=0)
+        meta = json.loads((work / arm / "datasets" / "features" / "train" / "rgb" / "meta.json")
+                          .read_text())  # fmt: skip
+        per_arm[arm] = {
+            "settings": ARMS[arm],
+            "train_frames_featurized": int(meta["rows"]),
+            "seeds": sorted(seeds),
+            "train_success_final": train_success,
+            "best_val_success": best_val,
+            "train_scenes_success": train_eval.as_list(),
+            "test_success": test.as_list(),
+            "train_scenes_minus_test": train_eval.mean - test.mean,
+            "seconds": res["seconds"],
+        }
+    first = next(iter(matrices))
+    for arm, (ids, x) in matrices.items():
+        if arm != first:
+            if ids != matrices[first][0]:
+                raise SystemExit(f"{arm} played other test episodes than {first}")
+            d = paired_difference(x, matrices[first][1], seed=0)
+            per_arm[arm][f"test_success_minus_{first}"] = d.as_list()
+    return per_arm
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--arms", nargs="+", default=list(ARMS), choices=list(ARMS))
+    ap.add_argument("--seeds", nargs="+", type=int, default=[0, 1])
+    ap.add_argument("--work", type=Path, default=Path("/work/arms"))
+    ap.add_argument("--out", type=Path, default=REPO / "docs" / "results" / "generalisation.json")
+    args = ap.parse_args()
+    results = {}
+    for arm in args.arms:
+        ws = workspace(args.work, arm)
+        with open(ws / "arm.log", "a") as log:
+            print(f"[{arm}] {ws}", file=sys.stderr, flush=True)
+            results[arm] = arm_run(ws, ARMS[arm], args.seeds, log)
+        summary = summarise(results, args.work)
+        tmp = args.out.with_suffix(".tmp")
+        tmp.write_text(json.dumps(summary, indent=1) + "\n")
+        tmp.replace(args.out)
+        print(json.dumps(summary[arm]), file=sys.stderr, flush=True)
+    print(json.dumps(summary, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
