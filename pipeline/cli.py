@@ -24,6 +24,7 @@ COMMAND_MODULES = [
     "pipeline.savn_import.commands",
     "pipeline.bench",
     "pipeline.dvcgen",
+    "pipeline.estimate",
 ]
 
 

@@ -1,0 +1,133 @@
+"""``python -m pipeline estimate``: the printed table and the JSON object agree with themselves,
+scale with the profile's units, and reproduce the default profile's measured stage times."""
+
+from __future__ import annotations
+
+import contextlib
+import functools
+import io
+import json
+import math
+from pathlib import Path
+
+import pytest
+
+from pipeline.cli import main
+
+PARAMS = Path(__file__).resolve().parents[1] / "params.yaml"
+
+
+@functools.cache
+def _run(*args: str) -> tuple[dict, str]:
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        assert main(["estimate", "--params", str(PARAMS), "--json", *args]) == 0
+    text = out.getvalue().strip().splitlines()
+    return json.loads(text[-1]), "\n".join(text[:-1])
+
+
+def estimate(*args: str) -> dict:
+    return _run(*args)[0]
+
+
+def stage(est: dict, name: str) -> dict:
+    return next(s for s in est["stages"] if s["stage"] == name)
+
+
+@pytest.mark.parametrize("profile", ["tiny", "default", "paper"])
+def test_fields_are_consistent(profile):
+    est, text = _run("--profile", profile)
+    assert est["profile"] == profile and list(est["columns"]) == ["cpu", "gpu1", "gpu8"]
+    names = [s["stage"] for s in est["stages"]]
+    assert names[:2] == ["scenes", "rollouts"] and names[-1] == "report"
+    assert {f"featurize@{m}" for m in ("rgb", "segmentation", "depth", "region")} <= set(names)
+    for c in est["columns"]:
+        times = [s["time_s"][c] for s in est["stages"]]
+        assert all(math.isfinite(x) and x >= 0 for x in times)
+        assert est["total"]["time_s"][c] == pytest.approx(sum(times))
+    assert est["total"]["disk_bytes"] == sum(s["disk_bytes"] for s in est["stages"])
+    assert est["total"]["peak_memory_bytes"] == max(s["peak_memory_bytes"] for s in est["stages"])
+    for s in [*est["stages"], est["total"]]:  # more GPUs never take longer
+        assert s["time_s"]["gpu8"] <= s["time_s"]["gpu1"] * (1 + 1e-9), s.get("stage")
+    # The human table: one row per stage and the total, then the paragraph and assumptions.
+    assert text.startswith("| stage | units | this CPU, 2 cores | 1 GPU, 16 cores | 8 GPUs")
+    assert sum(line.startswith("| ") for line in text.splitlines()) == len(names) + 2
+    assert f"Profile `{profile}`" in text and "\nAssumptions:\n- " in text
+    assert all(k in est["assumptions"] for k in ("node", "gpu train a3c", "gpu evaluate"))
+
+
+def test_units_follow_the_config():
+    tiny, paper = estimate("--profile", "tiny"), estimate("--profile", "paper")
+    assert tiny["units"]["scenes"] == {"train": 4, "val": 4, "test": 4}
+    assert paper["units"]["scenes"] == {"train": 80, "val": 20, "test": 20}
+    # tiny: random walks of 40 frames, max_frames 48 rows per split, 64x64 frames
+    assert sum(tiny["units"]["frames"].values()) == 12 * 40
+    assert all(r == 48 for r in tiny["units"]["featurize"]["rgb"]["rows"].values())
+    # paper: coverage of every state; ResNet-18's 512x7x7 map in float16
+    rgb = paper["units"]["featurize"]["rgb"]
+    assert rgb["key"] == "resnet18/float32" and rgb["bytes_per_row"] == 512 * 49 * 2
+    assert rgb["rows"]["train"] == pytest.approx(paper["units"]["states"]["train"])
+    assert stage(paper, "featurize@rgb")["disk_bytes"] == pytest.approx(
+        sum(rgb["rows"].values()) * rgb["bytes_per_row"], rel=1e-6
+    )
+    assert paper["units"]["states_per_scene"] > 3 * tiny["units"]["states_per_scene"] / 2
+    assert paper["units"]["eval_episodes"] == 1000 and len(paper["units"]["runs"]) >= 8
+
+
+def test_doubling_training_episodes_doubles_training_time():
+    base = estimate("--profile", "paper")
+    more = estimate("--profile", "paper", "train.episodes=12000000")
+    for c in base["columns"]:
+        ratio = stage(more, "train")["time_s"][c] / stage(base, "train")["time_s"][c]
+        assert 1.9 < ratio < 2.05, (c, ratio)
+        assert stage(more, "rollouts")["time_s"][c] == stage(base, "rollouts")["time_s"][c]
+
+
+def test_more_scenes_give_more_frames_and_rows():
+    base = estimate("--profile", "default")
+    more = estimate("--profile", "default", "scenes.train_per_room_type=8")
+    assert more["units"]["scenes"]["train"] == 4 * base["units"]["scenes"]["train"] == 32
+    assert sum(more["units"]["frames"].values()) > sum(base["units"]["frames"].values())
+    for name in ("scenes", "rollouts", "featurize@rgb", "featurize@region"):
+        assert stage(more, name)["time_s"]["cpu"] > stage(base, name)["time_s"]["cpu"]
+        assert stage(more, name)["disk_bytes"] > stage(base, name)["disk_bytes"]
+    bigger = estimate("--profile", "default", "render.width=256", "render.height=256")
+    assert stage(bigger, "rollouts")["time_s"]["cpu"] == pytest.approx(
+        4 * stage(base, "rollouts")["time_s"]["cpu"]
+    )
+    larger = estimate("--profile", "default", "scenes.size_scale=1.0")
+    assert larger["units"]["states_per_scene"] == pytest.approx(4082, rel=1e-3)
+
+
+def test_default_reproduces_its_measured_stage_times():
+    """The costs were measured on the default profile: its estimate is its measured run
+    (README, Results of the default profile: 45 min; training 6.2-7.1 min a row)."""
+    est = estimate("--profile", "default")
+    minutes = {s["stage"]: s["time_s"]["cpu"] / 60 for s in est["stages"]}
+    assert minutes["rollouts"] == pytest.approx(2.5, rel=0.1)
+    assert minutes["featurize@rgb"] == pytest.approx(2.5, rel=0.05)
+    assert minutes["train"] / len(est["units"]["runs"]) == pytest.approx(6.2, rel=0.05)
+    assert est["total"]["time_s"]["cpu"] / 60 == pytest.approx(45, rel=0.15)
+
+
+def test_gpu_columns_and_cores():
+    est = estimate("--profile", "default", "--gpus", "2", "4", "--cpu-cores", "8")
+    assert est["columns"] == {
+        "cpu": "this CPU, 2 cores",
+        "gpu2": "2 GPUs, 16 cores",
+        "gpu4": "4 GPUs, 32 cores",
+    }
+    assert est["total"]["time_s"]["gpu4"] <= est["total"]["time_s"]["gpu2"]
+
+
+def test_bad_input_is_refused(capsys):
+    assert main(["estimate", "--params", str(PARAMS), "--profile", "papr"]) == 2
+    assert "unknown profile 'papr'" in capsys.readouterr().err
+    assert main(["estimate", "--params", str(PARAMS), "--profile", "tiny", "train.episodez=3"]) == 2
+    assert "train.episodez" in capsys.readouterr().err
+    args = ["--profile", "tiny", "scenes.train_per_room_type=40"]
+    assert main(["estimate", "--params", str(PARAMS), *args]) == 2
+    err = capsys.readouterr().err  # names the composition, not a temporary file
+    assert "tiny scenes.train_per_room_type=40: " in err and "/tmp" not in err
+    with pytest.raises(SystemExit):
+        main(["estimate", "--params", str(PARAMS), "--gpus", "0"])
