@@ -19,12 +19,14 @@ stages:
     - pipeline/constants.py
     - pipeline/dvcgen.py
     - pipeline/errors.py
+    - pipeline/estimate.py
     - pipeline/jsonl.py
     - pipeline/outputs.py
     - pipeline/protocol.py
     - pipeline/provenance.py
     - pipeline/rollouts/__init__.py
     - pipeline/rollouts/commands.py
+    - pipeline/rollouts/config.py
     - pipeline/runs.py
     - pipeline/savn_import/__init__.py
     - pipeline/savn_import/commands.py
@@ -35,6 +37,7 @@ stages:
     - pipeline/savn_import/switch.py
     - pipeline/savn_import/unpickle.py
     - pipeline/sim/__init__.py
+    - pipeline/sim/appearance.py
     - pipeline/sim/assets.py
     - pipeline/sim/commands.py
     - pipeline/sim/episodes.py
@@ -53,6 +56,7 @@ stages:
     - pipeline/speech/config.py
     - train/__init__.py
     - train/commands.py
+    - train/config.py
     params:
     - scenes
     - render
@@ -79,6 +83,7 @@ stages:
     - pipeline/constants.py
     - pipeline/dvcgen.py
     - pipeline/errors.py
+    - pipeline/estimate.py
     - pipeline/jsonl.py
     - pipeline/outputs.py
     - pipeline/protocol.py
@@ -103,6 +108,7 @@ stages:
     - pipeline/savn_import/switch.py
     - pipeline/savn_import/unpickle.py
     - pipeline/sim/__init__.py
+    - pipeline/sim/appearance.py
     - pipeline/sim/assets.py
     - pipeline/sim/commands.py
     - pipeline/sim/episodes.py
@@ -121,6 +127,7 @@ stages:
     - pipeline/speech/config.py
     - train/__init__.py
     - train/commands.py
+    - train/config.py
     params:
     - scenes
     - render
@@ -196,6 +203,7 @@ stages:
       - pipeline/constants.py
       - pipeline/dvcgen.py
       - pipeline/errors.py
+      - pipeline/estimate.py
       - pipeline/jsonl.py
       - pipeline/outputs.py
       - pipeline/protocol.py
@@ -219,6 +227,7 @@ stages:
       - pipeline/savn_import/switch.py
       - pipeline/savn_import/unpickle.py
       - pipeline/sim/__init__.py
+      - pipeline/sim/appearance.py
       - pipeline/sim/assets.py
       - pipeline/sim/commands.py
       - pipeline/sim/episodes.py
@@ -236,6 +245,7 @@ stages:
       - pipeline/speech/config.py
       - train/__init__.py
       - train/commands.py
+      - train/config.py
       - train/processors.py
       - ${item.deps[0]}
       - ${item.deps[1]}
@@ -279,11 +289,14 @@ stages:
     - pipeline/constants.py
     - pipeline/dvcgen.py
     - pipeline/errors.py
+    - pipeline/estimate.py
     - pipeline/jsonl.py
     - pipeline/outputs.py
+    - pipeline/protocol.py
     - pipeline/provenance.py
     - pipeline/rollouts/__init__.py
     - pipeline/rollouts/commands.py
+    - pipeline/rollouts/config.py
     - pipeline/runs.py
     - pipeline/savn_import/__init__.py
     - pipeline/savn_import/commands.py
@@ -315,6 +328,7 @@ stages:
     - pipeline/speech/vocabulary.py
     - train/__init__.py
     - train/commands.py
+    - train/config.py
     params:
     - speech
     outs:
@@ -361,6 +375,34 @@ stages:
         - variants.segmentation
         variant: segmentation
         seed: 0
+      depth:
+        deps:
+        - datasets/features/train/depth
+        - datasets/features/val/depth
+        - featurize/modalities/depth.py
+        - datasets/features/train/depth
+        - datasets/features/train/depth
+        - datasets/features/train/depth
+        params:
+        - variants.depth
+        - featurize.depth
+        - variants.depth
+        variant: depth
+        seed: 0
+      region_feature:
+        deps:
+        - datasets/features/train/region
+        - datasets/features/val/region
+        - featurize/modalities/region.py
+        - datasets/features/train/region
+        - datasets/features/train/region
+        - datasets/features/train/region
+        params:
+        - variants.region_feature
+        - featurize.region
+        - variants.region_feature
+        variant: region_feature
+        seed: 0
       region_attention:
         deps:
         - datasets/features/train/region
@@ -374,6 +416,34 @@ stages:
         - featurize.region
         - variants.region_attention
         variant: region_attention
+        seed: 0
+      region_proposal:
+        deps:
+        - datasets/features/train/region
+        - datasets/features/val/region
+        - featurize/modalities/region.py
+        - datasets/features/train/region
+        - datasets/features/train/region
+        - datasets/features/train/region
+        params:
+        - variants.region_proposal
+        - featurize.region
+        - variants.region_proposal
+        variant: region_proposal
+        seed: 0
+      segmentation_proposal:
+        deps:
+        - datasets/features/train/segmentation
+        - datasets/features/val/segmentation
+        - datasets/features/train/region
+        - datasets/features/val/region
+        - featurize/modalities/region.py
+        - featurize/modalities/segmentation.py
+        params:
+        - variants.segmentation_proposal
+        - featurize.segmentation
+        - featurize.region
+        variant: segmentation_proposal
         seed: 0
       segmentation_region:
         deps:
@@ -420,6 +490,7 @@ stages:
       - pipeline/constants.py
       - pipeline/dvcgen.py
       - pipeline/errors.py
+      - pipeline/estimate.py
       - pipeline/jsonl.py
       - pipeline/outputs.py
       - pipeline/protocol.py
@@ -444,6 +515,7 @@ stages:
       - pipeline/savn_import/unpickle.py
       - pipeline/seeds.py
       - pipeline/sim/__init__.py
+      - pipeline/sim/appearance.py
       - pipeline/sim/assets.py
       - pipeline/sim/commands.py
       - pipeline/sim/episodes.py
@@ -509,6 +581,7 @@ stages:
       - train.missing_features
       - train.pretrain_updates
       - train.pretrain_batch
+      - train.pretrain_precision
       - train.imitation_episodes
       - train.imitation_lr
       - train.normalize_features
@@ -564,6 +637,7 @@ stages:
     - pipeline/constants.py
     - pipeline/dvcgen.py
     - pipeline/errors.py
+    - pipeline/estimate.py
     - pipeline/jsonl.py
     - pipeline/outputs.py
     - pipeline/protocol.py
@@ -589,6 +663,7 @@ stages:
     - pipeline/savn_import/switch.py
     - pipeline/savn_import/unpickle.py
     - pipeline/sim/__init__.py
+    - pipeline/sim/appearance.py
     - pipeline/sim/assets.py
     - pipeline/sim/commands.py
     - pipeline/sim/episodes.py
@@ -676,6 +751,7 @@ stages:
       - pipeline/constants.py
       - pipeline/dvcgen.py
       - pipeline/errors.py
+      - pipeline/estimate.py
       - pipeline/jsonl.py
       - pipeline/outputs.py
       - pipeline/protocol.py
@@ -701,6 +777,7 @@ stages:
       - pipeline/savn_import/switch.py
       - pipeline/savn_import/unpickle.py
       - pipeline/sim/__init__.py
+      - pipeline/sim/appearance.py
       - pipeline/sim/assets.py
       - pipeline/sim/commands.py
       - pipeline/sim/episodes.py
@@ -778,6 +855,30 @@ stages:
         - variants.segmentation
         variant: segmentation
         seed: 0
+      depth:
+        deps:
+        - datasets/features/test/depth
+        - featurize/modalities/depth.py
+        - datasets/features/test/depth
+        - datasets/features/test/depth
+        params:
+        - variants.depth
+        - featurize.depth
+        - variants.depth
+        variant: depth
+        seed: 0
+      region_feature:
+        deps:
+        - datasets/features/test/region
+        - featurize/modalities/region.py
+        - datasets/features/test/region
+        - datasets/features/test/region
+        params:
+        - variants.region_feature
+        - featurize.region
+        - variants.region_feature
+        variant: region_feature
+        seed: 0
       region_attention:
         deps:
         - datasets/features/test/region
@@ -789,6 +890,30 @@ stages:
         - featurize.region
         - variants.region_attention
         variant: region_attention
+        seed: 0
+      region_proposal:
+        deps:
+        - datasets/features/test/region
+        - featurize/modalities/region.py
+        - datasets/features/test/region
+        - datasets/features/test/region
+        params:
+        - variants.region_proposal
+        - featurize.region
+        - variants.region_proposal
+        variant: region_proposal
+        seed: 0
+      segmentation_proposal:
+        deps:
+        - datasets/features/test/segmentation
+        - datasets/features/test/region
+        - featurize/modalities/region.py
+        - featurize/modalities/segmentation.py
+        params:
+        - variants.segmentation_proposal
+        - featurize.segmentation
+        - featurize.region
+        variant: segmentation_proposal
         seed: 0
       segmentation_region:
         deps:
@@ -844,6 +969,7 @@ stages:
       - pipeline/constants.py
       - pipeline/dvcgen.py
       - pipeline/errors.py
+      - pipeline/estimate.py
       - pipeline/jsonl.py
       - pipeline/outputs.py
       - pipeline/protocol.py
@@ -869,6 +995,7 @@ stages:
       - pipeline/savn_import/switch.py
       - pipeline/savn_import/unpickle.py
       - pipeline/sim/__init__.py
+      - pipeline/sim/appearance.py
       - pipeline/sim/assets.py
       - pipeline/sim/commands.py
       - pipeline/sim/episodes.py
@@ -943,6 +1070,7 @@ stages:
       - train.missing_features
       - train.pretrain_updates
       - train.pretrain_batch
+      - train.pretrain_precision
       - train.imitation_episodes
       - train.imitation_lr
       - train.normalize_features
@@ -961,21 +1089,41 @@ stages:
           cache: false
   report:
     cmd: python -m pipeline report --evals datasets/eval --out reports/eval --metrics reports/metrics.json
-      --timing reports/timing
+      --timing reports/timing --models datasets/models
     deps:
     - datasets/scenes
     - datasets/eval/baseline
     - datasets/eval/segmentation
+    - datasets/eval/depth
+    - datasets/eval/region_feature
     - datasets/eval/region_attention
+    - datasets/eval/region_proposal
+    - datasets/eval/segmentation_proposal
     - datasets/eval/segmentation_region
     - datasets/eval/random
     - datasets/eval/oracle
+    - datasets/models/baseline/curves.json
+    - datasets/models/segmentation/curves.json
+    - datasets/models/depth/curves.json
+    - datasets/models/region_feature/curves.json
+    - datasets/models/region_attention/curves.json
+    - datasets/models/region_proposal/curves.json
+    - datasets/models/segmentation_proposal/curves.json
+    - datasets/models/segmentation_region/curves.json
     - reports/timing/baseline.json
     - reports/timing/baseline.steps.json
     - reports/timing/segmentation.json
     - reports/timing/segmentation.steps.json
+    - reports/timing/depth.json
+    - reports/timing/depth.steps.json
+    - reports/timing/region_feature.json
+    - reports/timing/region_feature.steps.json
     - reports/timing/region_attention.json
     - reports/timing/region_attention.steps.json
+    - reports/timing/region_proposal.json
+    - reports/timing/region_proposal.steps.json
+    - reports/timing/segmentation_proposal.json
+    - reports/timing/segmentation_proposal.steps.json
     - reports/timing/segmentation_region.json
     - reports/timing/segmentation_region.steps.json
     - reports/timing/random.json
@@ -1012,6 +1160,7 @@ stages:
     - pipeline/constants.py
     - pipeline/dvcgen.py
     - pipeline/errors.py
+    - pipeline/estimate.py
     - pipeline/jsonl.py
     - pipeline/outputs.py
     - pipeline/protocol.py
@@ -1037,6 +1186,7 @@ stages:
     - pipeline/savn_import/switch.py
     - pipeline/savn_import/unpickle.py
     - pipeline/sim/__init__.py
+    - pipeline/sim/appearance.py
     - pipeline/sim/assets.py
     - pipeline/sim/commands.py
     - pipeline/sim/episodes.py
@@ -1081,7 +1231,11 @@ stages:
     - train.seeds
     - variants.baseline
     - variants.segmentation
+    - variants.depth
+    - variants.region_feature
     - variants.region_attention
+    - variants.region_proposal
+    - variants.segmentation_proposal
     - variants.segmentation_region
     outs:
     - reports/eval

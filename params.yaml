@@ -37,7 +37,7 @@ scenes:
   - living_room
   - bedroom
   - bathroom
-  train_per_room_type: 2
+  train_per_room_type: 4
   val_per_room_type: 1
   test_per_room_type: 1
   agent_radius: 0.2
@@ -134,7 +134,11 @@ train:
   variants:
   - baseline
   - segmentation
+  - depth
+  - region_feature
   - region_attention
+  - region_proposal
+  - segmentation_proposal
   - segmentation_region
   seed: 0
   seeds:
@@ -170,6 +174,7 @@ train:
   missing_features: error
   pretrain_updates: 1500
   pretrain_batch: 256
+  pretrain_precision: bfloat16
   imitation_episodes: 8000
   imitation_lr: 0.002
   normalize_features: true

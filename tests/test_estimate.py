@@ -86,7 +86,7 @@ def test_doubling_training_episodes_doubles_training_time():
 def test_more_scenes_give_more_frames_and_rows():
     base = estimate("--profile", "default")
     more = estimate("--profile", "default", "scenes.train_per_room_type=8")
-    assert more["units"]["scenes"]["train"] == 4 * base["units"]["scenes"]["train"] == 32
+    assert more["units"]["scenes"]["train"] == 2 * base["units"]["scenes"]["train"] == 32
     assert sum(more["units"]["frames"].values()) > sum(base["units"]["frames"].values())
     for name in ("scenes", "rollouts", "featurize@rgb", "featurize@region"):
         assert stage(more, name)["time_s"]["cpu"] > stage(base, name)["time_s"]["cpu"]
@@ -100,9 +100,11 @@ def test_more_scenes_give_more_frames_and_rows():
 
 
 def test_default_reproduces_its_measured_stage_times():
-    """The costs were measured on the default profile: its estimate is its measured run
-    (README, Results of the default profile: 45 min; training 6.2-7.1 min a row)."""
-    est = estimate("--profile", "default")
+    """The costs were measured on a run of the default profile with 2 training scenes per
+    room type and four rows, trained in float32 (45 min; training 6.2-7.1 min a row): its
+    estimate is that run."""
+    rows = "train.variants=[baseline,segmentation,region_attention,segmentation_region]"
+    est = estimate("--profile", "default", "scenes.train_per_room_type=2", rows)
     minutes = {s["stage"]: s["time_s"]["cpu"] / 60 for s in est["stages"]}
     assert minutes["rollouts"] == pytest.approx(2.5, rel=0.1)
     assert minutes["featurize@rgb"] == pytest.approx(2.5, rel=0.05)

@@ -122,6 +122,10 @@ class TrainConfig:
     weight gradient in bfloat16 (CPUs with AMX or AVX-512 BF16 and GPUs run them several times
     faster; they accumulate in float32); LSTM state, gates' nonlinearities, losses, gradients
     and Adam stay float32. ``python -m pipeline bench train`` and ``bench train-learning``."""
+    pretrain_precision: str = "float32"
+    """The numeric path of the behaviour-cloning steps (``pretrain_updates``), as
+    ``precision``: their batches of ``pretrain_batch`` single states are large matrix products,
+    where bfloat16 pays even when the episodes' small per-step batches run faster in float32."""
     normalize_features: bool = False
     """Standardise every cached feature per channel with the training caches' mean and std (kept
     in the checkpoint). Not in the paper (off at its scale); it speeds learning up at small ones."""
@@ -138,6 +142,11 @@ class TrainConfig:
             raise ConfigError("train.val_per_room_type must be at least 1")
         if self.eval_every < 1 or self.inner_max < 0 or self.hidden_size < 1:
             raise ConfigError("train.eval_every, inner_max and hidden_size out of range")
+        if self.pretrain_precision not in ("float32", "bfloat16"):
+            raise ConfigError(
+                f"train.pretrain_precision must be float32 or bfloat16, got "
+                f"{self.pretrain_precision!r}"
+            )
         if self.precision not in ("float32", "bfloat16"):
             raise ConfigError(
                 f"train.precision must be float32 or bfloat16, got {self.precision!r}"

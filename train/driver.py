@@ -45,7 +45,6 @@ from train.features import array_shapes, fingerprints
 from train.learners import (
     LEARNERS,
     a3c_loss,
-    autocast,
     expert_nll,
     imitation_loss,
     rollout,
@@ -124,10 +123,11 @@ def pretrain_step(model, opt, split: Split, tc, gen) -> float:
     pick = (torch.rand(n, generator=gen, device=env.device) * size).long()
     env.reset(env.scene, env.target, t.offset[env.scene] + pick, tc.max_steps)
     label = env.expert()
-    obs = split.store.gather(env.state)
+    bf16 = "bfloat16" in (tc.precision, tc.pretrain_precision)
+    obs = split.store.gather(env.state, torch.bfloat16 if bf16 else torch.float32)
     hx = torch.zeros(n, model.hidden_size, device=env.device)
     prev = torch.zeros(n, label.shape[1], device=env.device)
-    with autocast(tc, env.device):
+    with torch.autocast(env.device.type, torch.bfloat16, enabled=bf16):
         logits = model(obs, split.targets[env.target], prev, hx, hx)[0]
     nll = expert_nll(torch.log_softmax(logits.float(), -1), label)
     loss = nll.sum() / label.any(-1).sum().clamp(min=1)

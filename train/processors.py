@@ -60,10 +60,18 @@ class Standardised(nn.Module):
 
 
 def pointwise(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor) -> torch.Tensor:
-    """A 1x1 convolution of (..., C, H, W) as one matrix product over the channels: the
-    same maths as ``F.conv2d``, but under vmap with per-episode weights (savn) it is a batched
-    matrix product rather than a grouped convolution (much slower on CPUs, also in bfloat16)."""
-    y = torch.matmul(weight.flatten(1), x.flatten(-2)) + bias[:, None]
+    """A 1x1 convolution of (..., C, H, W) as a matrix product over the channels: the same
+    maths as ``F.conv2d``, but under vmap with per-episode weights (savn) it is a batched
+    matrix product rather than a grouped convolution (much slower on CPUs, also in bfloat16).
+    A batch (N, C, H, W) is one product of all N * H * W positions with the weights (one large
+    GEMM, its weight gradient one product too) rather than N small ones; the result is laid
+    out channels-last."""
+    w = weight.flatten(1)
+    if x.dim() == 4:
+        n, c, h, wd = x.shape
+        y = torch.addmm(bias, x.permute(0, 2, 3, 1).reshape(-1, c), w.t())
+        return y.view(n, h, wd, -1).permute(0, 3, 1, 2)
+    y = torch.matmul(w, x.flatten(-2)) + bias[:, None]
     return y.unflatten(-1, x.shape[-2:])
 
 

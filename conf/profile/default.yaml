@@ -10,15 +10,18 @@ defaults:
   - override /featurize/region: sensor
 
 profile: default
-# 16 small rooms (about 19,700 states in all).
-scenes: {train_per_room_type: 2, val_per_room_type: 1, test_per_room_type: 1, size_scale: 0.6}
+# 24 small rooms (about 31,200 states in all): 4 training scenes per room type. At the same
+# featurize budget, 4 scenes gave the baseline the same test success as 2 scenes under 2
+# appearance samples each, and a training-to-test gap 14 points smaller
+# (docs/results/generalisation.md), so the default spends its frames on scenes.
+scenes: {train_per_room_type: 4, val_per_room_type: 1, test_per_room_type: 1, size_scale: 0.6}
 render: {width: 128, height: 128}
 episodes: {per_room_type: 50}
 speech: {dev_per_target: 3, test_per_target: 6, max_eval_per_split: 144}
-# Coverage: every state of every scene is recorded (25,941 frames, 19,728 distinct states)
+# Coverage: every state of every scene is recorded (about 41,000 frames, 31,200 states)
 # and featurized (max_frames 0), so training reads no zero rows for unvisited states.
 # That fits the hour on 2 cores because EfficientNet-Lite0 runs once per state (rgb, ~45-55
-# frames/s here when the cores are free: ~7 min), region pools from the rgb cache (~1 min)
+# frames/s in float32 when the cores are free; OpenVINO bf16 ~4 min), region pools from the rgb cache (~1 min)
 # and each stage decodes only the video stream it needs (segmentation, depth ~2 min each).
 # Rollouts: workers 1, one render process beside the writing process (which encodes the RGB
 # video in its own thread and writes parquet while the next chunk renders): on 2 cores that
@@ -37,14 +40,16 @@ featurize:
   # every modality on 2 cores than one decoding process: `bench featurize`, workers0 vs 1).
   workers: 0
   max_frames: 0
-# Four Table II rows (the baseline, segmentation, the region self-attention module and the
-# paper's best row), about 5 minutes each, warm-started from the shortest-path expert (not in
-# the paper): behaviour cloning on single states, DAgger, then a3c. Why this recipe and what
-# was measured: train/README.md, "Training recipe of the default profile". The caches cover
-# every state, so a missing row is an error.
-train: {variants: [baseline, segmentation, region_attention, segmentation_region], learner: a3c,
+# All eight Table II rows, one seed each, warm-started from the shortest-path expert (not in
+# the paper): behaviour cloning on single states (in bfloat16: three quarters of a row's time
+# in float32), DAgger, then a3c. Why this recipe and what was measured: train/README.md,
+# "Training recipe of the default profile". The caches cover every state, so a missing row is
+# an error.
+train: {variants: [baseline, segmentation, depth, region_feature, region_attention,
+    region_proposal, segmentation_proposal, segmentation_region], learner: a3c,
   lr: 0.0005, episodes: 14000,
   num_envs: 32, eval_every: 1000, val_per_room_type: 25, hidden_size: 128, threads: 2,
   missing_features: error, pretrain_updates: 1500, pretrain_batch: 256,
+  pretrain_precision: bfloat16,
   imitation_episodes: 8000, imitation_lr: 0.002, normalize_features: true,
   adapt: [processors, target, action, fuse, actor, critic]}
