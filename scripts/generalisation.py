@@ -51,6 +51,8 @@ def workspace(work: Path, arm: str) -> Path:
     files = subprocess.run(["git", "ls-files", "-co", "--exclude-standard"], cwd=REPO,
                            check=True, capture_output=True, text=True).stdout.split()  # fmt: skip
     for f in files:
+        if f.startswith(("datasets/", "reports/")):  # the arm's own outputs, never this one's
+            continue
         src, dst = REPO / f, ws / f
         if src.is_file():
             dst.parent.mkdir(parents=True, exist_ok=True)
@@ -75,7 +77,7 @@ def arm_run(ws: Path, overrides: dict, seeds: list[int], log) -> dict:
     for seed in seeds:
         name = "baseline" if seed == 0 else f"baseline-seed{seed}"
         model = ws / "datasets" / "models" / name
-        if not (model / "metrics.json").exists():
+        if not (model / "checkpoints" / "best.pt").exists():
             seconds[f"train_{seed}"] = run(
                 [*py, "train", "--variant", "baseline", "--seed", str(seed)], ws, log
             )
