@@ -113,11 +113,13 @@ featurize:
   max_frames: 0
 
 # Training of the MVV-IN agent on cached features (train/config.py documents every key), at
-# SAVN's scale and hyper-parameters. `variants` lists the paper's Table II rows; `train.variants`
-# says which of them a profile trains (empty: all). `python -m pipeline train --variant V`.
+# SAVN's scale and hyper-parameters. `variants` lists the paper's Table II rows (and two rows
+# trained by a named learner); `train.variants` says which of them a profile trains (empty:
+# all): here the eight Table II rows. `python -m pipeline train --variant V`.
 train:
   learner: savn
-  variants: []
+  variants: [baseline, segmentation, depth, region_feature, region_attention, region_proposal,
+    segmentation_proposal, segmentation_region]
   seed: 0
   # Seeds each trained variant is trained with (one train@/evaluate@ stage per variant and seed).
   seeds: [0]
