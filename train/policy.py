@@ -75,14 +75,18 @@ class Split:
     """(C, D) target-class embeddings."""
 
 
-def load_split(cfg, tc: TrainConfig, vc: VariantConfig, split: str, device, scenes=None) -> Split:
+def load_split(
+    cfg, tc: TrainConfig, vc: VariantConfig, split: str, device, scenes=None, appearance=None
+) -> Split:
+    """``split``'s scenes, graph tables and feature rows. ``appearance``: the sample every
+    state is read under (None: one drawn per state and step, as training reads them)."""
     if scenes is None:
         scenes = [get_scene(i.id, cfg) for i in scene_ids(cfg.scenes) if i.split == split]
     if not scenes:
         raise UserError(f"no {split} scenes in profile {cfg.profile!r}")
     caches = open_split_caches(cfg, split, vc.caches, scenes, tc.features, tc.rollouts)
     tables = GraphTables.from_scenes(scenes).to(device)
-    store = FeatureStore(caches, [s.id for s in scenes], device)
+    store = FeatureStore(caches, [s.id for s in scenes], device, appearance=appearance)
     store.coverage = store.check_states(tables.num_states, tc.missing_features)
     return Split(scenes, NavEnv(tables), store, caches)
 
@@ -150,7 +154,8 @@ def policy_split(
     if features is not None:
         tc = build(TrainConfig, {**dataclasses.asdict(tc), "features": str(features)}, "train")
     name = name or f"the {policy.variant_name} checkpoint"
-    data = load_split(cfg, tc, policy.variant, split, tc.device, scenes)
+    # An evaluation sees every scene as generated (sample 0), whatever the caches hold.
+    data = load_split(cfg, tc, policy.variant, split, tc.device, scenes, appearance=0)
     check_same_encoders(policy.inputs["train"], data.caches, name)
     shapes = array_shapes(data.caches)
     if shapes != policy.shapes:
