@@ -201,13 +201,16 @@ def table_rows(evals: dict[str, dict], which: str = "true_target") -> list[str]:
 
 
 TRAIN_SUCCESS_POINTS = 3
-"""Curve points averaged for a run's training success (each point is one update's episodes)."""
+"""Curve points averaged for a run's training success (each point averages the training
+episodes of the updates since the validation before it: about 1,000 episodes at the default
+profile's settings)."""
 
 
 def training_success(models: Path | None, names) -> dict[str, float]:
     """Each run's success on its training episodes at the end of training: the mean of the
     last ``TRAIN_SUCCESS_POINTS`` curve points of ``models/NAME/curves.json`` (runs without
-    one are left out)."""
+    one are left out). These are the training rollouts themselves (sampled actions, dropout
+    on, training's own episode sampler), not the evaluation protocol run on training scenes."""
     out = {}
     for name in names if models is not None else ():
         path = Path(models) / name / "curves.json"

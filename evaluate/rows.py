@@ -150,8 +150,8 @@ def markdown(rows: list[Row]) -> list[str]:
         return []
     lines = [
         "| row | seeds | episodes | Success (All) | SPL (All) | Success (L>=5) | "
-        "Success vs baseline | SPL vs baseline | paired verdict | training success | "
-        "training - test |",
+        "Success vs baseline | SPL vs baseline | paired verdict | training rollouts' success "
+        "(last 3 points) | training - test |",
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
@@ -197,7 +197,8 @@ def metrics(rows: list[Row]) -> dict[str, dict[str, float]]:
         d: dict[str, float] = {"seeds": float(len(r.seeds))}
         if r.train_success is not None:
             d["train_success"] = round(100 * r.train_success, 2)
-            d["train_minus_test_success"] = round(100 * r.train_minus_test, 2)
+            if r.train_minus_test is not None:
+                d["train_minus_test_success"] = round(100 * r.train_minus_test, 2)
         for (metric, bucket), iv in r.value.items():
             key = f"{metric}_{bucket}"
             d[key], d[f"{key}_low"], d[f"{key}_high"] = (round(100 * v, 2) for v in iv.as_list())
