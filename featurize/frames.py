@@ -163,10 +163,12 @@ class RolloutFrames(FrameSource):
         keyed = [appearance_key(s, int(a)) for s, a in pairs]
         table = table.assign(_key=keyed)
         self.aliases = {}
+        # Every scene is indexed under every sample the split holds (a scene without frames
+        # too, every state -1), so a missing key always means other rollouts.
+        samples = sorted({0, *table[APPEARANCE]})
         for sid in self.dataset.scene_ids:
             graph = graphs[sid] = self.dataset.scene(sid).graph
-            # A scene without frames is indexed too (every state -1).
-            for a in sorted({0, *table[APPEARANCE][table[SCENE_ID] == sid]}):
+            for a in samples:
                 k = appearance_key(sid, int(a))
                 if invariant and a > 0:
                     self.aliases[k] = sid
@@ -188,7 +190,7 @@ class RolloutFrames(FrameSource):
         row_of = {it: r for r, it in enumerate(self.items)}
         keys = table[STATE_KEY].to_numpy()
         self._frame_rows = [  # every recorded frame (duplicates included) -> its row or -1
-            row_of.get((ak, graphs[sid].index(k)), -1)
+            row_of.get((self.aliases.get(ak, ak), graphs[sid].index(k)), -1)
             for sid, ak, k in zip(table[SCENE_ID], table["_key"], keys, strict=True)
         ]
         self._keys = [graphs[split_appearance_key(k)[0]].key(s) for k, s in self.items]

@@ -66,7 +66,7 @@ def test_training_scenes_are_recorded_once_per_sample(sampled):
 
     train = RolloutDataset(sampled["out"] / "train")
     val = RolloutDataset(sampled["out"] / "val")
-    assert train.appearances == 2
+    assert train.appearances == 2 and val.appearances == 1
     t = train.table
     assert sorted(set(t[APPEARANCE])) == [0, 1]
     # The same walk under each sample: the same states in the same order.

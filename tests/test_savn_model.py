@@ -105,3 +105,23 @@ def test_interaction_loss_by_hand():
     # Layer 2 (left pad 2, dilation 2): [0 + 1, 0 + 4, 1 + 7, 4 + 10] = [1, 4, 8, 14].
     assert loss.temporal(x).tolist() == [[1.0, 4.0, 8.0, 14.0]]
     assert loss(x).item() == pytest.approx(math.sqrt(1 + 16 + 64 + 196))
+
+
+def test_pointwise_is_a_1x1_convolution_batched_and_per_example():
+    import torch.nn.functional as F
+
+    from train.processors import pointwise
+
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(5, 12, 7, 7, generator=g)
+    w, b = torch.randn(4, 12, 1, 1, generator=g), torch.randn(4, generator=g)
+    want = F.conv2d(x, w, b)
+    got = pointwise(x, w, b)  # one GEMM over the batch's positions
+    assert got.shape == want.shape and torch.allclose(got, want, atol=1e-5)
+    per = torch.func.vmap(lambda e: pointwise(e, w, b))(x)  # the per-example (savn) path
+    assert torch.allclose(per, want, atol=1e-5)
+    assert pointwise(x[:0], w, b).shape == (0, 4, 7, 7)  # an empty batch (every episode done)
+    with torch.autocast("cpu", torch.bfloat16):
+        fast = pointwise(x, w, b)
+    assert fast.dtype == torch.bfloat16
+    assert (fast.float() - want).abs().max() < 0.05 * want.abs().max()

@@ -123,9 +123,11 @@ class TrainConfig:
     faster; they accumulate in float32); LSTM state, gates' nonlinearities, losses, gradients
     and Adam stay float32. ``python -m pipeline bench train`` and ``bench train-learning``."""
     pretrain_precision: str = "float32"
-    """The numeric path of the behaviour-cloning steps (``pretrain_updates``), as
-    ``precision``: their batches of ``pretrain_batch`` single states are large matrix products,
-    where bfloat16 pays even when the episodes' small per-step batches run faster in float32."""
+    """The numeric path of the behaviour-cloning steps (``pretrain_updates``): ``bfloat16`` runs
+    them under autocast even when ``precision`` is float32 (their batches of ``pretrain_batch``
+    single states are large matrix products, where bfloat16 pays, while the episodes' small
+    per-step batches may run faster in float32); with ``precision: bfloat16`` they are
+    bfloat16 whatever this says."""
     normalize_features: bool = False
     """Standardise every cached feature per channel with the training caches' mean and std (kept
     in the checkpoint). Not in the paper (off at its scale); it speeds learning up at small ones."""

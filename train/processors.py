@@ -70,7 +70,7 @@ def pointwise(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor) -> torc
     if x.dim() == 4:
         n, c, h, wd = x.shape
         y = torch.addmm(bias, x.permute(0, 2, 3, 1).reshape(-1, c), w.t())
-        return y.view(n, h, wd, -1).permute(0, 3, 1, 2)
+        return y.view(n, h, wd, w.shape[0]).permute(0, 3, 1, 2)
     y = torch.matmul(w, x.flatten(-2)) + bias[:, None]
     return y.unflatten(-1, x.shape[-2:])
 

@@ -197,7 +197,8 @@ class RolloutDataset:
 
         files = sorted((self.root / "data").glob("chunk-*/file-*.parquet"))
         cols = ["index", "episode_index", "frame_index", SCENE_ID, STATE_KEY]
-        sampled = self.appearances > 1
+        # The column exists when the recording had several samples (in every split's schema).
+        sampled = int((self.meta.get("rollouts") or {}).get("appearances", 1)) > 1
         df = pd.concat(
             [pd.read_parquet(f, columns=cols + [APPEARANCE] * sampled) for f in files],
             ignore_index=True,
@@ -208,8 +209,9 @@ class RolloutDataset:
 
     @property
     def appearances(self) -> int:
-        """Appearance samples recorded per scene (``rollouts.appearances``; 1 when absent)."""
-        return int((self.meta.get("rollouts") or {}).get("appearances", 1))
+        """Appearance samples this split holds per scene (``rollouts.appearances`` for the
+        training split, 1 for the others and for a recording without samples)."""
+        return 1 + max((int(e.get("appearance", 0)) for e in self.episodes), default=0)
 
     @property
     def scene_ids(self) -> list[str]:

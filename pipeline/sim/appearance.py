@@ -3,9 +3,10 @@
 Appearance 0 is the scene as generated. Appearance ``a >= 1`` resamples, from a generator seeded
 by (seed, scene id, a) through SHA-256 (never Python's salted ``hash``):
 
-- every material's colours: its hue turned by a random angle (all of it for half the materials,
-  up to a sixth of the circle for the rest), saturation and value scaled by 0.6-1.4; its
-  pattern swapped for another one (or none) with probability 0.3, at a new frequency;
+- every material's colours: its hue turned by a random angle (anywhere on the circle for half
+  the materials, up to a twelfth of it either way for the rest), saturation and value scaled
+  by 0.6-1.4; with probability 0.3 its pattern drawn anew (any of the six, plain included, so
+  sometimes the same one) at a new frequency;
 - the room light: moved by up to 1 m across the ceiling, its diffuse strength scaled by
   0.6-1.3 and the ambient level by 0.7-1.3.
 
