@@ -222,6 +222,11 @@ def training_success(models: Path | None, names) -> dict[str, float]:
             raise UserError(
                 f"{path} is corrupt ({e.msg}); re-run its training (`dvc repro train@{name}`)"
             ) from None
+        if not isinstance(curve, list) or not all(isinstance(p, dict) for p in curve):
+            raise UserError(
+                f"{path} is not a list of curve points; re-run its training "
+                f"(`dvc repro train@{name}`)"
+            )
         points = [p["train_success"] for p in curve if p.get("train_success") is not None]
         if points:
             out[name] = float(np.mean(points[-TRAIN_SUCCESS_POINTS:]))

@@ -73,6 +73,9 @@ def fake(root: Path, out: str, metrics: set[str]) -> None:
         return
     if p.suffix:
         p.parent.mkdir(parents=True, exist_ok=True)
+        if out.endswith("curves.json"):  # the report reads the training curves' points
+            p.write_text("[]")
+            return
         p.write_text(json.dumps({"value": 1} if out in metrics else {"fake": out}))
         return
     p.mkdir(parents=True)

@@ -152,3 +152,14 @@ def test_training_success_and_gap_from_the_runs_curves(tmp_path):
     (row,) = table_rows(evals, training={"baseline": 0.8})
     assert row.train_success is None and row.train_minus_test is None
     assert training_success(None, evals) == {}
+
+
+def test_training_curves_that_are_not_points_are_refused(tmp_path):
+    from evaluate.report import training_success
+
+    (tmp_path / "baseline").mkdir()
+    (tmp_path / "baseline" / "curves.json").write_text('{"fake": 1}')
+    with pytest.raises(UserError, match="not a list of curve points"):
+        training_success(tmp_path, {"baseline": {}})
+    (tmp_path / "baseline" / "curves.json").write_text("[]")
+    assert training_success(tmp_path, {"baseline": {}}) == {}
