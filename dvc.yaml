@@ -26,7 +26,6 @@ stages:
     - pipeline/provenance.py
     - pipeline/rollouts/__init__.py
     - pipeline/rollouts/commands.py
-    - pipeline/rollouts/config.py
     - pipeline/runs.py
     - pipeline/savn_import/__init__.py
     - pipeline/savn_import/commands.py
@@ -56,7 +55,6 @@ stages:
     - pipeline/speech/config.py
     - train/__init__.py
     - train/commands.py
-    - train/config.py
     params:
     - scenes
     - render
@@ -127,7 +125,6 @@ stages:
     - pipeline/speech/config.py
     - train/__init__.py
     - train/commands.py
-    - train/config.py
     params:
     - scenes
     - render
@@ -245,7 +242,6 @@ stages:
       - pipeline/speech/config.py
       - train/__init__.py
       - train/commands.py
-      - train/config.py
       - train/processors.py
       - ${item.deps[0]}
       - ${item.deps[1]}
@@ -292,11 +288,9 @@ stages:
     - pipeline/estimate.py
     - pipeline/jsonl.py
     - pipeline/outputs.py
-    - pipeline/protocol.py
     - pipeline/provenance.py
     - pipeline/rollouts/__init__.py
     - pipeline/rollouts/commands.py
-    - pipeline/rollouts/config.py
     - pipeline/runs.py
     - pipeline/savn_import/__init__.py
     - pipeline/savn_import/commands.py
@@ -328,7 +322,6 @@ stages:
     - pipeline/speech/vocabulary.py
     - train/__init__.py
     - train/commands.py
-    - train/config.py
     params:
     - speech
     outs:
@@ -352,11 +345,7 @@ stages:
         - datasets/scenes
         - datasets/scenes
         - datasets/scenes
-        - datasets/scenes
-        - datasets/scenes
-        - datasets/scenes
         params:
-        - variants.baseline
         - variants.baseline
         - variants.baseline
         variant: baseline
@@ -366,41 +355,19 @@ stages:
         - datasets/features/train/segmentation
         - datasets/features/val/segmentation
         - featurize/modalities/segmentation.py
-        - datasets/features/train/segmentation
-        - datasets/features/train/segmentation
-        - datasets/features/train/segmentation
         params:
         - variants.segmentation
         - featurize.segmentation
-        - variants.segmentation
         variant: segmentation
-        seed: 0
-      depth:
-        deps:
-        - datasets/features/train/depth
-        - datasets/features/val/depth
-        - featurize/modalities/depth.py
-        - datasets/features/train/depth
-        - datasets/features/train/depth
-        - datasets/features/train/depth
-        params:
-        - variants.depth
-        - featurize.depth
-        - variants.depth
-        variant: depth
         seed: 0
       region_feature:
         deps:
         - datasets/features/train/region
         - datasets/features/val/region
         - featurize/modalities/region.py
-        - datasets/features/train/region
-        - datasets/features/train/region
-        - datasets/features/train/region
         params:
         - variants.region_feature
         - featurize.region
-        - variants.region_feature
         variant: region_feature
         seed: 0
       region_attention:
@@ -408,56 +375,10 @@ stages:
         - datasets/features/train/region
         - datasets/features/val/region
         - featurize/modalities/region.py
-        - datasets/features/train/region
-        - datasets/features/train/region
-        - datasets/features/train/region
         params:
         - variants.region_attention
         - featurize.region
-        - variants.region_attention
         variant: region_attention
-        seed: 0
-      region_proposal:
-        deps:
-        - datasets/features/train/region
-        - datasets/features/val/region
-        - featurize/modalities/region.py
-        - datasets/features/train/region
-        - datasets/features/train/region
-        - datasets/features/train/region
-        params:
-        - variants.region_proposal
-        - featurize.region
-        - variants.region_proposal
-        variant: region_proposal
-        seed: 0
-      segmentation_proposal:
-        deps:
-        - datasets/features/train/segmentation
-        - datasets/features/val/segmentation
-        - datasets/features/train/region
-        - datasets/features/val/region
-        - featurize/modalities/region.py
-        - featurize/modalities/segmentation.py
-        params:
-        - variants.segmentation_proposal
-        - featurize.segmentation
-        - featurize.region
-        variant: segmentation_proposal
-        seed: 0
-      segmentation_region:
-        deps:
-        - datasets/features/train/segmentation
-        - datasets/features/val/segmentation
-        - datasets/features/train/region
-        - datasets/features/val/region
-        - featurize/modalities/region.py
-        - featurize/modalities/segmentation.py
-        params:
-        - variants.segmentation_region
-        - featurize.segmentation
-        - featurize.region
-        variant: segmentation_region
         seed: 0
     do:
       desc: One stage per trained Table II row (train.variants) and seed (train.seeds).
@@ -548,9 +469,6 @@ stages:
       - ${item.deps[0]}
       - ${item.deps[1]}
       - ${item.deps[2]}
-      - ${item.deps[3]}
-      - ${item.deps[4]}
-      - ${item.deps[5]}
       params:
       - scenes
       - render
@@ -590,7 +508,6 @@ stages:
       - featurize.dtype
       - ${item.params[0]}
       - ${item.params[1]}
-      - ${item.params[2]}
       outs:
       - datasets/models/${key}/checkpoints
       - datasets/models/${key}/curves.json:
@@ -835,10 +752,7 @@ stages:
         deps:
         - datasets/scenes
         - datasets/scenes
-        - datasets/scenes
-        - datasets/scenes
         params:
-        - variants.baseline
         - variants.baseline
         - variants.baseline
         variant: baseline
@@ -847,85 +761,28 @@ stages:
         deps:
         - datasets/features/test/segmentation
         - featurize/modalities/segmentation.py
-        - datasets/features/test/segmentation
-        - datasets/features/test/segmentation
         params:
         - variants.segmentation
         - featurize.segmentation
-        - variants.segmentation
         variant: segmentation
-        seed: 0
-      depth:
-        deps:
-        - datasets/features/test/depth
-        - featurize/modalities/depth.py
-        - datasets/features/test/depth
-        - datasets/features/test/depth
-        params:
-        - variants.depth
-        - featurize.depth
-        - variants.depth
-        variant: depth
         seed: 0
       region_feature:
         deps:
         - datasets/features/test/region
         - featurize/modalities/region.py
-        - datasets/features/test/region
-        - datasets/features/test/region
         params:
         - variants.region_feature
         - featurize.region
-        - variants.region_feature
         variant: region_feature
         seed: 0
       region_attention:
         deps:
         - datasets/features/test/region
         - featurize/modalities/region.py
-        - datasets/features/test/region
-        - datasets/features/test/region
         params:
         - variants.region_attention
         - featurize.region
-        - variants.region_attention
         variant: region_attention
-        seed: 0
-      region_proposal:
-        deps:
-        - datasets/features/test/region
-        - featurize/modalities/region.py
-        - datasets/features/test/region
-        - datasets/features/test/region
-        params:
-        - variants.region_proposal
-        - featurize.region
-        - variants.region_proposal
-        variant: region_proposal
-        seed: 0
-      segmentation_proposal:
-        deps:
-        - datasets/features/test/segmentation
-        - datasets/features/test/region
-        - featurize/modalities/region.py
-        - featurize/modalities/segmentation.py
-        params:
-        - variants.segmentation_proposal
-        - featurize.segmentation
-        - featurize.region
-        variant: segmentation_proposal
-        seed: 0
-      segmentation_region:
-        deps:
-        - datasets/features/test/segmentation
-        - datasets/features/test/region
-        - featurize/modalities/region.py
-        - featurize/modalities/segmentation.py
-        params:
-        - variants.segmentation_region
-        - featurize.segmentation
-        - featurize.region
-        variant: segmentation_region
         seed: 0
     do:
       desc: Each trained row on the test split, told the true and the recognised target.
@@ -1037,8 +894,6 @@ stages:
       - train/synthetic.py
       - ${item.deps[0]}
       - ${item.deps[1]}
-      - ${item.deps[2]}
-      - ${item.deps[3]}
       params:
       - scenes
       - render
@@ -1079,7 +934,6 @@ stages:
       - featurize.dtype
       - ${item.params[0]}
       - ${item.params[1]}
-      - ${item.params[2]}
       outs:
       - datasets/eval/${key}
       - reports/timing/${key}.steps.json:
@@ -1094,38 +948,22 @@ stages:
     - datasets/scenes
     - datasets/eval/baseline
     - datasets/eval/segmentation
-    - datasets/eval/depth
     - datasets/eval/region_feature
     - datasets/eval/region_attention
-    - datasets/eval/region_proposal
-    - datasets/eval/segmentation_proposal
-    - datasets/eval/segmentation_region
     - datasets/eval/random
     - datasets/eval/oracle
     - datasets/models/baseline/curves.json
     - datasets/models/segmentation/curves.json
-    - datasets/models/depth/curves.json
     - datasets/models/region_feature/curves.json
     - datasets/models/region_attention/curves.json
-    - datasets/models/region_proposal/curves.json
-    - datasets/models/segmentation_proposal/curves.json
-    - datasets/models/segmentation_region/curves.json
     - reports/timing/baseline.json
     - reports/timing/baseline.steps.json
     - reports/timing/segmentation.json
     - reports/timing/segmentation.steps.json
-    - reports/timing/depth.json
-    - reports/timing/depth.steps.json
     - reports/timing/region_feature.json
     - reports/timing/region_feature.steps.json
     - reports/timing/region_attention.json
     - reports/timing/region_attention.steps.json
-    - reports/timing/region_proposal.json
-    - reports/timing/region_proposal.steps.json
-    - reports/timing/segmentation_proposal.json
-    - reports/timing/segmentation_proposal.steps.json
-    - reports/timing/segmentation_region.json
-    - reports/timing/segmentation_region.steps.json
     - reports/timing/random.json
     - reports/timing/random.steps.json
     - reports/timing/oracle.json
@@ -1231,12 +1069,8 @@ stages:
     - train.seeds
     - variants.baseline
     - variants.segmentation
-    - variants.depth
     - variants.region_feature
     - variants.region_attention
-    - variants.region_proposal
-    - variants.segmentation_proposal
-    - variants.segmentation_region
     outs:
     - reports/eval
     metrics:

@@ -134,12 +134,8 @@ train:
   variants:
   - baseline
   - segmentation
-  - depth
   - region_feature
   - region_attention
-  - region_proposal
-  - segmentation_proposal
-  - segmentation_region
   seed: 0
   seeds:
   - 0

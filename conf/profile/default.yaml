@@ -40,13 +40,15 @@ featurize:
   # every modality on 2 cores than one decoding process: `bench featurize`, workers0 vs 1).
   workers: 0
   max_frames: 0
-# All eight Table II rows, one seed each, warm-started from the shortest-path expert (not in
-# the paper): behaviour cloning on single states (in bfloat16: three quarters of a row's time
-# in float32), DAgger, then a3c. Why this recipe and what was measured: train/README.md,
-# "Training recipe of the default profile". The caches cover every state, so a missing row is
-# an error.
-train: {variants: [baseline, segmentation, depth, region_feature, region_attention,
-    region_proposal, segmentation_proposal, segmentation_region], learner: a3c,
+# Four of the eight Table II rows, one seed each: with 4 training scenes per room type a row
+# takes 5-7 minutes here, so the hour holds four (the others train with `python -m pipeline
+# profile default "train.variants=[...]"`; the depth row's processor, convolutions over the
+# 384x512 map, made a behaviour-cloning step take 2.4 s against 0.1 s, about an hour a row).
+# Warm-started from the shortest-path expert (not in the paper): behaviour cloning on single
+# states (under bfloat16 autocast), DAgger, then a3c. Why this recipe and what was measured:
+# train/README.md, "Training recipe of the default profile". The caches cover every state, so
+# a missing row is an error.
+train: {variants: [baseline, segmentation, region_feature, region_attention], learner: a3c,
   lr: 0.0005, episodes: 14000,
   num_envs: 32, eval_every: 1000, val_per_room_type: 25, hidden_size: 128, threads: 2,
   missing_features: error, pretrain_updates: 1500, pretrain_batch: 256,
