@@ -77,7 +77,7 @@ def run_of(cfg, tc, name: str, u: dict) -> dict:
     from train.policy import build_model
 
     vc = variant_config(cfg, name)
-    tc = dataclasses.replace(tc, learner=getattr(vc, "learner", None) or tc.learner)
+    tc = dataclasses.replace(tc, learner=vc.learner or tc.learner)
     feats = [u["featurize"][c] for c in vc.caches]
     shapes = {c: u["featurize"][c]["shapes"] for c in vc.caches}
     with torch.device("meta"):
@@ -107,7 +107,7 @@ def units(cfg, rc, fc, tc) -> dict:
     walk = {s: states[s] * cov if rc.policy == "coverage" else scenes[s] * rc.random_steps
             for s in SPLITS}  # fmt: skip
     frames = {s: walk[s] * rc.episodes_per_scene * (s in rc.splits) for s in SPLITS}
-    looks = {s: getattr(rc, "appearances", 1) if s == "train" else 1 for s in SPLITS}
+    looks = {s: rc.appearances if s == "train" else 1 for s in SPLITS}
     cap = {s: (fc.max_frames or math.inf) * (s in fc.splits) for s in SPLITS}
     rows = {s: min(states[s], frames[s], cap[s]) * looks[s] for s in SPLITS}
     conditions = 1 + len(sc.noises) * len(sc.snrs_db) + bool(sc.reverb)

@@ -36,6 +36,9 @@ ARMS = {
 }
 
 
+from pipeline.runs import run_name  # noqa: E402 (after the repository is on the path)
+
+
 def run(cmd: list[str], cwd: Path, log) -> float:
     t = time.perf_counter()
     print("$", " ".join(cmd), file=log, flush=True)
@@ -75,7 +78,7 @@ def arm_run(ws: Path, overrides: dict, seeds: list[int], log) -> dict:
         seconds["featurize_rgb"] = run([*py, "featurize", "--modality", "rgb"], ws, log)
     out = {"seconds": seconds, "seeds": {}}
     for seed in seeds:
-        name = "baseline" if seed == 0 else f"baseline-seed{seed}"
+        name = run_name("baseline", seed)
         model = ws / "datasets" / "models" / name
         if not (model / "checkpoints" / "best.pt").exists():
             seconds[f"train_{seed}"] = run(
