@@ -19,6 +19,25 @@ featurize:
   - segmentation
   - depth
   - region
+  est_segmentation:
+    source: model
+    encoder: perception_deeplab
+    weights: datasets/perception/segmentation.pt
+    precision: bfloat16
+  est_depth:
+    source: model
+    encoder: perception_monodepth
+    weights: datasets/perception/depth.pt
+    map_size:
+    - 128
+    - 128
+    precision: bfloat16
+  est_region:
+    source: model
+    encoder: perception_faster_rcnn
+    weights: datasets/perception/detection.pt
+    regions: 7
+    precision: bfloat16
   splits:
   - train
   - val
@@ -129,6 +148,20 @@ rollouts:
   - test
   scenes: []
   appearances: 1
+perception:
+  tasks:
+  - segmentation
+  - depth
+  - detection
+  segmentation_steps: 400
+  depth_steps: 350
+  detection_steps: 240
+  batch_size: 16
+  lr: 0.001
+  train_frames: 6000
+  eval_frames: 400
+  precision: bfloat16
+  device: cpu
 train:
   learner: a3c
   variants:
@@ -136,6 +169,8 @@ train:
   - segmentation
   - region_feature
   - region_attention
+  - est_segmentation
+  - est_region_attention
   seed: 0
   seeds:
   - 0
@@ -216,6 +251,43 @@ variants:
     - segmentation
     - region_feature
     description: Segmentation + Region (Feature)
+  est_segmentation:
+    inputs:
+    - rgb
+    - est_segmentation
+    description: Segmentation (estimated)
+  est_depth:
+    inputs:
+    - rgb
+    - est_depth
+    description: Depth (estimated)
+  est_region_feature:
+    inputs:
+    - rgb
+    - est_region_feature
+    description: Region (Feature) (estimated)
+  est_region_attention:
+    inputs:
+    - rgb
+    - est_region_attention
+    description: Region (Feature) with Self-Attention (estimated)
+  est_region_proposal:
+    inputs:
+    - rgb
+    - est_region_proposal
+    description: Region (Proposal) (estimated)
+  est_segmentation_proposal:
+    inputs:
+    - rgb
+    - est_segmentation
+    - est_region_proposal
+    description: Segmentation + Region (Proposal) (estimated)
+  est_segmentation_region:
+    inputs:
+    - rgb
+    - est_segmentation
+    - est_region_feature
+    description: Segmentation + Region (Feature) (estimated)
   baseline_savn:
     inputs:
     - rgb

@@ -103,6 +103,12 @@ rollouts:
 # a modality without a group has its mapping here.
 featurize:
   modalities: [rgb, segmentation, depth, region]
+  # The estimated modalities: the perception stage's checkpoints run on the RGB frames (the
+  # paper's DeepLab / MonoDepth / Faster R-CNN inputs, trained here on the simulator's ground
+  # truth). Each has its ground-truth twin's cache layout and training inputs.
+  est_segmentation: {source: model, encoder: perception_deeplab, weights: datasets/perception/segmentation.pt}
+  est_depth: {source: model, encoder: perception_monodepth, weights: datasets/perception/depth.pt, map_size: [384, 512]}
+  est_region: {source: model, encoder: perception_faster_rcnn, weights: datasets/perception/detection.pt, regions: 7}
   splits: [train, val, test]
   batch_size: 16
   workers: 2
@@ -111,6 +117,20 @@ featurize:
   shard_size: 256
   dtype: float16
   max_frames: 0
+
+# Perception networks trained on the training split's ground truth (perception/config.py
+# documents every key): the estimated modalities' checkpoints. Trained to convergence here.
+perception:
+  tasks: [segmentation, depth, detection]
+  segmentation_steps: 20000
+  depth_steps: 20000
+  detection_steps: 20000
+  batch_size: 16
+  lr: 0.001
+  train_frames: 0
+  eval_frames: 0
+  precision: bfloat16
+  device: cpu
 
 # Training of the MVV-IN agent on cached features (train/config.py documents every key), at
 # SAVN's scale and hyper-parameters. `variants` lists the paper's Table II rows (and two rows
@@ -157,6 +177,15 @@ variants:
   region_proposal: {inputs: [rgb, region_proposal], description: Region (Proposal)}
   segmentation_proposal: {inputs: [rgb, segmentation, region_proposal], description: Segmentation + Region (Proposal)}
   segmentation_region: {inputs: [rgb, segmentation, region_feature], description: Segmentation + Region (Feature)}
+  # Table II's rows on the estimated modalities (est_*: the perception stage's networks), to set
+  # beside the same rows on the simulator's exact channels.
+  est_segmentation: {inputs: [rgb, est_segmentation], description: Segmentation (estimated)}
+  est_depth: {inputs: [rgb, est_depth], description: Depth (estimated)}
+  est_region_feature: {inputs: [rgb, est_region_feature], description: Region (Feature) (estimated)}
+  est_region_attention: {inputs: [rgb, est_region_attention], description: Region (Feature) with Self-Attention (estimated)}
+  est_region_proposal: {inputs: [rgb, est_region_proposal], description: Region (Proposal) (estimated)}
+  est_segmentation_proposal: {inputs: [rgb, est_segmentation, est_region_proposal], description: Segmentation + Region (Proposal) (estimated)}
+  est_segmentation_region: {inputs: [rgb, est_segmentation, est_region_feature], description: Segmentation + Region (Feature) (estimated)}
   # The same rows trained by savn whatever train.learner says: a3c against savn on one budget.
   baseline_savn: {inputs: [rgb], learner: savn, description: Baseline - SAVN (learner savn)}
   segmentation_savn: {inputs: [rgb, segmentation], learner: savn, description: Segmentation (learner savn)}

@@ -89,6 +89,12 @@ def register(sub) -> None:
         help="folder of the evaluations' NAME.json and NAME.steps.json timing files "
         "(default: EVALS/NAME.timing.json where it exists, else reports/timing)",
     )
+    p.add_argument(
+        "--perception",
+        type=Path,
+        help="the perception stage's folder of metrics.json and pictures (reports/perception): "
+        "the estimated modalities' quality in the report",
+    )
     p.add_argument("--scenes", type=Path, default=DEFAULT_STORE)
     p.set_defaults(func=cmd_report)
 
@@ -354,7 +360,14 @@ def cmd_report(args) -> int:
     with output_lock(args.out, "report"):
         clean_stale_temporaries(args.out)
         path = write_report(
-            cfg, args.evals, args.out, args.scenes, args.metrics, args.timing, args.models
+            cfg,
+            args.evals,
+            args.out,
+            args.scenes,
+            args.metrics,
+            args.timing,
+            args.models,
+            args.perception,
         )
     print(path)
     return 0

@@ -283,6 +283,7 @@ def write_report(
     metrics_path: Path | None = None,
     timing_root: Path | None = None,
     models_root: Path | None = None,
+    perception_root: Path | None = None,
 ) -> Path:
     import matplotlib
 
@@ -291,11 +292,80 @@ def write_report(
     check_complete(cfg, evals_root, evals)
     rows = rows_of(evals, models_root)
     flat = json.dumps(flat_metrics(evals, rows), indent=1)
+    perception = read_perception(perception_root)
     with writing_folder(out) as tmp:
         _write_report_files(cfg, evals, evals_root, tmp, scenes_store, rows, flat)
+        if perception:
+            for png in sorted(perception_root.glob("*.png")):
+                shutil.copy(png, tmp / f"perception_{png.name}")
+            md = tmp / "report.md"
+            md.write_text(md.read_text() + perception_markdown(perception, perception_root))
     if metrics_path is not None:  # DVC's metrics file, outside the report folder (an output)
         write_text(metrics_path, flat)
     return out / "report.md"
+
+
+PERCEPTION_FIGURES = {
+    "segmentation": (("miou", "mIoU"), ("pixel_accuracy", "pixel accuracy")),
+    "depth": (("absrel", "AbsRel"), ("rmse", "RMSE (m)"), ("delta_1.25", "delta < 1.25")),
+    "detection": (("map_50", "mAP@0.5"), ("map", "mAP@[.5:.95]"), ("mar_100", "AR@100")),
+}
+
+
+def read_perception(root: Path | None) -> dict | None:
+    """The perception stage's metrics (``ROOT/metrics.json``), checked; None without a root."""
+    if root is None:
+        return None
+    path = root / "metrics.json"
+    rerun = "re-run `dvc repro perception`"
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise UserError(f"{path} is missing; {rerun}") from None
+    except json.JSONDecodeError as e:
+        raise UserError(f"{path} is not JSON ({e}); {rerun}") from None
+    ok = isinstance(data, dict) and _numbers(data)
+    bad = [t for t in data if t not in PERCEPTION_FIGURES] if ok else []
+    ok = (
+        ok
+        and not bad
+        and all(
+            {"val", "test", "steps"} <= set(data[t])
+            and all(
+                {k for k, _ in PERCEPTION_FIGURES[t]} <= set(data[t][s]) for s in ("val", "test")
+            )
+            for t in data
+        )
+    )
+    if not ok:
+        what = f" (unknown tasks {bad})" if bad else ""
+        raise UserError(f"{path}: not the perception stage's metrics{what}; {rerun}")
+    return data
+
+
+def perception_markdown(data: dict, root: Path) -> str:
+    """The estimated modalities' quality on unseen scenes, and their pictures."""
+    lines = [
+        "",
+        "## Perception: the estimated modalities on unseen scenes",
+        "",
+        "The networks behind the est_ rows, trained on the training scenes' ground truth "
+        "(`reports/perception/metrics.json`; torchmetrics, COCO mAP by pycocotools).",
+        "",
+        "| network | figure | validation | test |",
+        "|---|---|---|---|",
+    ]
+    for task, figures in PERCEPTION_FIGURES.items():
+        if task not in data:
+            continue
+        for key, name in figures:
+            v, t = data[task]["val"][key], data[task]["test"][key]
+            lines.append(f"| {task} ({data[task]['steps']} steps) | {name} | {v:.3f} | {t:.3f} |")
+    lines.append("")
+    for task in data:
+        if (root / f"{task}.png").exists():
+            lines += [f"![{task}: predicted against ground truth](perception_{task}.png)", ""]
+    return "\n".join(lines) + "\n"
 
 
 def _write_report_files(
@@ -321,6 +391,7 @@ def _write_report_files(
 def render_markdown(
     cfg, evals: dict[str, dict], samples: list[str], extra: list[str], rows: list | None = None
 ) -> str:
+    from evaluate.rows import estimated_markdown
     from evaluate.rows import markdown as rows_markdown
 
     lines = [
@@ -349,6 +420,19 @@ def render_markdown(
             *rows_markdown(rows),
             "",
         ]
+        estimated = estimated_markdown(rows)
+        if estimated:
+            lines += [
+                "## Estimated against exact modalities",
+                "",
+                "Each est_ row takes its modality from a network trained on the training "
+                "scenes (the perception stage) where its twin reads the simulator's exact "
+                "channel; both played the same test episodes. How much of the exact row's gain "
+                "over the baseline survives perception error:",
+                "",
+                *estimated,
+                "",
+            ]
     if any("voice" in e["metrics"] for e in evals.values()):
         lines += [
             "## Vision and voice: the agent told the target recognised from speech",

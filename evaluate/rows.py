@@ -31,6 +31,9 @@ PAPER_ROW_OF = {
     "segmentation_proposal": "Segmentation + Region (Proposal)",
     "segmentation_region": "Segmentation + Region (Feature)",
 }
+ESTIMATED = "est_"
+"""Prefix of a row on estimated modalities (``est_segmentation``): its twin on the simulator's
+exact channels is the same name without it (``segmentation``)."""
 METRICS = ("success", "spl")
 BUCKETS = ("all", "hard")
 
@@ -47,6 +50,13 @@ class Row:
     difference: dict[tuple[str, str], Interval]
     train_success: float | None = None
     """Success on the training scenes at the end of training (mean over seeds), when known."""
+    vs_ground_truth: dict[tuple[str, str], Interval] | None = None
+    """A row on estimated modalities: the paired difference to its ground-truth twin."""
+
+    @property
+    def twin(self) -> str | None:
+        """The ground-truth row of a row on estimated modalities."""
+        return self.variant.removeprefix(ESTIMATED) if self.variant.startswith(ESTIMATED) else None
 
     @property
     def train_minus_test(self) -> float | None:
@@ -114,13 +124,17 @@ def table_rows(
     run's (evaluation name's) success on the training scenes, averaged over a row's seeds."""
     runs = runs_of(evals)
     training = training or {}
-    order = sorted(
-        runs,
-        key=lambda v: (v != BASELINE, list(PAPER_ROW_OF).index(v) if v in PAPER_ROW_OF else 99, v),
-    )
+
+    def rank(v: str) -> tuple:
+        base = v.removeprefix(ESTIMATED)
+        return (v != BASELINE, list(PAPER_ROW_OF).index(base) if base in PAPER_ROW_OF else 99,
+                base, v != base)  # fmt: skip
+
     rows = []
-    for variant in order:
+    for variant in sorted(runs, key=rank):
         value, difference, counts = {}, {}, {}
+        twin = variant.removeprefix(ESTIMATED) if variant.startswith(ESTIMATED) else None
+        vs_twin = {} if twin in runs else None
         for metric in METRICS:
             for bucket in BUCKETS:
                 ids, x = _matrix(evals, runs[variant], metric, bucket)
@@ -131,10 +145,51 @@ def table_rows(
                 if variant != BASELINE and BASELINE in runs:
                     _, base = _matrix(evals, runs[BASELINE], metric, bucket, ids)
                     difference[(metric, bucket)] = paired_difference(x, base, seed=seed)
+                if vs_twin is not None:
+                    _, exact = _matrix(evals, runs[twin], metric, bucket, ids)
+                    vs_twin[(metric, bucket)] = paired_difference(x, exact, seed=seed)
         known = [training[n] for n in runs[variant].values() if n in training]
         train = float(np.mean(known)) if len(known) == len(runs[variant]) else None
-        rows.append(Row(variant, tuple(sorted(runs[variant])), counts, value, difference, train))
+        seeds = tuple(sorted(runs[variant]))
+        rows.append(Row(variant, seeds, counts, value, difference, train, vs_twin))
     return rows
+
+
+def gain_kept(rows: list[Row], row: Row, metric: str = "success") -> float | None:
+    """The share of its ground-truth twin's gain over the baseline that a row on estimated
+    modalities keeps ((estimated - baseline) / (exact - baseline), point estimates); None
+    without a twin or a baseline difference, or when the twin gains nothing."""
+    twin = next((r for r in rows if r.variant == row.twin), None)
+    key = (metric, "all")
+    if twin is None or key not in twin.difference or key not in row.difference:
+        return None
+    gain = twin.difference[key].mean
+    return row.difference[key].mean / gain if gain > 0 else None
+
+
+def estimated_markdown(rows: list[Row]) -> list[str]:
+    """Rows on estimated modalities beside their ground-truth twins, on the same episodes."""
+    est = [r for r in rows if r.vs_ground_truth]
+    if not est:
+        return []
+    by_name = {r.variant: r for r in rows}
+    lines = [
+        "| row | exact: success (All) | estimated: success (All) | estimated - exact (paired) "
+        "| exact vs baseline | estimated vs baseline | share of the gain kept |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in est:
+        twin = by_name[r.twin]
+        kept = gain_kept(rows, r)
+        kept_s = "- (the exact row gains nothing)" if kept is None else f"{100 * kept:.0f} %"
+        lines.append(
+            f"| {r.twin} | {_pct(twin.value.get(('success', 'all')))} | "
+            f"{_pct(r.value.get(('success', 'all')))} | "
+            f"{_pct(r.vs_ground_truth.get(('success', 'all')), True)} | "
+            f"{_pct(twin.difference.get(('success', 'all')), True)} | "
+            f"{_pct(r.difference.get(('success', 'all')), True)} | {kept_s} |"
+        )
+    return lines
 
 
 def _pct(iv: Interval | None, signed: bool = False) -> str:
@@ -164,7 +219,10 @@ def markdown(rows: list[Row]) -> list[str]:
             f"{_pct(r.difference.get(('success', 'all')), True)} | "
             f"{_pct(r.difference.get(('spl', 'all')), True)} | {r.verdict()} | {train} | {gap} |"
         )
-    ours = sorted(rows, key=lambda r: -r.value[("success", "all")].mean)
+    ours = sorted(
+        (r for r in rows if r.variant in PAPER_ROW_OF),
+        key=lambda r: -r.value[("success", "all")].mean,
+    )
     paper = sorted(
         (r for r in rows if r.variant in PAPER_ROW_OF), key=lambda r: -_paper_success(r.variant)
     )
@@ -205,5 +263,11 @@ def metrics(rows: list[Row]) -> dict[str, dict[str, float]]:
         for (metric, bucket), iv in r.difference.items():
             key = f"{metric}_{bucket}_vs_baseline"
             d[key], d[f"{key}_low"], d[f"{key}_high"] = (round(100 * v, 2) for v in iv.as_list())
+        for (metric, bucket), iv in (r.vs_ground_truth or {}).items():
+            key = f"{metric}_{bucket}_vs_ground_truth"
+            d[key], d[f"{key}_low"], d[f"{key}_high"] = (round(100 * v, 2) for v in iv.as_list())
+        kept = gain_kept(rows, r)
+        if kept is not None:
+            d["success_gain_kept"] = round(kept, 4)
         out[r.variant] = d
     return out

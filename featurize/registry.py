@@ -50,6 +50,9 @@ class Modality:
     ``extra`` mapping, recorded in the cache's ``spec`` and so in its fingerprint)."""
     reads: Callable[[Any], tuple[str, ...]] = lambda spec: ()
     """The other modalities' caches the featurize stage reads under these (typed) settings."""
+    files: Callable[[Any], tuple[str, ...]] = lambda spec: ()
+    """Files the featurize stage reads under these (typed) settings besides the rollouts and
+    caches: a perception checkpoint (a dep of the stage in dvc.yaml)."""
     resolve: Callable[[Any, Any], Any] | None = None
     """``(spec, featurize_config) -> spec``: settings as the encoder takes them, when they
     depend on another modality's (a region sensor pooling from the rgb cache)."""

@@ -38,6 +38,24 @@ def cache_inputs(modality: str, params: Mapping[str, Any]) -> tuple[str, ...]:
     return registry.cache_inputs(modality, featurize_config(section))
 
 
+def cache_files(modality: str, params: Mapping[str, Any]) -> tuple[str, ...]:
+    """Files besides caches that ``featurize@modality`` reads (a perception checkpoint)."""
+    from featurize import registry
+    from featurize.config import featurize_config
+
+    spec = (params.get("featurize") or {}).get(modality)
+    if isinstance(spec, Mapping) and spec.get("source") == SYNTHETIC:
+        return ()
+    fcfg = featurize_config(
+        {
+            k: v
+            for k, v in (params.get("featurize") or {}).items()
+            if not (isinstance(v, Mapping) and v.get("source") == SYNTHETIC)
+        }
+    )
+    return tuple(registry.load(modality).files(fcfg.settings(modality)))
+
+
 def caches_read(modalities: list[str], params: Mapping[str, Any]) -> list[str]:
     """``modalities`` and, transitively, the caches they were made from."""
     out: list[str] = []

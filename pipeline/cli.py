@@ -18,6 +18,7 @@ COMMAND_MODULES = [
     "pipeline.sim.commands",
     "pipeline.speech.commands",
     "pipeline.rollouts.commands",
+    "perception.commands",
     "featurize.commands",
     "evaluate.commands",
     "train.commands",

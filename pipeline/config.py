@@ -232,6 +232,7 @@ STAGE_SECTIONS: dict[str, str] = {
     "featurize": "featurize.config",
     "train": "train.config",
     "variants": "train.config",
+    "perception": "perception.config",
 }
 """Sections a stage parses itself with ``cfg.section(NAME)``, and the module that does.
 

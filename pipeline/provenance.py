@@ -126,6 +126,8 @@ def stage_params(stage: str, params: Mapping[str, Any]) -> list[str]:
         return [*featurize_keys(params, item), "render"]
     if name == "speech":
         return ["speech"]
+    if name == "perception":
+        return [*SCENE_SECTIONS, "rollouts", "perception"]
     if name == "commands":
         return [*SCENE_SECTIONS, "episodes", "speech"]
     # One run's stages (a variant and a seed, ``pipeline.runs.run_name``) read every training

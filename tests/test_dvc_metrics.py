@@ -21,7 +21,7 @@ from conftest import REPO
 
 from pipeline.cli import main
 from pipeline.config import compose
-from pipeline.dvcgen import expanded, render
+from pipeline.dvcgen import PACKAGES, expanded, render
 
 DVC = [sys.executable, "-m", "dvc"]
 ENV = {
@@ -106,7 +106,7 @@ def project(tmp_path_factory, tiny_scene, tiny_cfg):
     from pipeline.sim.store import save_scene
 
     root = tmp_path_factory.mktemp("dvc") / "repo"
-    for package in ("pipeline", "featurize", "train", "evaluate"):
+    for package in PACKAGES:
         shutil.copytree(
             REPO / package, root / package, ignore=shutil.ignore_patterns("__pycache__")
         )

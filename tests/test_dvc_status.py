@@ -15,7 +15,7 @@ import yaml
 from conftest import REPO
 
 from pipeline.config import compose
-from pipeline.dvcgen import render
+from pipeline.dvcgen import PACKAGES, render
 
 DVC = [sys.executable, "-m", "dvc"]
 
@@ -48,7 +48,7 @@ def _status(root: Path) -> set[str]:
 @pytest.fixture
 def repo(tmp_path):
     root = tmp_path / "repo"
-    for package in ("pipeline", "featurize", "train", "evaluate"):
+    for package in PACKAGES:
         shutil.copytree(
             REPO / package, root / package, ignore=shutil.ignore_patterns("__pycache__")
         )

@@ -16,6 +16,7 @@ import yaml
 
 from pipeline.cli import main
 from pipeline.config import STAGE_SECTIONS, ConfigError, compose, load_config
+from pipeline.dvcgen import PACKAGES
 from pipeline.sim.store import DamagedSceneError, get_scene, save_scene
 
 REPO = Path(__file__).resolve().parents[1]
@@ -138,7 +139,7 @@ def test_section_registry_matches_every_section_call_in_the_code():
     ``cfg.section("NAME")``: every such call is registered, and nothing else is."""
     call = re.compile(r"""\.section\(\s*["'](\w+)["']\s*\)""")
     found: dict[str, set[str]] = {}
-    for folder in ("pipeline", "featurize", "train", "evaluate"):
+    for folder in PACKAGES:
         for py in (REPO / folder).rglob("*.py"):
             module = ".".join(py.relative_to(REPO).with_suffix("").parts)
             for name in call.findall(py.read_text()):

@@ -83,7 +83,7 @@ def test_registry_has_every_modality_and_source():
 @pytest.mark.parametrize("key", sorted(ENCODERS), ids=lambda k: "-".join(k))
 def test_declared_outputs_match(key):
     modality, source, name = key
-    size = (64, 64) if name == "monodepth2_resnet18" else (32, 32)  # reflection pads need >1 px
+    size = (64, 64) if "monodepth" in name else (32, 32)  # reflection pads need >1 px
     enc = build_encoder(modality, tiny_spec(source, name, input_size=size))
     out = enc(hand_batch())
     assert list(out) == list(enc.outputs) and next(iter(out)) == "features"

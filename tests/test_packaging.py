@@ -11,7 +11,7 @@ import tomllib
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-PACKAGES = ("pipeline", "featurize", "train", "evaluate")
+PACKAGES = ("pipeline", "perception", "featurize", "train", "evaluate")
 
 
 def test_every_top_level_package_is_listed():

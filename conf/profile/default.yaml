@@ -28,6 +28,11 @@ speech: {dev_per_target: 3, test_per_target: 6, max_eval_per_split: 144}
 # overlaps rendering with encoding (`python -m pipeline bench rollouts`: end to end 0.6-0.7
 # of render alone, against 0.42 with rendering in the writing process).
 rollouts: {policy: coverage, workers: 1}
+# Perception networks (the estimated modalities) within 15 minutes on 2 cores: 6,000 training
+# frames, steps at about 0.55 s (segmentation), 0.6 s (depth) and 1.5 s (detection) a batch
+# of 16 under bfloat16 autocast; scored on 400 frames of each of the validation and test splits.
+perception: {segmentation_steps: 400, depth_steps: 350, detection_steps: 240, batch_size: 16,
+  train_frames: 6000, eval_frames: 400}
 featurize:
   # RGB through OpenVINO in bf16 (AMX here), its pre-processing in the compiled graph,
   # measured against float32 and torch's bfloat16 autocast side by side (README, Featurize:
@@ -35,6 +40,11 @@ featurize:
   # `precision: bfloat16` torch's autocast (also on GPUs).
   rgb: {precision: openvino_bfloat16}
   depth: {map_size: [128, 128]}
+  est_depth: {map_size: [128, 128], precision: bfloat16}
+  # The perception networks under bfloat16 autocast (as they were trained): 77 / 39 frames/s
+  # for segmentation / detection against 63 / 25 in float32 (bare forward, batch 16, 2 cores).
+  est_segmentation: {precision: bfloat16}
+  est_region: {precision: bfloat16}
   region: {backbone: cache}
   # No loader processes: a thread decodes a batch or two ahead of the encoder (faster for
   # every modality on 2 cores than one decoding process: `bench featurize`, workers0 vs 1).
@@ -48,7 +58,8 @@ featurize:
 # states (under bfloat16 autocast), DAgger, then a3c. Why this recipe and what was measured:
 # train/README.md, "Training recipe of the default profile". The caches cover every state, so
 # a missing row is an error.
-train: {variants: [baseline, segmentation, region_feature, region_attention], learner: a3c,
+train: {variants: [baseline, segmentation, region_feature, region_attention, est_segmentation,
+    est_region_attention], learner: a3c,
   lr: 0.0005, episodes: 14000,
   num_envs: 32, eval_every: 1000, val_per_room_type: 25, hidden_size: 128, threads: 2,
   missing_features: error, pretrain_updates: 1500, pretrain_batch: 256,

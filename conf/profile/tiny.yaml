@@ -16,8 +16,11 @@ episodes: {per_room_type: 8}
 speech: {room_types: [bathroom], dev_per_target: 1, test_per_target: 1, snrs_db: [10.0], noises: [white], reverb: false}
 # workers 1: one render process beside the writing one, as in the default profile.
 rollouts: {policy: random, random_steps: 40, workers: 1}
+perception: {segmentation_steps: 2, depth_steps: 2, detection_steps: 2, batch_size: 4,
+  train_frames: 24, eval_frames: 8}
 featurize:
   depth: {map_size: [64, 64]}
+  est_depth: {map_size: [64, 64]}
   region: {backbone: cache}
   workers: 0
   max_frames: 48

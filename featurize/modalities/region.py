@@ -144,27 +144,41 @@ class FasterRCNN(RegionEncoder):
         self.outputs = self.region_outputs(self.DIM)
 
     def encode(self, batch):
-        m, r = self.net, self.spec.regions
-        images = list(to_float_images(batch["rgb"], None))
-        images, _ = m.transform(images)
-        feats = m.backbone(images.tensors)
-        proposals, _ = m.rpn(images, feats)
-        dets, _ = m.roi_heads(feats, proposals, images.image_sizes)
-        boxes = [d["boxes"][:r] for d in dets]  # sorted by score, most confident first
-        head = m.roi_heads.box_head(m.roi_heads.box_roi_pool(feats, boxes, images.image_sizes))
-        b = len(dets)
-        out_f = head.new_zeros(b, r, self.DIM)
-        out_b = head.new_zeros(b, r, 4)
-        mask = torch.zeros(b, r, dtype=torch.bool, device=head.device)
-        start = 0
-        for i, bx in enumerate(boxes):
-            n = len(bx)
-            h, w = images.image_sizes[i]
-            out_f[i, :n] = head[start : start + n]
-            out_b[i, :n] = normalised_xywh(bx, h, w)
-            mask[i, :n] = True
-            start += n
-        return {"features": out_f, "boxes": out_b, "mask": mask}
+        return rcnn_regions(self.net, list(to_float_images(batch["rgb"], None)), self.spec.regions)
+
+
+def rcnn_regions(
+    net, images: list[torch.Tensor], regions: int, distinct_iou: float = 0.0
+) -> dict[str, torch.Tensor]:
+    """A torchvision R-CNN's ``regions`` most confident detections of each (3, H, W) image in
+    [0, 1], each with its box-head feature: the region cache's arrays. ``distinct_iou`` > 0
+    drops a detection overlapping a more confident one by more than that IoU whatever their
+    classes (the R-CNN's own suppression is per class, so one object can fill several slots
+    under several labels)."""
+    from torchvision.ops import nms
+
+    images, _ = net.transform(images)
+    feats = net.backbone(images.tensors)
+    proposals, _ = net.rpn(images, feats)
+    dets, _ = net.roi_heads(feats, proposals, images.image_sizes)
+    if distinct_iou > 0:
+        dets = [{"boxes": d["boxes"][nms(d["boxes"], d["scores"], distinct_iou)]} for d in dets]
+    boxes = [d["boxes"][:regions] for d in dets]  # sorted by score, most confident first
+    heads = net.roi_heads
+    head = heads.box_head(heads.box_roi_pool(feats, boxes, images.image_sizes))
+    b, dim = len(dets), head.shape[-1]
+    out_f = head.new_zeros(b, regions, dim)
+    out_b = head.new_zeros(b, regions, 4)
+    mask = torch.zeros(b, regions, dtype=torch.bool, device=head.device)
+    start = 0
+    for i, bx in enumerate(boxes):
+        n = len(bx)
+        h, w = images.image_sizes[i]
+        out_f[i, :n] = head[start : start + n]
+        out_b[i, :n] = normalised_xywh(bx, h, w)
+        mask[i, :n] = True
+        start += n
+    return {"features": out_f, "boxes": out_b, "mask": mask}
 
 
 @REGION.encoder("sensor", "gt_instances", default=True)

@@ -1,0 +1,37 @@
+"""The estimated depth modality: the perception stage's depth network's map (metres) of the
+RGB frame, at ``map_size``: the ``depth`` sensor's layout with the network's errors. Training
+input ``est_depth`` (Table I's depth row)."""
+
+from __future__ import annotations
+
+import torch.nn.functional as F
+
+from featurize import registry
+from featurize.modalities.depth import DepthConfig, DepthProcessor
+from featurize.perceived import PerceptionEncoder, checkpoint_files
+
+EST_DEPTH = registry.register(
+    registry.Modality("est_depth", settings=DepthConfig, files=checkpoint_files)
+)
+
+
+@EST_DEPTH.encoder("model", "perception_monodepth", default=True)
+class EstimatedDepth(PerceptionEncoder):
+    """The perception depth network's prediction, resized to ``map_size``."""
+
+    task = "depth"
+
+    def __init__(self, spec, device="cpu"):
+        super().__init__(spec, device)
+        self.net = self.network(spec)
+        self.outputs = {"features": ((1, *spec.map_size), "float")}
+
+    def encode(self, batch):
+        d = self.run(self.images(batch))
+        return {"features": F.interpolate(d, size=tuple(self.spec.map_size), mode="bilinear")}
+
+
+@EST_DEPTH.processor("est_depth")
+def _est_depth(shapes, dropout=0.0):
+    shape = shapes["features"]
+    return DepthProcessor(shape[0] if len(shape) == 3 else 1)

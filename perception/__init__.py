@@ -1,0 +1,1 @@
+"""Perception networks trained on the simulator's ground truth: the estimated modalities."""
