@@ -18,6 +18,7 @@ BENCH_MODULES = [
     "pipeline.rollouts.bench",
     "pipeline.speech.bench",
     "featurize.bench",
+    "perception.bench",
     "train.bench",
 ]
 
