@@ -17,6 +17,17 @@ TOP = 3
 COLOURS = [(60, 220, 60), (255, 190, 40), (80, 160, 255)]  # best first (the paper: light green)
 
 
+def attention_input(processors) -> tuple[str, str] | None:
+    """(training input, the cache it reads) of a policy's region self-attention input
+    (``region_attention``, or an estimated modality's ``est_region_attention``), or None."""
+    from featurize import registry
+
+    for name in processors:
+        if name.endswith("region_attention") and getattr(processors[name], "attention", False):
+            return name, registry.input_cache(name)
+    return None
+
+
 def attention_weights(processor, features: np.ndarray, mask: np.ndarray) -> np.ndarray:
     """(N, 7) attention of ``processor`` (a RegionProcessor with attention) over N states,
     through the policy's own code path (the feature standardisation folded into its first
@@ -37,12 +48,13 @@ def draw_attention(
 
     from evaluate.report import episode_states
 
-    processors = agent.policy.model.processors  # an nn.ModuleDict: no .get()
-    proc = processors["region_attention"] if "region_attention" in processors else None  # noqa: SIM401
-    if proc is None or not proc.attention:
+    processors = agent.policy.model.processors
+    found = attention_input(processors)
+    if found is None:
         return None
+    proc = processors[found[0]]
     data = agent.data(scenes, split)
-    cache = data.caches["region"]
+    cache = data.caches[found[1]]
     rows_of = cache.rows_for(scene.id)
     # Only states that have region features (a profile may featurize a subset of states).
     steps = [(i, s) for i, s in enumerate(episode_states(scene, record)) if rows_of[s] >= 0]

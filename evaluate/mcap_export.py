@@ -181,12 +181,14 @@ def export_evaluation_episode(
 def policy_attention(agent, scene, split: str, scenes):
     """``attention(states)`` for a policy with region self-attention, or None. States without
     region features get all-masked rows (no boxes drawn)."""
-    from evaluate.attention import attention_weights
+    from evaluate.attention import attention_input, attention_weights
 
     procs = agent.policy.model.processors
-    if "region_attention" not in procs or not procs["region_attention"].attention:
+    found = attention_input(procs)
+    if found is None:
         return None
-    cache = agent.data(scenes, split).caches["region"]
+    proc = procs[found[0]]
+    cache = agent.data(scenes, split).caches[found[1]]
     rows_of = cache.rows_for(scene.id)
 
     def attention(states):
@@ -195,9 +197,7 @@ def policy_attention(agent, scene, split: str, scenes):
         have = [k for k, s in enumerate(states) if rows_of[s] >= 0]
         if have:
             rows = cache.gather(scene.id, np.array([states[k] for k in have]))
-            weights[have] = attention_weights(
-                procs["region_attention"], rows["features"], rows["mask"]
-            )
+            weights[have] = attention_weights(proc, rows["features"], rows["mask"])
             boxes[have], mask[have] = rows["boxes"], rows["mask"]
         return weights, boxes, mask
 

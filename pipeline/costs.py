@@ -12,6 +12,8 @@ import tempfile
 from pathlib import Path
 
 from featurize.config import featurize_config
+from perception.config import perception_config
+from pipeline.caches import featurized_modalities
 from pipeline.config import ConfigError, compose, conf_dir_of, dump_params, load_config, read_params
 from pipeline.constants import SPLITS, TARGETS
 from pipeline.errors import UserError
@@ -63,7 +65,7 @@ def cache_of(fc, name: str) -> dict:
     out = [(math.prod(s), storage_dtype(d, fc.dtype).itemsize) for s, d in enc.outputs.values()]
     return {"key": key, "shapes": {a: list(s) for a, (s, _) in enc.outputs.items()},
             "bytes_per_row": sum(k * i for k, i in out), "floats_per_row": sum(k for k, _ in out),
-            "input": list(cls.input_size_of(spec)) if cls.source == "model" or inner else None,
+            "input": list(cls.input_size_of(spec_meta)) if cls.source == "model" or inner else None,
             "weights": sum(p.numel() for m in nets for p in m.parameters())}  # fmt: skip
 
 
@@ -118,7 +120,8 @@ def units(cfg, rc, fc, tc) -> dict:
     u = {"scenes": scenes, "states_per_scene": round(per_scene, 1), "states": states,
          "frames": {s: frames[s] * looks[s] for s in SPLITS},
          "render": [cfg.render.height, cfg.render.width],
-         "featurize": {m: {**cache_of(fc, m), "rows": rows} for m in fc.modalities},
+         "featurize": {m: {**cache_of(fc, m), "rows": rows}
+                       for m in featurized_modalities(cfg.to_dict())},
          "episode_length": COSTS["warm_start_episode_length"]["value"] if warm else tc.max_steps,
          "speech_clips": sum(clips.values()), "speech_recognised": heard,
          "speech_backends": list(sc.backends),
@@ -169,6 +172,16 @@ def stages(cfg, rc, fc, tc, u: dict, cols: dict) -> list[dict]:
         lambda g, c: frames * max(render / max(c - 1, 1), write),
         frames * pix * C["rollouts_bytes_per_frame_128"]["value"],
         chunk * max(2 * rc.workers, 4))  # fmt: skip
+    pc, P = perception_config(cfg), C["perception"]
+    per = pc.batch_size / 16 * (math.prod(pc.input_size) / 128**2 if pc.input_size else pix)
+    steps = {t: getattr(pc, f"{t}_steps") for t in pc.tasks}
+    trained = P["read_ms_per_frame"] / 1e3 * (pc.train_frames or u["states"]["train"]) + 2 * P[
+        "read_ms_per_frame"
+    ] / 1e3 * (pc.eval_frames or u["states"]["val"])
+    add("perception", ", ".join(f"{t} {n(s)} steps" for t, s in steps.items()),
+        lambda g, c: trained + P["scoring_s"] + sum(
+            s * per * P[f"{'cpu' if g == 0 else 'gpu'}_s_per_step_16_128"][t]
+            for t, s in steps.items()))  # fmt: skip
     host, act = C["featurize_host"], C["featurize_activation_factor"]["value"]
     for m, f in u["featurize"].items():
         if f["key"] not in C["featurize_fps"]:

@@ -76,6 +76,9 @@ def fake(root: Path, out: str, metrics: set[str]) -> None:
         if out.endswith("curves.json"):  # the report reads the training curves' points
             p.write_text("[]")
             return
+        if out == "reports/perception/metrics.json":  # and the perception networks' figures
+            p.write_text(json.dumps(fake_perception_metrics()))
+            return
         p.write_text(json.dumps({"value": 1} if out in metrics else {"fake": out}))
         return
     p.mkdir(parents=True)
@@ -84,6 +87,15 @@ def fake(root: Path, out: str, metrics: set[str]) -> None:
         for s in ("train", "val", "test"):
             (p / s / "meta").mkdir(parents=True)
             (p / s / "meta" / "rollouts.json").write_text(s)
+
+
+def fake_perception_metrics() -> dict:
+    from evaluate.report import PERCEPTION_FIGURES
+
+    return {
+        task: {"steps": 1, **{s: {k: 0.5 for k, _ in figures} for s in ("val", "test")}}
+        for task, figures in PERCEPTION_FIGURES.items()
+    }
 
 
 def copy_evaluation(root: Path, source: str, run_name: str) -> None:

@@ -109,7 +109,10 @@ def test_default_reproduces_its_measured_stage_times():
     assert minutes["rollouts"] == pytest.approx(2.5, rel=0.1)
     assert minutes["featurize@rgb"] == pytest.approx(2.5, rel=0.05)
     assert minutes["train"] / len(est["units"]["runs"]) == pytest.approx(6.2, rel=0.05)
-    assert est["total"]["time_s"]["cpu"] / 60 == pytest.approx(45, rel=0.15)
+    # That run had no perception stage (the default's est_ rows came later).
+    total = est["total"]["time_s"]["cpu"] / 60 - minutes["perception"]
+    assert total == pytest.approx(45, rel=0.15)
+    assert minutes["perception"] == pytest.approx(18.5, rel=0.1)  # the default's, measured
 
 
 def test_gpu_columns_and_cores():

@@ -718,7 +718,9 @@ def test_dvc_region_stage_runs_after_rgb():
     params = yaml.safe_load((REPO / "params.yaml").read_text())
     stages = expanded(dvc)
     featurize = {k.partition("@")[2]: v for k, v in stages.items() if k.startswith("featurize@")}
-    assert list(featurize) == params["featurize"]["modalities"]
+    from pipeline.caches import featurized_modalities
+
+    assert list(featurize) == featurized_modalities(params)
     for m, stage in featurize.items():
         deps, outs = set(stage["deps"]), set(stage["outs"])
         assert "datasets/rollouts" in deps and not deps & outs, m

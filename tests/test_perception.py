@@ -301,3 +301,15 @@ def test_featurize_stages_depend_on_their_checkpoint():
         d.startswith("datasets/perception") for d in dvc["featurize@segmentation"]["deps"]
     )
     assert "datasets/perception" in dvc["perception"]["outs"]
+
+
+def test_the_attention_picture_finds_an_estimated_region_input():
+    from evaluate.attention import attention_input
+    from featurize.modalities.region import RegionProcessor
+
+    with_att, without = RegionProcessor(8, attention=True), RegionProcessor(8, attention=False)
+    assert attention_input({"rgb": None, "region_attention": with_att}) == (
+        "region_attention", "region")  # fmt: skip
+    assert attention_input({"est_region_attention": with_att}) == (
+        "est_region_attention", "est_region")  # fmt: skip
+    assert attention_input({"region_feature": without}) is None
