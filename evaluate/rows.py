@@ -35,6 +35,13 @@ ESTIMATED = "est_"
 """Prefix of a row on estimated modalities (``est_segmentation``): its twin on the simulator's
 exact channels is the same name without it (``segmentation``)."""
 METRICS = ("success", "spl")
+
+
+def twin_of(variant: str) -> str | None:
+    """The ground-truth twin of a row on estimated modalities (None for any other row)."""
+    return variant.removeprefix(ESTIMATED) if variant.startswith(ESTIMATED) else None
+
+
 BUCKETS = ("all", "hard")
 
 
@@ -56,7 +63,7 @@ class Row:
     @property
     def twin(self) -> str | None:
         """The ground-truth row of a row on estimated modalities."""
-        return self.variant.removeprefix(ESTIMATED) if self.variant.startswith(ESTIMATED) else None
+        return twin_of(self.variant)
 
     @property
     def train_minus_test(self) -> float | None:
@@ -133,7 +140,7 @@ def table_rows(
     rows = []
     for variant in sorted(runs, key=rank):
         value, difference, counts = {}, {}, {}
-        twin = variant.removeprefix(ESTIMATED) if variant.startswith(ESTIMATED) else None
+        twin = twin_of(variant)
         vs_twin = {} if twin in runs else None
         for metric in METRICS:
             for bucket in BUCKETS:

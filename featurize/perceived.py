@@ -21,6 +21,13 @@ import torch.nn.functional as F
 from featurize.encoders import RANDOM_SEED, Encoder, WeightsMissingError, fingerprint_of
 
 
+def share_processors(estimated, twin) -> None:
+    """Register every training input of modality ``twin`` on ``estimated`` as ``est_<input>``,
+    with the same processor factory: an estimated row is processed as its twin is."""
+    for name, factory in twin.processors.items():
+        estimated.processor(f"est_{name}")(factory)
+
+
 def checkpoint_files(spec) -> tuple[str, ...]:
     """The checkpoint an estimated modality's settings name (``Modality.files``)."""
     return () if spec.weights in ("random", "pretrained") else (str(spec.weights),)

@@ -82,6 +82,10 @@ class PerceptionConfig:
         if self.input_size and (len(self.input_size) != 2 or min(self.input_size) < 32):
             raise ConfigError("perception.input_size must be [height, width], each >= 32, or []")
 
+    def steps_of(self, task: str) -> int:
+        """Optimiser steps of network ``task`` (``TASK_steps``)."""
+        return getattr(self, f"{task}_steps")
+
 
 def perception_config(cfg: PipelineConfig) -> PerceptionConfig:
     return build(PerceptionConfig, cfg.section("perception"), "perception")

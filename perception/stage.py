@@ -30,17 +30,12 @@ import torch.nn.functional as F
 from tqdm import tqdm
 
 from perception import models
-from perception.config import PerceptionConfig
+from perception.config import TASKS, PerceptionConfig
 from perception.data import Frames, augment, detection_targets, flip_targets, read_frames
 from pipeline.constants import CLASSES
 
 EVAL_BATCH = 32
 PICTURE_FRAMES = 4
-
-
-def task_steps(cfg: PerceptionConfig, task: str) -> int:
-    return {"segmentation": cfg.segmentation_steps, "depth": cfg.depth_steps,
-            "detection": cfg.detection_steps}[task]  # fmt: skip
 
 
 def new_network(cfg: PerceptionConfig, task: str, size: tuple[int, int]) -> torch.nn.Module:
@@ -71,7 +66,7 @@ def loss_of(task: str, net, x: torch.Tensor, frames: Frames, idx, flips, cfg) ->
 def fit(task: str, frames: Frames, cfg: PerceptionConfig, device: torch.device):
     """The trained network and its loss per step."""
     net = new_network(cfg, task, tuple(frames.rgb.shape[-2:])).to(device).train()
-    steps = task_steps(cfg, task)
+    steps = cfg.steps_of(task)
     opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     warm = max(1, steps // 20)
 
@@ -266,7 +261,7 @@ def task_record(cfg: PerceptionConfig, task: str, provenance: dict, train: Frame
     """What a checkpoint of ``task`` records: the settings that shaped it, the size of the
     frames it learnt from and their fingerprint."""
     settings = dataclasses.asdict(cfg)
-    for other in ("segmentation", "depth", "detection"):
+    for other in TASKS:
         if other != task:
             settings.pop(f"{other}_steps")
     settings.pop("tasks")
@@ -291,7 +286,7 @@ def run_stage(
     plots: Path,
     provenance: dict,
 ) -> dict[str, Any]:
-    from pipeline.outputs import output_lock, replace, temporary_path, write_text
+    from pipeline.outputs import output_lock, write_bytes, write_text, writing_folder
 
     device = torch.device(cfg.device)
     if cfg.threads:
@@ -317,8 +312,6 @@ def run_stage(
             else:
                 net, losses = fit(task, train, cfg, device)
                 write_text(partial / f"{task}.losses.json", json.dumps(losses))
-                from pipeline.outputs import write_bytes
-
                 write_bytes(done, models.save(net, record))
                 write_text(done_key, record_key(record))
             curves[task] = losses
@@ -330,20 +323,12 @@ def run_stage(
             }
             picture(task, net, held["test"], device, plots / f"{task}.png")
         loss_picture(curves, plots / "losses.png")
-        tmp = temporary_path(out)
-        if tmp.exists():
-            shutil.rmtree(tmp)
-        tmp.mkdir(parents=True)
-        for task in cfg.tasks:
-            shutil.copyfile(partial / f"{task}.pt", tmp / f"{task}.pt")
-        (tmp / "meta.json").write_text(
-            json.dumps(
-                {"tasks": list(cfg.tasks), "train_frames": len(train),
-                 "eval_frames": {s: len(f) for s, f in held.items()}, **provenance},
-                indent=2, sort_keys=True,
-            ) + "\n"
-        )  # fmt: skip
-        replace(tmp, out)
+        with writing_folder(out) as tmp:
+            for task in cfg.tasks:
+                shutil.copyfile(partial / f"{task}.pt", tmp / f"{task}.pt")
+            meta = {"tasks": list(cfg.tasks), "train_frames": len(train),
+                    "eval_frames": {s: len(f) for s, f in held.items()}, **provenance}  # fmt: skip
+            (tmp / "meta.json").write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
         write_text(metrics_path, json.dumps(metrics, indent=2, sort_keys=True) + "\n")
         shutil.rmtree(partial, ignore_errors=True)
     return metrics

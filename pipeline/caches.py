@@ -21,39 +21,34 @@ SYNTHETIC = "synthetic"
 """The featurize source of generated test caches (``train.synthetic``): made from nothing."""
 
 
-def cache_inputs(modality: str, params: Mapping[str, Any]) -> tuple[str, ...]:
-    """The other caches ``featurize@modality`` reads under ``params``' featurize settings."""
-    from featurize import registry
+def _made_featurize_config(modality: str, params: Mapping[str, Any]):
+    """The typed featurize section without the synthetic caches (made from nothing, so not
+    checked), or None when ``modality`` itself is synthetic."""
     from featurize.config import featurize_config
 
     section = dict(params.get("featurize") or {})
     spec = section.get(modality)
     if isinstance(spec, Mapping) and spec.get("source") == SYNTHETIC:
-        return ()
-    synthetic = [
-        m for m, v in section.items() if isinstance(v, Mapping) and v.get("source") == SYNTHETIC
-    ]
-    for m in synthetic:  # the featurize section of the others is checked without them
-        section.pop(m)
-    return registry.cache_inputs(modality, featurize_config(section))
+        return None
+    made = {k: v for k, v in section.items()
+            if not (isinstance(v, Mapping) and v.get("source") == SYNTHETIC)}  # fmt: skip
+    return featurize_config(made)
+
+
+def cache_inputs(modality: str, params: Mapping[str, Any]) -> tuple[str, ...]:
+    """The other caches ``featurize@modality`` reads under ``params``' featurize settings."""
+    from featurize import registry
+
+    fcfg = _made_featurize_config(modality, params)
+    return () if fcfg is None else registry.cache_inputs(modality, fcfg)
 
 
 def cache_files(modality: str, params: Mapping[str, Any]) -> tuple[str, ...]:
     """Files besides caches that ``featurize@modality`` reads (a perception checkpoint)."""
     from featurize import registry
-    from featurize.config import featurize_config
 
-    spec = (params.get("featurize") or {}).get(modality)
-    if isinstance(spec, Mapping) and spec.get("source") == SYNTHETIC:
-        return ()
-    fcfg = featurize_config(
-        {
-            k: v
-            for k, v in (params.get("featurize") or {}).items()
-            if not (isinstance(v, Mapping) and v.get("source") == SYNTHETIC)
-        }
-    )
-    return tuple(registry.load(modality).files(fcfg.settings(modality)))
+    fcfg = _made_featurize_config(modality, params)
+    return () if fcfg is None else tuple(registry.load(modality).files(fcfg.settings(modality)))
 
 
 def caches_read(modalities: list[str], params: Mapping[str, Any]) -> list[str]:

@@ -174,7 +174,7 @@ def stages(cfg, rc, fc, tc, u: dict, cols: dict) -> list[dict]:
         chunk * max(2 * rc.workers, 4))  # fmt: skip
     pc, P = perception_config(cfg), C["perception"]
     per = pc.batch_size / 16 * (math.prod(pc.input_size) / 128**2 if pc.input_size else pix)
-    steps = {t: getattr(pc, f"{t}_steps") for t in pc.tasks}
+    steps = {t: pc.steps_of(t) for t in pc.tasks}
     trained = P["read_ms_per_frame"] / 1e3 * (pc.train_frames or u["states"]["train"]) + 2 * P[
         "read_ms_per_frame"
     ] / 1e3 * (pc.eval_frames or u["states"]["val"])

@@ -7,8 +7,8 @@ from __future__ import annotations
 import torch.nn.functional as F
 
 from featurize import registry
-from featurize.modalities.depth import DepthConfig, DepthProcessor
-from featurize.perceived import PerceptionEncoder, checkpoint_files
+from featurize.modalities.depth import DEPTH, DepthConfig
+from featurize.perceived import PerceptionEncoder, checkpoint_files, share_processors
 
 EST_DEPTH = registry.register(
     registry.Modality("est_depth", settings=DepthConfig, files=checkpoint_files)
@@ -31,7 +31,4 @@ class EstimatedDepth(PerceptionEncoder):
         return {"features": F.interpolate(d, size=tuple(self.spec.map_size), mode="bilinear")}
 
 
-@EST_DEPTH.processor("est_depth")
-def _est_depth(shapes, dropout=0.0):
-    shape = shapes["features"]
-    return DepthProcessor(shape[0] if len(shape) == 3 else 1)
+share_processors(EST_DEPTH, DEPTH)

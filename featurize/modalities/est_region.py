@@ -9,14 +9,8 @@ from __future__ import annotations
 import torch
 
 from featurize import registry
-from featurize.modalities.region import (
-    ProposalProcessor,
-    RegionConfig,
-    RegionEncoder,
-    RegionProcessor,
-    rcnn_regions,
-)
-from featurize.perceived import PerceptionEncoder, checkpoint_files
+from featurize.modalities.region import REGION, RegionConfig, RegionEncoder, rcnn_regions
+from featurize.perceived import PerceptionEncoder, checkpoint_files, share_processors
 
 DISTINCT_IOU = 0.5
 """Detections overlapping a more confident one by more than this IoU, of any class, are not
@@ -26,7 +20,7 @@ EST_REGION = registry.register(
     registry.Modality(
         "est_region",
         settings=RegionConfig,
-        layout=("features", "boxes", "mask"),
+        layout=REGION.layout,
         files=checkpoint_files,
     )
 )
@@ -52,16 +46,4 @@ class EstimatedRegions(PerceptionEncoder, RegionEncoder):
         return {k: v.float() if v.is_floating_point() else v for k, v in out.items()}
 
 
-@EST_REGION.processor("est_region_feature")
-def _est_region_feature(shapes, dropout=0.0):
-    return RegionProcessor(shapes["features"][-1], attention=False)
-
-
-@EST_REGION.processor("est_region_attention")
-def _est_region_attention(shapes, dropout=0.0):
-    return RegionProcessor(shapes["features"][-1], attention=True)
-
-
-@EST_REGION.processor("est_region_proposal")
-def _est_region_proposal(shapes, dropout=0.0):
-    return ProposalProcessor()
+share_processors(EST_REGION, REGION)

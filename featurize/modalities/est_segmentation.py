@@ -8,10 +8,9 @@ from __future__ import annotations
 import torch.nn.functional as F
 
 from featurize import registry
-from featurize.modalities.segmentation import SegmentationConfig
-from featurize.perceived import PerceptionEncoder, checkpoint_files
+from featurize.modalities.segmentation import SEGMENTATION, SegmentationConfig
+from featurize.perceived import PerceptionEncoder, checkpoint_files, share_processors
 from pipeline.constants import CLASSES
-from train.processors import spatial
 
 EST_SEGMENTATION = registry.register(
     registry.Modality("est_segmentation", settings=SegmentationConfig, files=checkpoint_files)
@@ -34,6 +33,4 @@ class EstimatedSegmentation(PerceptionEncoder):
         return {"features": F.adaptive_avg_pool2d(probs, self.spec.grid)}
 
 
-@EST_SEGMENTATION.processor("est_segmentation")
-def _est_segmentation(shapes, dropout=0.0):
-    return spatial(shapes, "est_segmentation", 0.0)
+share_processors(EST_SEGMENTATION, SEGMENTATION)
