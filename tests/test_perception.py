@@ -313,3 +313,15 @@ def test_the_attention_picture_finds_an_estimated_region_input():
     assert attention_input({"est_region_attention": with_att}) == (
         "est_region_attention", "est_region")  # fmt: skip
     assert attention_input({"region_feature": without}) is None
+
+
+def test_dvc_yaml_lists_the_pictures_of_the_networks_trained():
+    from pipeline.config import load_config
+    from pipeline.dvcgen import expanded, stages
+
+    params = load_config(None, REPO / "params.yaml").to_dict()
+    params["perception"] = {**params["perception"], "tasks": ["segmentation"]}
+    dvc = expanded({"stages": stages(params)})
+    plots = [next(iter(p)) for p in dvc["perception"]["plots"]]
+    assert plots == ["reports/perception/segmentation.png", "reports/perception/losses.png"]
+    assert "reports/perception/depth.png" not in dvc["report"]["deps"]
