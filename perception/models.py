@@ -10,6 +10,7 @@ modalities do.
 from __future__ import annotations
 
 import io
+import math
 from collections import OrderedDict
 from pathlib import Path
 from typing import Any
@@ -17,6 +18,7 @@ from typing import Any
 import torch
 import torch.nn.functional as F
 from torch import nn
+from torchvision.ops import MultiScaleRoIAlign
 
 from pipeline.constants import CLASS_INDEX, CLASSES
 
@@ -196,6 +198,57 @@ class DetectorTrunk(nn.Module):
         return OrderedDict([("0", self.smooth(y))])
 
 
+def _bin_weights(start, length, bins: int, samples: int, size: int) -> torch.Tensor:
+    """(R, bins, size): along one axis, the bilinear weights by which each of ``bins`` bins of
+    R boxes (``start``, ``length`` in feature pixels) averages its ``samples`` sample points,
+    with torchvision's ``roi_align`` rules (aligned=False): boxes at least one pixel long,
+    samples beyond one pixel outside the map weigh nothing, others clamp to the border."""
+    step = length.clamp(min=1.0) / bins
+    at = torch.arange(bins, dtype=start.dtype, device=start.device)[None, :, None]
+    at = at + (torch.arange(samples, dtype=start.dtype, device=start.device) + 0.5) / samples
+    pos = start[:, None, None] + at * step[:, None, None]
+    valid = ((pos >= -1.0) & (pos <= size)).to(pos.dtype) / samples
+    pos = pos.clamp(min=0.0)
+    low = pos.floor().long()
+    edge = low >= size - 1
+    low = low.clamp(max=size - 1)
+    frac = torch.where(edge, 0.0, pos - low)
+    out = torch.zeros(len(start), bins, size, dtype=start.dtype, device=start.device)
+    out.scatter_add_(2, low, (1 - frac) * valid)
+    out.scatter_add_(2, torch.where(edge, low, low + 1), frac * valid)
+    return out
+
+
+class SeparableRoIAlign(MultiScaleRoIAlign):
+    """``torchvision.ops.MultiScaleRoIAlign`` on one feature level, computed as matrix products.
+
+    RoIAlign's bilinear sampling is separable: a box's pooled map is ``Wy @ F @ Wx.T`` with
+    per-axis weight matrices (:func:`_bin_weights`), so the forward pass and its gradient are
+    two small matrix products per image instead of torchvision's scalar CPU kernels (whose
+    backward took over half of the detector's training step here). Same values (float32) as
+    ``roi_align(..., sampling_ratio=samples, aligned=False)``; no parameters, so checkpoints of
+    either are interchangeable."""
+
+    def __init__(self, level: str = "0", output_size: int = 7, samples: int = 2):
+        super().__init__([level], output_size, samples)
+        self.level, self.size, self.samples = level, output_size, samples
+
+    def forward(self, features: dict, boxes: list, image_shapes: list) -> torch.Tensor:
+        x = features[self.level]
+        size = max(max(s) for s in image_shapes)
+        scale = 2.0 ** round(math.log2(max(x.shape[-2:]) / size))
+        n, h, w = self.size, x.shape[-2], x.shape[-1]
+        out = []
+        with torch.autocast(x.device.type, enabled=False):
+            for fmap, b in zip(x.float(), boxes, strict=True):
+                b = b.float() * scale
+                wy = _bin_weights(b[:, 1], b[:, 3] - b[:, 1], n, self.samples, h)
+                wx = _bin_weights(b[:, 0], b[:, 2] - b[:, 0], n, self.samples, w)
+                rows = torch.einsum("riy,cyx->rcix", wy, fmap)
+                out.append(torch.einsum("rcix,rjx->rcij", rows, wx))
+        return torch.cat(out) if out else x.new_zeros((0, x.shape[1], n, n))
+
+
 def detector(
     num_classes: int = len(DETECTION_CLASSES) + 1,
     size: int = 128,
@@ -209,7 +262,6 @@ def detector(
     from torchvision.models.detection import FasterRCNN
     from torchvision.models.detection.anchor_utils import AnchorGenerator
     from torchvision.models.detection.faster_rcnn import FastRCNNPredictor, TwoMLPHead
-    from torchvision.ops import MultiScaleRoIAlign
 
     backbone = DetectorTrunk(weights, width)
     net = FasterRCNN(
@@ -224,7 +276,7 @@ def detector(
         rpn_post_nms_top_n_train=300,
         rpn_pre_nms_top_n_test=500,
         rpn_post_nms_top_n_test=150,
-        box_roi_pool=MultiScaleRoIAlign(["0"], output_size=7, sampling_ratio=2),
+        box_roi_pool=SeparableRoIAlign("0", output_size=7, samples=2),
         box_head=TwoMLPHead(width * 49, representation),
         box_predictor=FastRCNNPredictor(representation, num_classes),
         box_score_thresh=0.01,

@@ -70,6 +70,29 @@ def test_trunk_strides_and_network_shapes():
     assert len(out) == 2 and set(out[0]) == {"boxes", "labels", "scores"}
 
 
+def test_separable_roi_align_matches_torchvision():
+    from torchvision.ops import MultiScaleRoIAlign
+
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(3, 5, 16, 12, generator=g, requires_grad=True)
+    # Boxes inside, across and beyond the map's edges, thinner than a feature pixel, and an image
+    # with no boxes; the map is stride 8 of a 128 x 96 image.
+    corner = torch.rand(3, 24, 2, generator=g) * torch.tensor([120.0, 150]) - 12
+    size = torch.rand(3, 24, 2, generator=g) * 70 + 0.05
+    boxes = list(torch.cat([corner, corner + size], -1))
+    boxes[1] = boxes[1][:0]
+    boxes[2][0] = torch.tensor([90.0, 120, 96, 128])  # at the bottom-right border
+    shapes = [(128, 96)] * 3
+    want = MultiScaleRoIAlign(["0"], 7, 2)({"0": x}, boxes, shapes)
+    got = models.SeparableRoIAlign("0", 7, 2)({"0": x}, boxes, shapes)
+    assert got.shape == want.shape == (48, 5, 7, 7)
+    torch.testing.assert_close(got, want, rtol=0, atol=1e-5)
+    grad = torch.randn(want.shape, generator=g)
+    (want_grad,) = torch.autograd.grad(want, x, grad)
+    (got_grad,) = torch.autograd.grad(got, x, grad)
+    torch.testing.assert_close(got_grad, want_grad, rtol=0, atol=1e-4)
+
+
 def test_checkpoint_round_trip_and_refusals(tmp_path):
     torch.manual_seed(0)
     net = models.build("segmentation", {"width": 32}, "random").eval()

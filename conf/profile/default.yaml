@@ -29,8 +29,9 @@ speech: {dev_per_target: 3, test_per_target: 6, max_eval_per_split: 144}
 # of render alone, against 0.42 with rendering in the writing process).
 rollouts: {policy: coverage, workers: 1}
 # Perception networks (the estimated modalities) within 15 minutes on 2 cores: 6,000 training
-# frames, steps at about 0.55 s (segmentation), 0.6 s (depth) and 1.5 s (detection) a batch
-# of 16 under bfloat16 autocast; scored on 400 frames of each of the validation and test splits.
+# frames, steps at about 0.55 s (segmentation), 0.6 s (depth) and 0.9 s (detection, its RoIAlign
+# as matrix products: perception.models.SeparableRoIAlign) a batch of 16 under bfloat16 autocast;
+# scored on 400 frames of each of the validation and test splits.
 perception: {segmentation_steps: 400, depth_steps: 350, detection_steps: 240, batch_size: 16,
   train_frames: 6000, eval_frames: 400}
 featurize:
