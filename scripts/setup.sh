@@ -45,8 +45,10 @@ if ! "$PY" -m uv --version >/dev/null 2>&1; then
   log "pip install uv"
   "$PY" -m pip install -q uv
 fi
-log "uv sync (locked)"
-"$PY" -m uv sync --frozen --python "$PY" --quiet
+# Byte-compiled at install: with PYTHONDONTWRITEBYTECODE set (as on these machines) every
+# process would otherwise compile torch and DVC from source again (`import torch` 6.3 s -> 3.1 s).
+log "uv sync (locked, byte-compiled)"
+"$PY" -m uv sync --frozen --compile-bytecode --python "$PY" --quiet
 
 # --- NLTK WordNet from Debian (nltk.download cannot reach its server here) -------------------
 WN=.venv/nltk_data/corpora/wordnet
