@@ -8,7 +8,9 @@ bfloat16 autocast side by side in one run.
   ``featurize.batch_size``.
 
 The last JSON object holds ``TASK_steps_per_s_float32``, ``TASK_steps_per_s_bfloat16``,
-``TASK_train_speedup``, ``MODALITY_frames_per_s_float32`` / ``_bfloat16`` and
+``TASK_train_speedup``, ``detection_roi_align_speedup`` (bfloat16 steps with
+``models.SeparableRoIAlign`` over those with torchvision's RoIAlign, side by side),
+``MODALITY_frames_per_s_float32`` / ``_bfloat16`` and
 ``MODALITY_encode_speedup``.
 """
 
@@ -31,7 +33,9 @@ def _batch(n: int, h: int, w: int, g: torch.Generator) -> dict:
     return {"rgb": rgb, "boxes": box}
 
 
-def _train_rate(task: str, cfg, precision: str, size, repeats: int) -> float:
+def _train_rate(task: str, cfg, precision: str, size, repeats: int, roi_align="") -> float:
+    """Training steps per second; for the detector, ``roi_align: torchvision`` swaps its
+    RoIAlign for torchvision's own (the reference of ``models.SeparableRoIAlign``)."""
     import dataclasses
 
     from perception import stage
@@ -51,6 +55,10 @@ def _train_rate(task: str, cfg, precision: str, size, repeats: int) -> float:
         fingerprint="bench",
     )
     net = stage.new_network(cfg, task, (h, w)).train()
+    if roi_align == "torchvision":
+        from torchvision.ops import MultiScaleRoIAlign
+
+        net.roi_heads.box_roi_pool = MultiScaleRoIAlign(["0"], output_size=7, sampling_ratio=2)
     opt = torch.optim.AdamW(net.parameters(), lr=1e-4)
     idx, flips = torch.arange(n), torch.zeros(n, dtype=torch.bool)
 
@@ -106,6 +114,13 @@ def bench_perception(args) -> dict:
             print(f"train {task} {precision}: {rate:.2f} steps/s")
         figures[f"{task}_train_speedup"] = round(
             figures[f"{task}_steps_per_s_bfloat16"] / figures[f"{task}_steps_per_s_float32"], 3
+        )
+    if "detection" in pcfg.tasks:  # the RoIAlign as matrix products against torchvision's
+        rate = _train_rate("detection", pcfg, "bfloat16", size, repeats, "torchvision")
+        figures["detection_steps_per_s_torchvision_roi_align"] = round(rate, 3)
+        print(f"train detection bfloat16, torchvision's RoIAlign: {rate:.2f} steps/s")
+        figures["detection_roi_align_speedup"] = round(
+            figures["detection_steps_per_s_bfloat16"] / rate, 3
         )
     for modality in TASK_OF:
         for precision in ("float32", "bfloat16"):

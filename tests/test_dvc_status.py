@@ -3,6 +3,7 @@ status on the generated dvc.yaml, with every stage's outputs faked and committed
 
 from __future__ import annotations
 
+import copy
 import json
 import os
 import shutil
@@ -45,9 +46,10 @@ def _status(root: Path) -> set[str]:
     return set(json.loads(proc.stdout or "{}"))
 
 
-@pytest.fixture
-def repo(tmp_path):
-    root = tmp_path / "repo"
+@pytest.fixture(scope="module")
+def committed(tmp_path_factory):
+    """A project with every stage's outputs faked and committed: ``dvc status`` is clean."""
+    root = tmp_path_factory.mktemp("status") / "repo"
     for package in PACKAGES:
         shutil.copytree(
             REPO / package, root / package, ignore=shutil.ignore_patterns("__pycache__")
@@ -74,6 +76,15 @@ def repo(tmp_path):
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert _status(root) == set()
     return root, params
+
+
+@pytest.fixture
+def repo(committed, tmp_path):
+    """A copy of the committed project for one test to change."""
+    source, params = committed
+    root = tmp_path / "repo"
+    shutil.copytree(source, root, symlinks=True)
+    return root, copy.deepcopy(params)
 
 
 def test_adding_a_variant_reruns_only_its_stages_and_the_report(repo):

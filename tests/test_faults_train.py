@@ -73,15 +73,17 @@ def test_two_processes_train_the_same_model_bit_for_bit(setup, tmp_path):
     for split in ("train", "val"):  # segmentation_region reads three caches
         write_synthetic_caches(root, split, scenes[split], seed=int(split == "val"))
     cfg = with_train(cfg, learner="savn", episodes=8, dropout=0.25)
-    outs = []
-    for hash_seed in ("1", "2"):
+    outs, procs = [], []
+    for hash_seed in ("1", "2"):  # side by side, one core each
         out = tmp_path / f"run{hash_seed}"
         job = tmp_path / f"job{hash_seed}.pkl"
         job.write_bytes(pickle.dumps((cfg, scenes, out)))
-        env = {**os.environ, "PYTHONHASHSEED": hash_seed}
-        subprocess.run([sys.executable, "-c", TRAIN_IN_CHILD, str(job)], check=True, env=env,
-                       cwd=REPO, timeout=300)  # fmt: skip
+        env = {**os.environ, "PYTHONHASHSEED": hash_seed, "OMP_NUM_THREADS": "1"}
+        procs.append(subprocess.Popen([sys.executable, "-c", TRAIN_IN_CHILD, str(job)], env=env,
+                                      cwd=REPO))  # fmt: skip
         outs.append(out)
+    for proc in procs:
+        assert proc.wait(timeout=300) == 0
     for name in ("last.pt", "best.pt"):
         a = torch.load(outs[0] / "checkpoints" / name, weights_only=False)
         b = torch.load(outs[1] / "checkpoints" / name, weights_only=False)
