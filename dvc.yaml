@@ -136,101 +136,10 @@ stages:
     - rollouts
     outs:
     - datasets/rollouts
-  perception:
-    desc: 'Segmentation, depth and detection networks trained on the training split''s ground truth and
-      scored on the validation and test scenes: the estimated modalities.'
-    cmd: python -m pipeline perception --rollouts datasets/rollouts --out datasets/perception --metrics
-      reports/perception/metrics.json --plots reports/perception
-    deps:
-    - datasets/rollouts/train
-    - datasets/rollouts/val
-    - datasets/rollouts/test
-    - evaluate/__init__.py
-    - evaluate/commands.py
-    - featurize/__init__.py
-    - featurize/cache.py
-    - featurize/commands.py
-    - featurize/config.py
-    - featurize/encoders.py
-    - featurize/frames.py
-    - featurize/modalities/__init__.py
-    - featurize/modalities/rgb.py
-    - featurize/openvino.py
-    - featurize/registry.py
-    - perception/__init__.py
-    - perception/commands.py
-    - perception/config.py
-    - perception/data.py
-    - perception/models.py
-    - perception/stage.py
-    - pipeline/__init__.py
-    - pipeline/__main__.py
-    - pipeline/bench.py
-    - pipeline/caches.py
-    - pipeline/cli.py
-    - pipeline/config.py
-    - pipeline/constants.py
-    - pipeline/dvcgen.py
-    - pipeline/errors.py
-    - pipeline/estimate.py
-    - pipeline/jsonl.py
-    - pipeline/outputs.py
-    - pipeline/provenance.py
-    - pipeline/rollouts/__init__.py
-    - pipeline/rollouts/commands.py
-    - pipeline/rollouts/config.py
-    - pipeline/rollouts/encoder.py
-    - pipeline/rollouts/policies.py
-    - pipeline/rollouts/reader.py
-    - pipeline/rollouts/stats.py
-    - pipeline/rollouts/writer.py
-    - pipeline/runs.py
-    - pipeline/savn_import/__init__.py
-    - pipeline/savn_import/commands.py
-    - pipeline/sim/__init__.py
-    - pipeline/sim/appearance.py
-    - pipeline/sim/assets.py
-    - pipeline/sim/commands.py
-    - pipeline/sim/floorplan.py
-    - pipeline/sim/geometry.py
-    - pipeline/sim/graph.py
-    - pipeline/sim/layout.py
-    - pipeline/sim/placement.py
-    - pipeline/sim/recipes.py
-    - pipeline/sim/render.py
-    - pipeline/sim/scene.py
-    - pipeline/sim/store.py
-    - pipeline/speech/__init__.py
-    - pipeline/speech/commands.py
-    - pipeline/speech/config.py
-    - train/__init__.py
-    - train/commands.py
-    - train/processors.py
-    params:
-    - scenes
-    - render
-    - visibility
-    - rollouts
-    - perception
-    outs:
-    - datasets/perception
-    metrics:
-    - reports/perception/metrics.json:
-        cache: false
-    plots:
-    - reports/perception/segmentation.png:
-        cache: false
-    - reports/perception/depth.png:
-        cache: false
-    - reports/perception/detection.png:
-        cache: false
-    - reports/perception/losses.png:
-        cache: false
   featurize:
     foreach:
       rgb:
         deps:
-        - featurize/modalities/rgb.py
         - featurize/modalities/rgb.py
         - featurize/modalities/rgb.py
         - featurize/modalities/rgb.py
@@ -246,13 +155,11 @@ stages:
         - featurize/modalities/segmentation.py
         - featurize/modalities/segmentation.py
         - featurize/modalities/segmentation.py
-        - featurize/modalities/segmentation.py
         params:
         - featurize.segmentation
         - featurize.segmentation
       depth:
         deps:
-        - featurize/modalities/depth.py
         - featurize/modalities/depth.py
         - featurize/modalities/depth.py
         - featurize/modalities/depth.py
@@ -268,32 +175,9 @@ stages:
         - datasets/features/test/rgb
         - featurize/modalities/region.py
         - featurize/modalities/rgb.py
-        - datasets/features/train/rgb
         params:
         - featurize.region
         - featurize.rgb
-      est_segmentation:
-        deps:
-        - datasets/perception/segmentation.pt
-        - featurize/modalities/est_segmentation.py
-        - featurize/modalities/rgb.py
-        - featurize/modalities/segmentation.py
-        - featurize/perceived.py
-        - perception/models.py
-        params:
-        - featurize.est_segmentation
-        - featurize.est_segmentation
-      est_region:
-        deps:
-        - datasets/perception/detection.pt
-        - featurize/modalities/est_region.py
-        - featurize/modalities/region.py
-        - featurize/modalities/rgb.py
-        - featurize/perceived.py
-        - perception/models.py
-        params:
-        - featurize.est_region
-        - featurize.est_region
     do:
       desc: Per-frame tensors of one modality per split; training memory-maps them.
       cmd: python -m pipeline featurize --modality ${key} --rollouts datasets/rollouts --out datasets/features
@@ -370,7 +254,6 @@ stages:
       - ${item.deps[2]}
       - ${item.deps[3]}
       - ${item.deps[4]}
-      - ${item.deps[5]}
       params:
       - featurize.splits
       - featurize.batch_size
@@ -470,9 +353,6 @@ stages:
         - datasets/scenes
         - datasets/scenes
         - datasets/scenes
-        - datasets/scenes
-        - datasets/scenes
-        - datasets/scenes
         params:
         - variants.baseline
         - variants.baseline
@@ -483,9 +363,6 @@ stages:
         - datasets/features/train/segmentation
         - datasets/features/val/segmentation
         - featurize/modalities/segmentation.py
-        - datasets/features/train/segmentation
-        - datasets/features/train/segmentation
-        - datasets/features/train/segmentation
         params:
         - variants.segmentation
         - featurize.segmentation
@@ -496,9 +373,6 @@ stages:
         - datasets/features/train/region
         - datasets/features/val/region
         - featurize/modalities/region.py
-        - datasets/features/train/region
-        - datasets/features/train/region
-        - datasets/features/train/region
         params:
         - variants.region_feature
         - featurize.region
@@ -509,39 +383,10 @@ stages:
         - datasets/features/train/region
         - datasets/features/val/region
         - featurize/modalities/region.py
-        - datasets/features/train/region
-        - datasets/features/train/region
-        - datasets/features/train/region
         params:
         - variants.region_attention
         - featurize.region
         variant: region_attention
-        seed: 0
-      est_segmentation:
-        deps:
-        - datasets/features/train/est_segmentation
-        - datasets/features/val/est_segmentation
-        - featurize/modalities/est_segmentation.py
-        - featurize/modalities/segmentation.py
-        - featurize/perceived.py
-        - perception/models.py
-        params:
-        - variants.est_segmentation
-        - featurize.est_segmentation
-        variant: est_segmentation
-        seed: 0
-      est_region_attention:
-        deps:
-        - datasets/features/train/est_region
-        - datasets/features/val/est_region
-        - featurize/modalities/est_region.py
-        - featurize/modalities/region.py
-        - featurize/perceived.py
-        - perception/models.py
-        params:
-        - variants.est_region_attention
-        - featurize.est_region
-        variant: est_region_attention
         seed: 0
     do:
       desc: One stage per trained Table II row (train.variants) and seed (train.seeds).
@@ -634,9 +479,6 @@ stages:
       - ${item.deps[0]}
       - ${item.deps[1]}
       - ${item.deps[2]}
-      - ${item.deps[3]}
-      - ${item.deps[4]}
-      - ${item.deps[5]}
       params:
       - scenes
       - render
@@ -924,9 +766,6 @@ stages:
         deps:
         - datasets/scenes
         - datasets/scenes
-        - datasets/scenes
-        - datasets/scenes
-        - datasets/scenes
         params:
         - variants.baseline
         - variants.baseline
@@ -936,9 +775,6 @@ stages:
         deps:
         - datasets/features/test/segmentation
         - featurize/modalities/segmentation.py
-        - datasets/features/test/segmentation
-        - datasets/features/test/segmentation
-        - datasets/features/test/segmentation
         params:
         - variants.segmentation
         - featurize.segmentation
@@ -948,9 +784,6 @@ stages:
         deps:
         - datasets/features/test/region
         - featurize/modalities/region.py
-        - datasets/features/test/region
-        - datasets/features/test/region
-        - datasets/features/test/region
         params:
         - variants.region_feature
         - featurize.region
@@ -960,37 +793,10 @@ stages:
         deps:
         - datasets/features/test/region
         - featurize/modalities/region.py
-        - datasets/features/test/region
-        - datasets/features/test/region
-        - datasets/features/test/region
         params:
         - variants.region_attention
         - featurize.region
         variant: region_attention
-        seed: 0
-      est_segmentation:
-        deps:
-        - datasets/features/test/est_segmentation
-        - featurize/modalities/est_segmentation.py
-        - featurize/modalities/segmentation.py
-        - featurize/perceived.py
-        - perception/models.py
-        params:
-        - variants.est_segmentation
-        - featurize.est_segmentation
-        variant: est_segmentation
-        seed: 0
-      est_region_attention:
-        deps:
-        - datasets/features/test/est_region
-        - featurize/modalities/est_region.py
-        - featurize/modalities/region.py
-        - featurize/perceived.py
-        - perception/models.py
-        params:
-        - variants.est_region_attention
-        - featurize.est_region
-        variant: est_region_attention
         seed: 0
     do:
       desc: Each trained row on the test split, told the true and the recognised target.
@@ -1104,9 +910,6 @@ stages:
       - train/synthetic.py
       - ${item.deps[0]}
       - ${item.deps[1]}
-      - ${item.deps[2]}
-      - ${item.deps[3]}
-      - ${item.deps[4]}
       params:
       - scenes
       - render
@@ -1156,28 +959,19 @@ stages:
           cache: false
   report:
     cmd: python -m pipeline report --evals datasets/eval --out reports/eval --metrics reports/metrics.json
-      --timing reports/timing --models datasets/models --perception reports/perception
+      --timing reports/timing --models datasets/models
     deps:
     - datasets/scenes
-    - reports/perception/metrics.json
-    - reports/perception/segmentation.png
-    - reports/perception/depth.png
-    - reports/perception/detection.png
-    - reports/perception/losses.png
     - datasets/eval/baseline
     - datasets/eval/segmentation
     - datasets/eval/region_feature
     - datasets/eval/region_attention
-    - datasets/eval/est_segmentation
-    - datasets/eval/est_region_attention
     - datasets/eval/random
     - datasets/eval/oracle
     - datasets/models/baseline/curves.json
     - datasets/models/segmentation/curves.json
     - datasets/models/region_feature/curves.json
     - datasets/models/region_attention/curves.json
-    - datasets/models/est_segmentation/curves.json
-    - datasets/models/est_region_attention/curves.json
     - reports/timing/baseline.json
     - reports/timing/baseline.steps.json
     - reports/timing/segmentation.json
@@ -1186,10 +980,6 @@ stages:
     - reports/timing/region_feature.steps.json
     - reports/timing/region_attention.json
     - reports/timing/region_attention.steps.json
-    - reports/timing/est_segmentation.json
-    - reports/timing/est_segmentation.steps.json
-    - reports/timing/est_region_attention.json
-    - reports/timing/est_region_attention.steps.json
     - reports/timing/random.json
     - reports/timing/random.steps.json
     - reports/timing/oracle.json
@@ -1299,8 +1089,6 @@ stages:
     - variants.segmentation
     - variants.region_feature
     - variants.region_attention
-    - variants.est_segmentation
-    - variants.est_region_attention
     outs:
     - reports/eval
     metrics:

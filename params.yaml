@@ -169,8 +169,6 @@ train:
   - segmentation
   - region_feature
   - region_attention
-  - est_segmentation
-  - est_region_attention
   seed: 0
   seeds:
   - 0

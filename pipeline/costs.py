@@ -13,7 +13,7 @@ from pathlib import Path
 
 from featurize.config import featurize_config
 from perception.config import perception_config
-from pipeline.caches import featurized_modalities
+from pipeline.caches import cache_files, featurized_modalities
 from pipeline.config import ConfigError, compose, conf_dir_of, dump_params, load_config, read_params
 from pipeline.constants import SPLITS, TARGETS
 from pipeline.errors import UserError
@@ -178,10 +178,11 @@ def stages(cfg, rc, fc, tc, u: dict, cols: dict) -> list[dict]:
     trained = P["read_ms_per_frame"] / 1e3 * (pc.train_frames or u["states"]["train"]) + 2 * P[
         "read_ms_per_frame"
     ] / 1e3 * (pc.eval_frames or u["states"]["val"])
-    add("perception", ", ".join(f"{t} {n(s)} steps" for t, s in steps.items()),
-        lambda g, c: trained + P["scoring_s"] + sum(
-            s * per * P[f"{'cpu' if g == 0 else 'gpu'}_s_per_step_16_128"][t]
-            for t, s in steps.items()))  # fmt: skip
+    if any(cache_files(m, cfg.to_dict()) for m in u["featurize"]):  # as dvc.yaml has it
+        add("perception", ", ".join(f"{t} {n(s)} steps" for t, s in steps.items()),
+            lambda g, c: trained + P["scoring_s"] + sum(
+                s * per * P[f"{'cpu' if g == 0 else 'gpu'}_s_per_step_16_128"][t]
+                for t, s in steps.items()))  # fmt: skip
     host, act = C["featurize_host"], C["featurize_activation_factor"]["value"]
     for m, f in u["featurize"].items():
         if f["key"] not in C["featurize_fps"]:

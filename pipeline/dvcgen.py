@@ -191,20 +191,25 @@ def stages(params: Mapping[str, Any]) -> dict[str, Any]:
         "params": _params("rollouts", params),
         "outs": ["datasets/rollouts"],
     }
-    out["perception"] = {
-        "desc": "Segmentation, depth and detection networks trained on the training split's "
-        "ground truth and scored on the validation and test scenes: the estimated modalities.",
-        "cmd": "python -m pipeline perception --rollouts datasets/rollouts --out "
-        "datasets/perception --metrics reports/perception/metrics.json --plots reports/perception",
-        "deps": [
-            *(f"datasets/rollouts/{s}" for s in SPLITS),
-            *code_deps("perception.commands"),
-        ],
-        "params": _params("perception", params),
-        "outs": ["datasets/perception"],
-        "metrics": [{"reports/perception/metrics.json": {"cache": False}}],
-        "plots": [{png: {"cache": False}} for png in perception_plots(params)],
-    }
+    # The perception stage runs where a featurized modality reads one of its checkpoints.
+    perceived = any(cache_files(m, params) for m in featurized_modalities(params))
+    if perceived:
+        out["perception"] = {
+            "desc": "Segmentation, depth and detection networks trained on the training "
+            "split's ground truth and scored on the validation and test scenes: the estimated "
+            "modalities.",
+            "cmd": "python -m pipeline perception --rollouts datasets/rollouts --out "
+            "datasets/perception --metrics reports/perception/metrics.json --plots "
+            "reports/perception",
+            "deps": [
+                *(f"datasets/rollouts/{s}" for s in SPLITS),
+                *code_deps("perception.commands"),
+            ],
+            "params": _params("perception", params),
+            "outs": ["datasets/perception"],
+            "metrics": [{"reports/perception/metrics.json": {"cache": False}}],
+            "plots": [{png: {"cache": False}} for png in perception_plots(params)],
+        }
     featurize = {}
     for m in featurized_modalities(params):
         reads = list(cache_inputs(m, params))
@@ -327,12 +332,11 @@ def stages(params: Mapping[str, Any]) -> dict[str, Any]:
     evals = [*(name for name, _, _ in runs), *REFERENCE_AGENTS]
     out["report"] = {
         "cmd": "python -m pipeline report --evals datasets/eval --out reports/eval --metrics "
-        "reports/metrics.json --timing reports/timing --models datasets/models --perception "
-        "reports/perception",
+        "reports/metrics.json --timing reports/timing --models datasets/models"
+        + (" --perception reports/perception" if perceived else ""),
         "deps": [
             "datasets/scenes",  # the sample trajectories' floor plans
-            "reports/perception/metrics.json",
-            *perception_plots(params),
+            *(["reports/perception/metrics.json", *perception_plots(params)] if perceived else []),
             *(f"datasets/eval/{e}" for e in evals),
             *(f"datasets/models/{name}/curves.json" for name, _, _ in runs),
             *(f"reports/timing/{e}{x}.json" for e in evals for x in ("", ".steps")),

@@ -109,10 +109,18 @@ def test_default_reproduces_its_measured_stage_times():
     assert minutes["rollouts"] == pytest.approx(2.5, rel=0.1)
     assert minutes["featurize@rgb"] == pytest.approx(2.5, rel=0.05)
     assert minutes["train"] / len(est["units"]["runs"]) == pytest.approx(6.2, rel=0.05)
-    # That run had no perception stage (the default's est_ rows came later).
-    total = est["total"]["time_s"]["cpu"] / 60 - minutes["perception"]
-    assert total == pytest.approx(45, rel=0.15)
-    assert minutes["perception"] == pytest.approx(18.5, rel=0.1)  # the default's, measured
+    assert "perception" not in minutes  # no row reads an estimated modality
+    assert est["total"]["time_s"]["cpu"] / 60 == pytest.approx(45, rel=0.15)
+
+
+def test_the_estimated_profile_adds_the_perception_stage():
+    """Its steps' costs were measured in the estimated profile's run (README, Estimated
+    modalities): segmentation 3.7 min, depth 3.4, detection about 2.2 at the measured rate,
+    frames read in about 1.7 min, scoring and pictures about 1."""
+    est = estimate("--profile", "estimated")
+    minutes = {s["stage"]: s["time_s"]["cpu"] / 60 for s in est["stages"]}
+    assert minutes["perception"] == pytest.approx(12.0, rel=0.1)
+    assert {"featurize@est_segmentation", "featurize@est_region"} <= set(minutes)
 
 
 def test_gpu_columns_and_cores():

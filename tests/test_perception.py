@@ -313,11 +313,10 @@ def test_encoders_run_their_checkpoint_at_its_size(tmp_path):
 
 
 def test_featurize_stages_depend_on_their_checkpoint():
-    from pipeline.config import load_config
+    from pipeline.config import compose
     from pipeline.dvcgen import expanded, stages
 
-    params = load_config(None, REPO / "params.yaml").to_dict()
-    dvc = expanded({"stages": stages(params)})
+    dvc = expanded({"stages": stages(compose("estimated", REPO / "conf"))})
     assert "datasets/perception/segmentation.pt" in dvc["featurize@est_segmentation"]["deps"]
     assert "datasets/perception/detection.pt" in dvc["featurize@est_region"]["deps"]
     assert not any(
@@ -339,12 +338,31 @@ def test_the_attention_picture_finds_an_estimated_region_input():
 
 
 def test_dvc_yaml_lists_the_pictures_of_the_networks_trained():
-    from pipeline.config import load_config
+    from pipeline.config import compose
     from pipeline.dvcgen import expanded, stages
 
-    params = load_config(None, REPO / "params.yaml").to_dict()
+    params = compose("estimated", REPO / "conf")
     params["perception"] = {**params["perception"], "tasks": ["segmentation"]}
     dvc = expanded({"stages": stages(params)})
     plots = [next(iter(p)) for p in dvc["perception"]["plots"]]
     assert plots == ["reports/perception/segmentation.png", "reports/perception/losses.png"]
     assert "reports/perception/depth.png" not in dvc["report"]["deps"]
+
+
+def test_the_perception_stage_runs_only_where_an_estimated_modality_is_featurized():
+    from pipeline.config import compose
+    from pipeline.dvcgen import expanded, stages
+
+    for profile in ("default", "tiny"):
+        dvc = expanded({"stages": stages(compose(profile, REPO / "conf"))})
+        assert "perception" not in dvc
+        assert not any(n.startswith("featurize@est_") for n in dvc)
+        assert "--perception" not in dvc["report"]["cmd"]
+        assert not any(d.startswith("reports/perception") for d in dvc["report"]["deps"])
+    params = compose("tiny", REPO / "conf")
+    params["train"]["variants"] = [*params["train"]["variants"], "est_segmentation"]
+    dvc = expanded({"stages": stages(params)})
+    assert dvc["featurize@est_segmentation"]["deps"].count("datasets/perception/segmentation.pt")
+    assert "datasets/perception" in dvc["perception"]["outs"]
+    assert "--perception reports/perception" in dvc["report"]["cmd"]
+    assert "reports/perception/metrics.json" in dvc["report"]["deps"]

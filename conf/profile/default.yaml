@@ -59,8 +59,7 @@ featurize:
 # states (under bfloat16 autocast), DAgger, then a3c. Why this recipe and what was measured:
 # train/README.md, "Training recipe of the default profile". The caches cover every state, so
 # a missing row is an error.
-train: {variants: [baseline, segmentation, region_feature, region_attention, est_segmentation,
-    est_region_attention], learner: a3c,
+train: {variants: [baseline, segmentation, region_feature, region_attention], learner: a3c,
   lr: 0.0005, episodes: 14000,
   num_envs: 32, eval_every: 1000, val_per_room_type: 25, hidden_size: 128, threads: 2,
   missing_features: error, pretrain_updates: 1500, pretrain_batch: 256,
