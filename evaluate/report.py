@@ -128,15 +128,17 @@ def read_timing(tfile: Path, name: str) -> tuple[dict, list[list[float]], Path]:
     return summary, steps, sfile
 
 
-def load_evaluations(root: Path, timing_root: Path | None = None) -> dict[str, dict]:
-    """Every finished evaluation under ``root`` with its timing summary (``timing_root/NAME.json``)
-    and per-step times (``NAME.steps.json`` beside it), each checked for agreement between its
-    files."""
+def load_evaluations(
+    root: Path, timing_root: Path | None = None, names: list[str] | None = None
+) -> dict[str, dict]:
+    """Every finished evaluation under ``root`` (or only those of ``names``) with its timing
+    summary (``timing_root/NAME.json``) and per-step times (``NAME.steps.json`` beside it), each
+    checked for agreement between its files."""
     from pipeline.jsonl import read_jsonl
 
     out = {}
     for d in sorted(Path(root).glob("*")):
-        if not d.is_dir() or ".tmp" in d.name:
+        if not d.is_dir() or ".tmp" in d.name or (names is not None and d.name not in names):
             continue
         metrics = _read_json(d / "metrics.json", d.name)
         episodes = read_jsonl(d / "episodes.jsonl", _rerun(d.name))
@@ -156,21 +158,23 @@ def load_evaluations(root: Path, timing_root: Path | None = None) -> dict[str, d
     return out
 
 
-def trained_variants(cfg) -> list[str]:
-    """The Table II rows this profile trains (``train.variants``; empty: all)."""
-    variants = list(cfg.section("variants"))
-    chosen = list(cfg.section("train").get("variants") or [])
-    return chosen or variants
+def profile_runs(cfg) -> list[str]:
+    """The evaluations a profile's report reads: its training runs (each trained variant with
+    each seed) and the reference agents. Others under the evaluations' folder (a profile's
+    rows from before, runs made by hand) are not its inputs and stay out."""
+    from pipeline.provenance import trained_runs
+
+    return [name for name, _, _ in trained_runs(cfg.to_dict())] + list(REFERENCE_AGENTS)
 
 
 def check_complete(cfg, root: Path, evals: dict) -> None:
-    """Every variant the profile trains must have its evaluation: one missing is an error, not
-    a row silently left out."""
-    for v in trained_variants(cfg):
-        if v not in evals:
+    """Every run the profile trains must have its evaluation: one missing is an error, not a
+    row silently left out."""
+    for name in profile_runs(cfg):
+        if name not in evals and name not in REFERENCE_AGENTS:
             raise UserError(
-                f"{Path(root) / v} is missing, but profile {cfg.profile!r} trains {v}; run "
-                f"`dvc repro evaluate@{v}` (after `dvc repro train@{v}`)"
+                f"{Path(root) / name} is missing, but profile {cfg.profile!r} trains {name}; "
+                f"run `dvc repro evaluate@{name}` (after `dvc repro train@{name}`)"
             )
 
 
@@ -288,7 +292,7 @@ def write_report(
     import matplotlib
 
     matplotlib.use("Agg")
-    evals = load_evaluations(evals_root, timing_root)
+    evals = load_evaluations(evals_root, timing_root, profile_runs(cfg))
     check_complete(cfg, evals_root, evals)
     rows = rows_of(evals, models_root)
     flat = json.dumps(flat_metrics(evals, rows), indent=1)
