@@ -159,19 +159,19 @@ def load_evaluations(
 
 
 def profile_runs(cfg) -> list[str]:
-    """The evaluations a profile's report reads: its training runs (each trained variant with
-    each seed) and the reference agents. Others under the evaluations' folder (a profile's
-    rows from before, runs made by hand) are not its inputs and stay out."""
+    """The training runs of a profile: each trained variant with each seed. With the reference
+    agents, the evaluations its report reads; others under the evaluations' folder (a
+    profile's rows from before, runs made by hand) are not its inputs and stay out."""
     from pipeline.provenance import trained_runs
 
-    return [name for name, _, _ in trained_runs(cfg.to_dict())] + list(REFERENCE_AGENTS)
+    return [name for name, _, _ in trained_runs(cfg.to_dict())]
 
 
 def check_complete(cfg, root: Path, evals: dict) -> None:
     """Every run the profile trains must have its evaluation: one missing is an error, not a
     row silently left out."""
     for name in profile_runs(cfg):
-        if name not in evals and name not in REFERENCE_AGENTS:
+        if name not in evals:
             raise UserError(
                 f"{Path(root) / name} is missing, but profile {cfg.profile!r} trains {name}; "
                 f"run `dvc repro evaluate@{name}` (after `dvc repro train@{name}`)"
@@ -292,7 +292,7 @@ def write_report(
     import matplotlib
 
     matplotlib.use("Agg")
-    evals = load_evaluations(evals_root, timing_root, profile_runs(cfg))
+    evals = load_evaluations(evals_root, timing_root, [*profile_runs(cfg), *REFERENCE_AGENTS])
     check_complete(cfg, evals_root, evals)
     rows = rows_of(evals, models_root)
     flat = json.dumps(flat_metrics(evals, rows), indent=1)

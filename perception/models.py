@@ -231,19 +231,18 @@ class SeparableRoIAlign(MultiScaleRoIAlign):
 
     def __init__(self, level: str = "0", output_size: int = 7, samples: int = 2):
         super().__init__([level], output_size, samples)
-        self.level, self.size, self.samples = level, output_size, samples
 
     def forward(self, features: dict, boxes: list, image_shapes: list) -> torch.Tensor:
-        x = features[self.level]
+        x = features[self.featmap_names[0]]
         size = max(max(s) for s in image_shapes)
         scale = 2.0 ** round(math.log2(max(x.shape[-2:]) / size))
-        n, h, w = self.size, x.shape[-2], x.shape[-1]
+        (n, _), h, w = self.output_size, x.shape[-2], x.shape[-1]
         out = []
         with torch.autocast(x.device.type, enabled=False):
             for fmap, b in zip(x.float(), boxes, strict=True):
                 b = b.float() * scale
-                wy = _bin_weights(b[:, 1], b[:, 3] - b[:, 1], n, self.samples, h)
-                wx = _bin_weights(b[:, 0], b[:, 2] - b[:, 0], n, self.samples, w)
+                wy = _bin_weights(b[:, 1], b[:, 3] - b[:, 1], n, self.sampling_ratio, h)
+                wx = _bin_weights(b[:, 0], b[:, 2] - b[:, 0], n, self.sampling_ratio, w)
                 rows = torch.einsum("riy,cyx->rcix", wy, fmap)
                 out.append(torch.einsum("rcix,rjx->rcij", rows, wx))
         return torch.cat(out) if out else x.new_zeros((0, x.shape[1], n, n))

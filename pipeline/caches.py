@@ -51,6 +51,12 @@ def cache_files(modality: str, params: Mapping[str, Any]) -> tuple[str, ...]:
     return () if fcfg is None else tuple(registry.load(modality).files(fcfg.settings(modality)))
 
 
+def reads_perception(params: Mapping[str, Any]) -> bool:
+    """Whether a cache the profile makes reads a perception checkpoint: dvc.yaml then has the
+    perception stage (and the estimate costs it)."""
+    return any(cache_files(m, params) for m in featurized_modalities(params))
+
+
 def caches_read(modalities: list[str], params: Mapping[str, Any]) -> list[str]:
     """``modalities`` and, transitively, the caches they were made from."""
     out: list[str] = []

@@ -13,7 +13,7 @@ from pathlib import Path
 
 from featurize.config import featurize_config
 from perception.config import perception_config
-from pipeline.caches import cache_files, featurized_modalities
+from pipeline.caches import featurized_modalities, reads_perception
 from pipeline.config import ConfigError, compose, conf_dir_of, dump_params, load_config, read_params
 from pipeline.constants import SPLITS, TARGETS
 from pipeline.errors import UserError
@@ -172,13 +172,14 @@ def stages(cfg, rc, fc, tc, u: dict, cols: dict) -> list[dict]:
         lambda g, c: frames * max(render / max(c - 1, 1), write),
         frames * pix * C["rollouts_bytes_per_frame_128"]["value"],
         chunk * max(2 * rc.workers, 4))  # fmt: skip
-    pc, P = perception_config(cfg), C["perception"]
-    per = pc.batch_size / 16 * (math.prod(pc.input_size) / 128**2 if pc.input_size else pix)
-    steps = {t: pc.steps_of(t) for t in pc.tasks}
-    trained = P["read_ms_per_frame"] / 1e3 * (pc.train_frames or u["states"]["train"]) + 2 * P[
-        "read_ms_per_frame"
-    ] / 1e3 * (pc.eval_frames or u["states"]["val"])
-    if any(cache_files(m, cfg.to_dict()) for m in u["featurize"]):  # as dvc.yaml has it
+    if reads_perception(cfg.to_dict()):  # as dvc.yaml has it
+        pc, P = perception_config(cfg), C["perception"]
+        per = pc.batch_size / 16 * (math.prod(pc.input_size) / 128**2 if pc.input_size else pix)
+        steps = {t: pc.steps_of(t) for t in pc.tasks}
+        read_s = P["read_ms_per_frame"] / 1e3
+        trained = read_s * (pc.train_frames or u["states"]["train"]) + 2 * read_s * (
+            pc.eval_frames or u["states"]["val"]
+        )
         add("perception", ", ".join(f"{t} {n(s)} steps" for t, s in steps.items()),
             lambda g, c: trained + P["scoring_s"] + sum(
                 s * per * P[f"{'cpu' if g == 0 else 'gpu'}_s_per_step_16_128"][t]

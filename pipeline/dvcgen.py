@@ -174,7 +174,13 @@ def perception_plots(params: Mapping[str, Any]) -> list[str]:
 
 def stages(params: Mapping[str, Any]) -> dict[str, Any]:
     """dvc.yaml's ``stages`` for resolved ``params``."""
-    from pipeline.caches import cache_files, cache_inputs, caches_read, featurized_modalities
+    from pipeline.caches import (
+        cache_files,
+        cache_inputs,
+        caches_read,
+        featurized_modalities,
+        reads_perception,
+    )
     from pipeline.provenance import trained_runs, variant_caches
 
     out: dict[str, Any] = {}
@@ -191,8 +197,7 @@ def stages(params: Mapping[str, Any]) -> dict[str, Any]:
         "params": _params("rollouts", params),
         "outs": ["datasets/rollouts"],
     }
-    # The perception stage runs where a featurized modality reads one of its checkpoints.
-    perceived = any(cache_files(m, params) for m in featurized_modalities(params))
+    perceived = reads_perception(params)
     if perceived:
         out["perception"] = {
             "desc": "Segmentation, depth and detection networks trained on the training "
