@@ -531,7 +531,7 @@ stages:
   commands:
     desc: Every test episode's target spoken (held-out phrasings and voices) and recognised once; all
       evaluations share it.
-    cmd: python -m pipeline commands --out datasets/commands/commands.jsonl
+    cmd: python -m pipeline commands --out datasets/commands/commands.jsonl --timing reports/timing/commands.json
     deps:
     - datasets/scenes
     - evaluate/__init__.py
@@ -640,6 +640,9 @@ stages:
     - speech
     outs:
     - datasets/commands/commands.jsonl
+    metrics:
+    - reports/timing/commands.json:
+        cache: false
   reference:
     foreach:
       random: {}

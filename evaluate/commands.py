@@ -62,6 +62,11 @@ def register(sub) -> None:
     p.add_argument("--split", help="episodes' split (default: episodes.split)")
     p.add_argument("--scenes", type=Path, default=DEFAULT_STORE)
     p.add_argument("--out", type=Path, default=COMMANDS_FILE)
+    p.add_argument(
+        "--timing",
+        type=Path,
+        help="wall-clock seconds per command (default: OUT's stem + .timing.json beside it)",
+    )
     p.set_defaults(func=cmd_commands)
 
     p = sub.add_parser("export-eval-mcap", help="an evaluation episode as MCAP for Foxglove")
@@ -180,7 +185,7 @@ def _episodes(cfg, split: str, store: Path):
     return scenes, sample_episodes(scenes, cfg.episodes.per_room_type, cfg.episodes.seed)
 
 
-def _hear(cfg, episodes) -> list[dict]:
+def _hear(cfg, episodes) -> tuple[list[dict], list[float]]:
     from evaluate.voice import VoiceCommander, hear_episodes
     from pipeline.speech.config import speech_config
 
@@ -222,7 +227,7 @@ def _evaluate(args, cfg, out: Path) -> int:
         raise UserError(f"{out} exists; pass --overwrite to replace it")
     agent, name = make_agent(args, cfg)
     scenes, episodes = _episodes(cfg, split, args.scenes)
-    heard = None
+    heard, speech_seconds = None, []
     if args.voice_from:
         heard = read_jsonl(args.voice_from, "re-run `dvc repro commands`")
         if len(heard) != len(episodes):
@@ -230,7 +235,7 @@ def _evaluate(args, cfg, out: Path) -> int:
                 f"{args.voice_from} has {len(heard)} commands for {len(episodes)} episodes: re-run `dvc repro commands`"
             )
     elif args.voice:
-        heard = _hear(cfg, episodes)
+        heard, speech_seconds = _hear(cfg, episodes)
     records, timings = evaluate_agent(agent, scenes, episodes, heard, split)
     metrics = {"agent": name, "split": split, "true_target": evaluate_metrics(records)}
     if args.variant:
@@ -243,7 +248,8 @@ def _evaluate(args, cfg, out: Path) -> int:
                 np.mean([r["speech"]["recognised_target"] == r["target"] for r in records])
             ),
         }
-        timing["speech_seconds_mean"] = float(np.mean([h["seconds"] for h in heard]))
+    if speech_seconds:  # recognised here, not read from a commands file
+        timing["speech_seconds_mean"] = float(np.mean(speech_seconds))
     figures = (
         _attention_figure(agent, scenes, records, split, cfg) if hasattr(agent, "play") else []
     )
@@ -264,9 +270,22 @@ def _evaluate(args, cfg, out: Path) -> int:
 def cmd_commands(args) -> int:
     cfg = load_config(args.profile, args.params)
     _, episodes = _episodes(cfg, args.split or cfg.episodes.split, args.scenes)
-    heard = _hear(cfg, episodes)
+    heard, seconds = _hear(cfg, episodes)
     with output_lock(args.out, "commands"):
         write_text(args.out, "".join(json.dumps(h) + "\n" for h in heard))
+    # Wall-clock figures go beside the evaluations' timings, outside what DVC hashes.
+    timing = args.timing or args.out.with_name(f"{args.out.stem}.timing.json")
+    write_text(
+        timing,
+        json.dumps(
+            {
+                "commands": len(seconds),
+                "seconds_mean": float(np.mean(seconds)) if seconds else 0.0,
+                "seconds_p95": float(np.percentile(seconds, 95)) if seconds else 0.0,
+            },
+            indent=1,
+        ),
+    )
     right = np.mean([h["recognised_target"] == h["target"] for h in heard])
     print(f"{args.out}: {len(heard)} commands, target recognised right in {100 * right:.1f}%")
     return 0

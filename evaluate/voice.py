@@ -78,13 +78,17 @@ class VoiceCommander:
         return Heard(transcript, found.target, float(found.confidence), time.perf_counter() - t0)
 
 
-def hear_episodes(commander: VoiceCommander, episodes, progress: bool = True) -> list[dict]:
-    """Speak and recognise every episode's command once (variants then share the results)."""
+def hear_episodes(
+    commander: VoiceCommander, episodes, progress: bool = True
+) -> tuple[list[dict], list[float]]:
+    """Speak and recognise every episode's command once (variants then share the results).
+    Returns one record per episode and, apart, each command's wall-clock seconds: the records
+    are an output DVC hashes, so they hold nothing that changes from run to run."""
     import sys
 
     from tqdm import tqdm
 
-    out = []
+    out, seconds = [], []
     for k, ep in enumerate(
         tqdm(episodes, desc="spoken commands", file=sys.stderr, disable=not progress)
     ):
@@ -101,8 +105,8 @@ def hear_episodes(commander: VoiceCommander, episodes, progress: bool = True) ->
                 "transcript": heard.transcript,
                 "recognised_target": heard.target,
                 "confidence": heard.confidence,
-                "seconds": round(heard.seconds, 4),
                 "error": heard.error,
             }
         )
-    return out
+        seconds.append(heard.seconds)
+    return out, seconds

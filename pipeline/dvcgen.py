@@ -300,10 +300,12 @@ def stages(params: Mapping[str, Any]) -> dict[str, Any]:
     out["commands"] = {
         "desc": "Every test episode's target spoken (held-out phrasings and voices) and "
         "recognised once; all evaluations share it.",
-        "cmd": "python -m pipeline commands --out datasets/commands/commands.jsonl",
+        "cmd": "python -m pipeline commands --out datasets/commands/commands.jsonl "
+        "--timing reports/timing/commands.json",
         "deps": ["datasets/scenes", *code_deps("evaluate.commands")],
         "params": _params("commands", params),
         "outs": ["datasets/commands/commands.jsonl"],
+        "metrics": [{"reports/timing/commands.json": {"cache": False}}],
     }
     # An evaluation's wall-clock summary is a metrics file (numbers only); its per-step times,
     # one list per episode, a plain output beside it that git tracks as it does the summary.

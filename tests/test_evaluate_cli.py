@@ -141,6 +141,31 @@ def test_voice_from_recognised_commands(tmp_path, store, capsys):
     assert code == 2 and "dvc repro commands" in capsys.readouterr().err
 
 
+def test_commands_file_is_the_same_bytes_whatever_the_wall_clock(tmp_path, store, monkeypatch):
+    """Each command's seconds go to the timing file; the commands file DVC hashes has none."""
+    import itertools
+
+    from evaluate import voice
+
+    clock = itertools.count(1)
+
+    def hear(self, command, room_type):  # a recogniser whose latency changes every call
+        return voice.Heard(command.text, None, 0.0, next(clock) / 10, "heard nothing")
+
+    monkeypatch.setattr(voice.VoiceCommander, "hear", hear)
+    outs = []
+    for run in ("a", "b"):
+        out, timing = tmp_path / run / "commands.jsonl", tmp_path / run / "commands.json"
+        args = ["commands", "--profile", "tiny", "--params", PARAMS, "--scenes", str(store)]
+        assert main([*args, "--out", str(out), "--timing", str(timing)]) == 0
+        summary = json.loads(timing.read_text())
+        assert summary["commands"] == 4 * 8 and summary["seconds_mean"] > 0
+        outs.append(out.read_bytes())
+    assert outs[0] == outs[1] and b"seconds" not in outs[0]
+    rows = [json.loads(line) for line in outs[0].decode().splitlines()]
+    assert len(rows) == 4 * 8 and all(r["recognised_target"] is None for r in rows)
+
+
 def test_export_evaluation_episode_to_mcap(tmp_path, store, tiny_scene, tiny_cfg):
     import numpy as np
     from mcap.reader import make_reader

@@ -188,6 +188,9 @@ def test_speech_stage_tiny(tmp_path):
     prov = json.loads((tmp_path / "provenance.json").read_text())
     assert prov["backend"] == "whisper" and prov["config"] == {"speech": prov["config"]["speech"]}
     assert "latency_s" in json.loads((tmp_path / "timing.json").read_text())["whisper"]
+    per_clip = [json.loads(x) for x in (tmp_path / "r.jsonl").read_text().splitlines()]
+    assert len(per_clip) == sum(b["clips"] for b in m.values())
+    assert all("seconds" not in r and r["backend"] in m for r in per_clip)  # no times in it
     rows = [
         json.loads(x) for x in (tmp_path / "corpus" / "manifest.jsonl").read_text().splitlines()
     ]

@@ -107,7 +107,8 @@ def _run_speech(args) -> int:
     with tmp.open("w") as f:
         for results in per_clip.values():
             for r in results:
-                f.write(json.dumps(r.__dict__) + "\n")
+                # Latency is in timing.json: the per-clip file DVC hashes holds no times.
+                f.write(json.dumps({k: v for k, v in r.__dict__.items() if k != "seconds"}) + "\n")
     tmp.replace(args.results)
     args.plot.parent.mkdir(parents=True, exist_ok=True)
     n = len(evaluation_rows(cfg, rows))
