@@ -987,6 +987,7 @@ stages:
     - reports/timing/random.steps.json
     - reports/timing/oracle.json
     - reports/timing/oracle.steps.json
+    - reports/timing/commands.json
     - evaluate/__init__.py
     - evaluate/agents.py
     - evaluate/attention.py

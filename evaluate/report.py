@@ -30,6 +30,8 @@ SAVN_PAPER = {
     "SAVN": (16.15, 40.86, 13.91, 28.70),
 }
 REFERENCE_AGENTS = ("random", "oracle")
+COMMANDS_TIMING = "commands.json"
+"""The spoken commands' wall-clock summary (``commands --timing``), beside the evaluations'."""
 
 
 def _rerun(name: str) -> str:
@@ -128,6 +130,15 @@ def read_timing(tfile: Path, name: str) -> tuple[dict, list[list[float]], Path]:
     return summary, steps, sfile
 
 
+def _commands_seconds(path: Path) -> float:
+    try:
+        return float(json.loads(path.read_text())["seconds_mean"])
+    except (json.JSONDecodeError, KeyError, TypeError, ValueError):
+        raise UserError(
+            f"{path} is not the spoken commands' timing summary: re-run `dvc repro commands`"
+        ) from None
+
+
 def load_evaluations(
     root: Path, timing_root: Path | None = None, names: list[str] | None = None
 ) -> dict[str, dict]:
@@ -142,7 +153,8 @@ def load_evaluations(
             continue
         metrics = _read_json(d / "metrics.json", d.name)
         episodes = read_jsonl(d / "episodes.jsonl", _rerun(d.name))
-        timing, steps, sfile = read_timing(timing_file(root, d.name, timing_root), d.name)
+        tfile = timing_file(root, d.name, timing_root)
+        timing, steps, sfile = read_timing(tfile, d.name)
         check_evaluation(d, metrics, episodes, sfile, steps)
         out[d.name] = {
             "metrics": metrics,
@@ -151,6 +163,11 @@ def load_evaluations(
             "latency": timing["latency"],
             "speech_seconds": timing.get("speech_seconds_mean"),
         }
+        if out[d.name]["speech_seconds"] is None and "speech" in metrics:
+            # Told the targets of `commands`' file: its wall-clock summary lies beside.
+            commands = tfile.with_name(COMMANDS_TIMING)
+            if commands.exists():
+                out[d.name]["speech_seconds"] = _commands_seconds(commands)
     if not out:
         raise FileNotFoundError(
             f"no evaluations under {root}: run `dvc repro` (or `python -m pipeline evaluate`) first"

@@ -347,6 +347,7 @@ def stages(params: Mapping[str, Any]) -> dict[str, Any]:
             *(f"datasets/eval/{e}" for e in evals),
             *(f"datasets/models/{name}/curves.json" for name, _, _ in runs),
             *(f"reports/timing/{e}{x}.json" for e in evals for x in ("", ".steps")),
+            "reports/timing/commands.json",  # the speech seconds per command
             *code_deps("evaluate.commands"),
         ],
         "params": _params("report", params),

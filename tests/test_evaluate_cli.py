@@ -135,6 +135,21 @@ def test_voice_from_recognised_commands(tmp_path, store, capsys):
             assert not r["voice"]["success"] and r["voice"]["episode_length"] == 0
     # The oracle walks to the wrong target; it succeeds only where that is also in sight.
     assert m["voice"]["all"]["success"] < 0.7
+    # The report's seconds per command come from the commands' own timing summary.
+    from evaluate.report import load_evaluations
+    from pipeline.errors import UserError
+
+    assert (
+        load_evaluations(tmp_path / "eval", tmp_path / "timing")["oracle"]["speech_seconds"] is None
+    )
+    summary = tmp_path / "timing" / "commands.json"
+    summary.write_text(json.dumps({"commands": len(heard), "seconds_mean": 0.25}))
+    assert (
+        load_evaluations(tmp_path / "eval", tmp_path / "timing")["oracle"]["speech_seconds"] == 0.25
+    )
+    summary.write_text("{}")
+    with pytest.raises(UserError, match="dvc repro commands"):
+        load_evaluations(tmp_path / "eval", tmp_path / "timing")
     bad = tmp_path / "short.jsonl"
     bad.write_text("".join(json.dumps(h) + "\n" for h in heard[:3]))
     code, _ = evaluate(tmp_path, store, "random", "--voice-from", str(bad))
