@@ -61,11 +61,12 @@ def register(sub) -> None:
     add_profile_args(p)
     p.add_argument("--split", help="episodes' split (default: episodes.split)")
     p.add_argument("--scenes", type=Path, default=DEFAULT_STORE)
-    p.add_argument("--out", type=Path, default=COMMANDS_FILE)
+    p.add_argument("--out", type=Path, help=f"the commands file (default: {COMMANDS_FILE})")
     p.add_argument(
         "--timing",
         type=Path,
-        help="wall-clock seconds per command (default: OUT's stem + .timing.json beside it)",
+        help="wall-clock seconds per command (default: reports/timing/commands.json, where the "
+        "report looks, or OUT.timing.json beside an --out file)",
     )
     p.set_defaults(func=cmd_commands)
 
@@ -268,13 +269,19 @@ def _evaluate(args, cfg, out: Path) -> int:
 
 
 def cmd_commands(args) -> int:
+    from evaluate.report import COMMANDS_TIMING
+
     cfg = load_config(args.profile, args.params)
     _, episodes = _episodes(cfg, args.split or cfg.episodes.split, args.scenes)
     heard, seconds = _hear(cfg, episodes)
-    with output_lock(args.out, "commands"):
-        write_text(args.out, "".join(json.dumps(h) + "\n" for h in heard))
-    # Wall-clock figures go beside the evaluations' timings, outside what DVC hashes.
-    timing = args.timing or args.out.with_name(f"{args.out.stem}.timing.json")
+    out = args.out or COMMANDS_FILE
+    with output_lock(out, "commands"):
+        write_text(out, "".join(json.dumps(h) + "\n" for h in heard))
+    # Wall-clock figures go beside the evaluations' timings, outside what DVC hashes (as
+    # `evaluate --timing` does: beside an --out given, else where the report reads them).
+    timing = args.timing or (
+        out.with_name(f"{out.stem}.timing.json") if args.out else TIMING_ROOT / COMMANDS_TIMING
+    )
     write_text(
         timing,
         json.dumps(
@@ -287,7 +294,7 @@ def cmd_commands(args) -> int:
         ),
     )
     right = np.mean([h["recognised_target"] == h["target"] for h in heard])
-    print(f"{args.out}: {len(heard)} commands, target recognised right in {100 * right:.1f}%")
+    print(f"{out}: {len(heard)} commands, target recognised right in {100 * right:.1f}%")
     return 0
 
 

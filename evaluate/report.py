@@ -147,7 +147,7 @@ def load_evaluations(
     checked for agreement between its files."""
     from pipeline.jsonl import read_jsonl
 
-    out = {}
+    out, commands_seconds = {}, {}  # the commands' summary: read once per folder
     for d in sorted(Path(root).glob("*")):
         if not d.is_dir() or ".tmp" in d.name or (names is not None and d.name not in names):
             continue
@@ -166,8 +166,9 @@ def load_evaluations(
         if out[d.name]["speech_seconds"] is None and "speech" in metrics:
             # Told the targets of `commands`' file: its wall-clock summary lies beside.
             commands = tfile.with_name(COMMANDS_TIMING)
-            if commands.exists():
-                out[d.name]["speech_seconds"] = _commands_seconds(commands)
+            if commands not in commands_seconds and commands.exists():
+                commands_seconds[commands] = _commands_seconds(commands)
+            out[d.name]["speech_seconds"] = commands_seconds.get(commands)
     if not out:
         raise FileNotFoundError(
             f"no evaluations under {root}: run `dvc repro` (or `python -m pipeline evaluate`) first"
