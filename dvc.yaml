@@ -55,6 +55,7 @@ stages:
     - pipeline/speech/__init__.py
     - pipeline/speech/commands.py
     - pipeline/speech/config.py
+    - pipeline/speech/keyword_commands.py
     - train/__init__.py
     - train/commands.py
     params:
@@ -127,6 +128,7 @@ stages:
     - pipeline/speech/__init__.py
     - pipeline/speech/commands.py
     - pipeline/speech/config.py
+    - pipeline/speech/keyword_commands.py
     - train/__init__.py
     - train/commands.py
     params:
@@ -246,6 +248,7 @@ stages:
       - pipeline/speech/__init__.py
       - pipeline/speech/commands.py
       - pipeline/speech/config.py
+      - pipeline/speech/keyword_commands.py
       - train/__init__.py
       - train/commands.py
       - train/processors.py
@@ -270,12 +273,83 @@ stages:
       - datasets/features/train/${key}
       - datasets/features/val/${key}
       - datasets/features/test/${key}
+  speech_keywords:
+    desc: The keyword classifier the speech path decides with, trained on synthesised commands in voices
+      and phrasings no measurement uses.
+    cmd: python -m pipeline speech-keywords --out datasets/speech_keywords/model.pt --metrics reports/speech/keywords.json
+    deps:
+    - evaluate/__init__.py
+    - evaluate/commands.py
+    - featurize/__init__.py
+    - featurize/commands.py
+    - featurize/registry.py
+    - perception/__init__.py
+    - perception/commands.py
+    - pipeline/__init__.py
+    - pipeline/__main__.py
+    - pipeline/bench.py
+    - pipeline/cli.py
+    - pipeline/config.py
+    - pipeline/constants.py
+    - pipeline/dvcgen.py
+    - pipeline/errors.py
+    - pipeline/estimate.py
+    - pipeline/jsonl.py
+    - pipeline/outputs.py
+    - pipeline/provenance.py
+    - pipeline/rollouts/__init__.py
+    - pipeline/rollouts/commands.py
+    - pipeline/savn_import/__init__.py
+    - pipeline/savn_import/commands.py
+    - pipeline/sim/__init__.py
+    - pipeline/sim/assets.py
+    - pipeline/sim/commands.py
+    - pipeline/sim/floorplan.py
+    - pipeline/sim/geometry.py
+    - pipeline/sim/graph.py
+    - pipeline/sim/layout.py
+    - pipeline/sim/placement.py
+    - pipeline/sim/recipes.py
+    - pipeline/sim/render.py
+    - pipeline/sim/scene.py
+    - pipeline/sim/store.py
+    - pipeline/speech/__init__.py
+    - pipeline/speech/asr.py
+    - pipeline/speech/audio.py
+    - pipeline/speech/commands.py
+    - pipeline/speech/config.py
+    - pipeline/speech/corpus.py
+    - pipeline/speech/devcheck.py
+    - pipeline/speech/errors.py
+    - pipeline/speech/extract.py
+    - pipeline/speech/keyword_commands.py
+    - pipeline/speech/keywords.py
+    - pipeline/speech/models.py
+    - pipeline/speech/synth.py
+    - pipeline/speech/vocabulary.py
+    - train/__init__.py
+    - train/commands.py
+    params:
+    - speech.dev_voices
+    - speech.test_voices
+    - speech.whisper_model
+    - speech.denoise
+    - speech.keyword_clips
+    - speech.keyword_epochs
+    - speech.keyword_hidden
+    - speech.keyword_seed
+    outs:
+    - datasets/speech_keywords/model.pt
+    metrics:
+    - reports/speech/keywords.json:
+        cache: false
   speech:
     desc: 'Spoken-command corpus -> recognition -> target: accuracy, refusal and wrong-target rates per
       noise condition.'
     cmd: python -m pipeline speech --corpus datasets/speech --metrics reports/speech/metrics.json --plot
       reports/speech/confusion.png --results reports/speech/results.jsonl
     deps:
+    - datasets/speech_keywords/model.pt
     - evaluate/__init__.py
     - evaluate/commands.py
     - featurize/__init__.py
@@ -320,9 +394,12 @@ stages:
     - pipeline/speech/commands.py
     - pipeline/speech/config.py
     - pipeline/speech/corpus.py
+    - pipeline/speech/devcheck.py
     - pipeline/speech/errors.py
     - pipeline/speech/evaluate.py
     - pipeline/speech/extract.py
+    - pipeline/speech/keyword_commands.py
+    - pipeline/speech/keywords.py
     - pipeline/speech/models.py
     - pipeline/speech/rescore.py
     - pipeline/speech/synth.py
@@ -463,6 +540,7 @@ stages:
       - pipeline/speech/commands.py
       - pipeline/speech/config.py
       - pipeline/speech/embedding.py
+      - pipeline/speech/keyword_commands.py
       - train/__init__.py
       - train/checkpoint.py
       - train/commands.py
@@ -534,6 +612,7 @@ stages:
     cmd: python -m pipeline commands --out datasets/commands/commands.jsonl --timing reports/timing/commands.json
     deps:
     - datasets/scenes
+    - datasets/speech_keywords/model.pt
     - evaluate/__init__.py
     - evaluate/agents.py
     - evaluate/attention.py
@@ -612,10 +691,13 @@ stages:
     - pipeline/speech/commands.py
     - pipeline/speech/config.py
     - pipeline/speech/corpus.py
+    - pipeline/speech/devcheck.py
     - pipeline/speech/embedding.py
     - pipeline/speech/errors.py
     - pipeline/speech/evaluate.py
     - pipeline/speech/extract.py
+    - pipeline/speech/keyword_commands.py
+    - pipeline/speech/keywords.py
     - pipeline/speech/models.py
     - pipeline/speech/rescore.py
     - pipeline/speech/synth.py
@@ -731,10 +813,13 @@ stages:
       - pipeline/speech/commands.py
       - pipeline/speech/config.py
       - pipeline/speech/corpus.py
+      - pipeline/speech/devcheck.py
       - pipeline/speech/embedding.py
       - pipeline/speech/errors.py
       - pipeline/speech/evaluate.py
       - pipeline/speech/extract.py
+      - pipeline/speech/keyword_commands.py
+      - pipeline/speech/keywords.py
       - pipeline/speech/models.py
       - pipeline/speech/rescore.py
       - pipeline/speech/synth.py
@@ -891,10 +976,13 @@ stages:
       - pipeline/speech/commands.py
       - pipeline/speech/config.py
       - pipeline/speech/corpus.py
+      - pipeline/speech/devcheck.py
       - pipeline/speech/embedding.py
       - pipeline/speech/errors.py
       - pipeline/speech/evaluate.py
       - pipeline/speech/extract.py
+      - pipeline/speech/keyword_commands.py
+      - pipeline/speech/keywords.py
       - pipeline/speech/models.py
       - pipeline/speech/rescore.py
       - pipeline/speech/synth.py
@@ -1066,10 +1154,13 @@ stages:
     - pipeline/speech/commands.py
     - pipeline/speech/config.py
     - pipeline/speech/corpus.py
+    - pipeline/speech/devcheck.py
     - pipeline/speech/embedding.py
     - pipeline/speech/errors.py
     - pipeline/speech/evaluate.py
     - pipeline/speech/extract.py
+    - pipeline/speech/keyword_commands.py
+    - pipeline/speech/keywords.py
     - pipeline/speech/models.py
     - pipeline/speech/rescore.py
     - pipeline/speech/synth.py

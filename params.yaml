@@ -125,6 +125,12 @@ speech:
   second_opinion: pocketsphinx
   grammar_phrasings: dev
   min_confidence: 0.72
+  keyword_model: datasets/speech_keywords/model.pt
+  keyword_threshold: 0.8
+  keyword_clips: 8000
+  keyword_epochs: 12
+  keyword_hidden: 192
+  keyword_seed: 0
   eval_splits:
   - test
   max_eval_per_split: 144

@@ -71,6 +71,17 @@ speech:
   second_opinion: pocketsphinx
   grammar_phrasings: dev
   min_confidence: 0.72
+  # The keyword classifier (the speech_keywords stage; pipeline/speech/keywords.py): trained on
+  # 8,000 synthesised commands in 420 espeak-ng voices, phrasings and noises that no
+  # measurement uses. "" turns it off.
+  keyword_model: datasets/speech_keywords/model.pt
+  # Development half B ties from 0.6 to 0.8 (0.976 right); the highest, a refusal being
+  # cheaper than a wrong target.
+  keyword_threshold: 0.8
+  keyword_clips: 8000
+  keyword_epochs: 12
+  keyword_hidden: 192
+  keyword_seed: 0
   eval_splits: [test]
   max_eval_per_split: 0
 

@@ -17,6 +17,7 @@ __all__ = ["UserError", "add_profile_args", "build_parser", "main"]
 COMMAND_MODULES = [
     "pipeline.sim.commands",
     "pipeline.speech.commands",
+    "pipeline.speech.keyword_commands",
     "pipeline.rollouts.commands",
     "perception.commands",
     "featurize.commands",

@@ -164,6 +164,11 @@ def _params(stage: str, params: Mapping[str, Any]) -> list[str]:
     return stage_params(stage, params)
 
 
+def keyword_model(params: Mapping[str, Any]) -> str:
+    """The keyword classifier's path (``speech.keyword_model``), "" when the profile has none."""
+    return str((params.get("speech") or {}).get("keyword_model") or "")
+
+
 def perception_plots(params: Mapping[str, Any]) -> list[str]:
     """The pictures the perception stage draws: one per network it trains, and the losses."""
     from perception.config import TASKS
@@ -236,13 +241,25 @@ def stages(params: Mapping[str, Any]) -> dict[str, Any]:
             "outs": [f"datasets/features/{s}/${{key}}" for s in SPLITS],
         },
     )
+    keywords = keyword_model(params)
+    if keywords:
+        out["speech_keywords"] = {
+            "desc": "The keyword classifier the speech path decides with, trained on "
+            "synthesised commands in voices and phrasings no measurement uses.",
+            "cmd": f"python -m pipeline speech-keywords --out {keywords} --metrics "
+            "reports/speech/keywords.json",
+            "deps": code_deps("pipeline.speech.keyword_commands"),
+            "params": _params("speech_keywords", params),
+            "outs": [keywords],
+            "metrics": [{"reports/speech/keywords.json": {"cache": False}}],
+        }
     out["speech"] = {
         "desc": "Spoken-command corpus -> recognition -> target: accuracy, refusal and "
         "wrong-target rates per noise condition.",
         "cmd": "python -m pipeline speech --corpus datasets/speech --metrics "
         "reports/speech/metrics.json --plot reports/speech/confusion.png --results "
         "reports/speech/results.jsonl",
-        "deps": code_deps("pipeline.speech.commands"),
+        "deps": [*([keywords] if keywords else []), *code_deps("pipeline.speech.commands")],
         "params": _params("speech", params),
         "outs": [
             "datasets/speech",
@@ -302,7 +319,11 @@ def stages(params: Mapping[str, Any]) -> dict[str, Any]:
         "recognised once; all evaluations share it.",
         "cmd": "python -m pipeline commands --out datasets/commands/commands.jsonl "
         "--timing reports/timing/commands.json",
-        "deps": ["datasets/scenes", *code_deps("evaluate.commands")],
+        "deps": [
+            "datasets/scenes",
+            *([keywords] if keywords else []),
+            *code_deps("evaluate.commands"),
+        ],
         "params": _params("commands", params),
         "outs": ["datasets/commands/commands.jsonl"],
         "metrics": [{"reports/timing/commands.json": {"cache": False}}],

@@ -106,6 +106,9 @@ def cache_check_keys(params: Mapping[str, Any], caches: list[str]) -> list[str]:
     return own + [k for k in CACHE_CHECK_KEYS if k.split(".")[1] in section]
 
 
+KEYWORD_TRAINING_KEYS = ("keyword_clips", "keyword_epochs", "keyword_hidden", "keyword_seed")
+
+
 def stage_params(stage: str, params: Mapping[str, Any]) -> list[str]:
     """The params keys (``section`` or ``section.key``) stage ``stage`` reads, ``NAME@ITEM``
     for a matrix stage (``featurize@rgb``, ``train@baseline``); a bare ``train``,
@@ -126,6 +129,10 @@ def stage_params(stage: str, params: Mapping[str, Any]) -> list[str]:
         return [*featurize_keys(params, item), "render"]
     if name == "speech":
         return ["speech"]
+    if name == "speech_keywords":
+        # What the classifier's training commands are drawn from; the voices it must not use.
+        keys = ("dev_voices", "test_voices", "whisper_model", "denoise", *KEYWORD_TRAINING_KEYS)
+        return [f"speech.{k}" for k in keys]
     if name == "perception":
         return [*SCENE_SECTIONS, "rollouts", "perception"]
     if name == "commands":

@@ -13,7 +13,9 @@ profile: tiny
 scenes: {train_per_room_type: 1, val_per_room_type: 1, test_per_room_type: 1, size_scale: 0.7}
 render: {width: 64, height: 64}
 episodes: {per_room_type: 8}
-speech: {room_types: [bathroom], dev_per_target: 1, test_per_target: 1, snrs_db: [10.0], noises: [white], reverb: false}
+# No keyword classifier: training it takes minutes (tests train a small one of their own).
+speech: {room_types: [bathroom], dev_per_target: 1, test_per_target: 1, snrs_db: [10.0], noises: [white], reverb: false,
+  keyword_model: ""}
 # workers 1: one render process beside the writing one, as in the default profile.
 rollouts: {policy: random, random_steps: 40, workers: 1}
 perception: {segmentation_steps: 2, depth_steps: 2, detection_steps: 2, batch_size: 4,

@@ -88,8 +88,9 @@ def score(results: list[tuple[str, str]]) -> dict:
 def lever_variants(cfg: SpeechConfig) -> dict[str, tuple[str, SpeechConfig]]:
     """Name -> (backend, config) of every variant the bench compares; grammars from half A.
 
-    Whisper with ``speech.denoise`` and ``speech.second_opinion`` on and off, the other Whisper
-    model at the configured levers, and pocketsphinx alone."""
+    Whisper with ``speech.denoise`` and ``speech.second_opinion`` on and off, without the
+    keyword classifier (where one is configured), the other Whisper model at the configured
+    levers, and pocketsphinx alone."""
     base = dataclasses.replace(cfg, grammar_phrasings="dev_a")
     model = cfg.whisper_model or DEFAULT_WHISPER_MODEL
     out = {}
@@ -100,6 +101,11 @@ def lever_variants(cfg: SpeechConfig) -> dict[str, tuple[str, SpeechConfig]]:
                 "whisper",
                 dataclasses.replace(base, denoise=denoise, second_opinion=second),
             )
+    if cfg.keyword_model:
+        out[f"whisper {model} keywords=off"] = (
+            "whisper",
+            dataclasses.replace(base, keyword_model=""),
+        )
     for other in WHISPER_MODELS:
         if other != model:
             out[f"whisper {other} as configured"] = (

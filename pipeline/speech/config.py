@@ -63,6 +63,18 @@ class SpeechConfig:
     """A second recogniser heard on every Whisper command ("" for none): the audio's best class
     is refused when the transcript names nothing and it names another class, and taken when
     it agrees."""
+    keyword_model: str = ""
+    """The keyword classifier (:mod:`pipeline.speech.keywords`, trained by the
+    ``speech_keywords`` stage) that reads the target off Whisper's encoder; "" for none."""
+    keyword_threshold: float = 0.8
+    """Probability the classifier's class needs before it decides (else the transcript and
+    the rescoring do)."""
+    keyword_clips: int = 8000
+    """Commands synthesised to train the classifier on."""
+    keyword_epochs: int = 12
+    keyword_hidden: int = 192
+    """Width of the classifier's GRU and projection."""
+    keyword_seed: int = 0
     min_confidence: float = 0.72
     """Below this the extractor reports no target rather than a guess."""
     eval_splits: tuple[str, ...] = ("test",)
@@ -120,6 +132,14 @@ class SpeechConfig:
             raise ConfigError(
                 f"speech.whisper_model: unknown {model!r}; valid: {list(WHISPER_MODELS)} or a "
                 "faster-whisper model folder"
+            )
+        if not 0.0 < self.keyword_threshold <= 1.0:
+            raise ConfigError(
+                f"speech.keyword_threshold must be in (0, 1], got {self.keyword_threshold}"
+            )
+        if self.keyword_clips < 20 or self.keyword_epochs < 1 or self.keyword_hidden < 2:
+            raise ConfigError(
+                "speech: keyword_clips >= 20, keyword_epochs >= 1 and keyword_hidden >= 2 needed"
             )
         if self.threads < 1 or self.whisper_beam_size < 1:
             raise ConfigError("speech.threads and speech.whisper_beam_size must be >= 1")

@@ -12,9 +12,17 @@
    the best class when both recognisers agree on it, or when it wins clearly and the second
    opinion does not object; else a refusal. Commands with negations are not rescored: one name
    in one place cannot stand for them.
+4. With ``speech.keyword_model`` (Whisper only), a classifier trained on synthesised commands
+   (:mod:`keywords`) reads the target class off the encoder for every command that names at
+   most one target and negates none. Where it agrees with the transcript's name, that name is
+   taken without steps 3's scoring; where it reaches ``speech.keyword_threshold``, its class is
+   taken, or the command refused when its class is ``none`` or a target the room type lacks;
+   below the threshold, steps 2-3 decide as they would without it.
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable
 
 import numpy as np
 
@@ -31,6 +39,7 @@ from pipeline.speech.extract import (
     read_command,
 )
 from pipeline.speech.rescore import choose, score_classes
+from pipeline.speech.vocabulary import TARGET_NAMES
 
 
 def understand_audio(
@@ -46,6 +55,17 @@ def understand_audio(
     if not text.strip():
         raise NoSpeechError("the recogniser heard no words")
     try:
+        if cfg.keyword_model and rec.name == "whisper":
+            from pipeline.speech.keywords import load_classifier
+
+            heard = load_classifier(cfg.keyword_model, cfg.threads).posteriors(audio)
+            return text, decide_with_keywords(
+                heard,
+                text,
+                room_type,
+                cfg.keyword_threshold,
+                lambda: _decide(rec, encoded, text, cfg, room_type, audio),
+            )
         return text, _decide(rec, encoded, text, cfg, room_type, audio)
     except NoTargetError as e:
         e.transcript = text  # for the word error rate of refused clips
@@ -90,6 +110,41 @@ def _decide(
             f"{cfg.second_opinion} heard {second}; say one of {targets} again"
         )
     return found
+
+
+def decide_with_keywords(
+    heard: dict[str, float],
+    text: str,
+    room_type: str | None,
+    threshold: float,
+    without: Callable[[], Extraction],
+) -> Extraction:
+    """The target from the classifier's class probabilities ``heard`` and the transcript;
+    ``without()`` decides (or raises) where the classifier does not."""
+    from pipeline.speech.keywords import NONE
+
+    found = mentions(text)
+    if len(found) > 1 or (found and has_negation(text)):
+        return without()  # negations and choices are read in the words
+    try:
+        named = read_command(text, room_type)
+    except NoTargetError:  # e.g. a name of another room type: perhaps misheard
+        named = None
+    best = max(heard, key=heard.get)
+    sure = heard[best] >= threshold
+    allowed = candidate_targets(room_type)
+    if named is not None and best == named.target:
+        return named
+    if sure and best in allowed:
+        return Extraction(best, round(heard[best], 3), TARGET_NAMES[best][0], "keywords")
+    if sure and named is None:
+        where = f" of room type {room_type}" if room_type else ""
+        what = "no target" if best == NONE else f"{best}, which is not among them"
+        raise NoTargetError(
+            f"no known target{where} in '{text}': the audio names {what}; its targets: "
+            f"{', '.join(allowed)}"
+        )
+    return without()
 
 
 def _second_opinion(audio: np.ndarray, cfg: SpeechConfig, room_type: str | None) -> str | None:
