@@ -125,6 +125,8 @@ def units(cfg, rc, fc, tc) -> dict:
          "episode_length": COSTS["warm_start_episode_length"]["value"] if warm else tc.max_steps,
          "speech_clips": sum(clips.values()), "speech_recognised": heard,
          "speech_backends": list(sc.backends),
+         "keyword_clips": sc.keyword_clips if sc.keyword_model else 0,
+         "keyword_epochs": sc.keyword_epochs,
          "eval_episodes": cfg.episodes.per_room_type * len(cfg.scenes.room_types)}  # fmt: skip
     runs = [run_of(cfg, tc, v, u) for v in tc.variants or cfg.section("variants")]
     return {**u, "runs": [r for r in runs for _ in tc.seeds]}
@@ -204,6 +206,13 @@ def stages(cfg, rc, fc, tc, u: dict, cols: dict) -> list[dict]:
     sp, clips, heard = C["speech"], u["speech_clips"], u["speech_recognised"]
     recognise = sum(sp["recognise_s_per_clip"].get(k, 0.0) for k in u["speech_backends"])
     speech = clips * sp["synth_s_per_clip"] + heard * recognise
+    if u["keyword_clips"]:
+        kc, kw = u["keyword_clips"], C["speech_keywords"]
+        keywords = (
+            kc * kw["s_per_clip"] + kc * 0.9 * u["keyword_epochs"] * kw["train_s_per_clip_epoch"]
+        )
+        add("speech_keywords", f"{n(kc)} commands x {u['keyword_epochs']} epochs",
+            lambda g, c: keywords, kw["bytes"])  # fmt: skip
     add("speech", f"{n(clips)} clips, {n(heard)} recognised", lambda g, c: speech,
         clips * sp["bytes_per_clip"])  # fmt: skip
 

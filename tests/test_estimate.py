@@ -104,13 +104,27 @@ def test_default_reproduces_its_measured_stage_times():
     room type and four rows, trained in float32 (45 min; training 6.2-7.1 min a row): its
     estimate is that run."""
     rows = "train.variants=[baseline,segmentation,region_attention,segmentation_region]"
-    est = estimate("--profile", "default", "scenes.train_per_room_type=2", rows)
+    no_keywords = "speech.keyword_model=''"  # that run had no keyword classifier to train
+    est = estimate("--profile", "default", "scenes.train_per_room_type=2", rows, no_keywords)
     minutes = {s["stage"]: s["time_s"]["cpu"] / 60 for s in est["stages"]}
     assert minutes["rollouts"] == pytest.approx(2.5, rel=0.1)
     assert minutes["featurize@rgb"] == pytest.approx(2.5, rel=0.05)
     assert minutes["train"] / len(est["units"]["runs"]) == pytest.approx(6.2, rel=0.05)
     assert "perception" not in minutes  # no row reads an estimated modality
+    assert "speech_keywords" not in minutes
     assert est["total"]["time_s"]["cpu"] / 60 == pytest.approx(45, rel=0.15)
+
+
+def test_the_keyword_classifier_stage_is_its_measured_time():
+    """The default's speech_keywords stage: 9.6 min to synthesise and encode 8,000 commands,
+    4.7 min to train 12 epochs."""
+    est = estimate("--profile", "default")
+    minutes = {s["stage"]: s["time_s"]["cpu"] / 60 for s in est["stages"]}
+    assert minutes["speech_keywords"] == pytest.approx(14.3, rel=0.05)
+    half = estimate("--profile", "default", "speech.keyword_clips=4000")
+    assert {s["stage"]: s["time_s"]["cpu"] / 60 for s in half["stages"]}[
+        "speech_keywords"
+    ] == pytest.approx(7.15, rel=0.05)
 
 
 def test_the_estimated_profile_adds_the_perception_stage():

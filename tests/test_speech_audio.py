@@ -107,7 +107,8 @@ def test_whisper_on_resampled_stereo(clips):
 
 
 def test_listen_json(clips, capsys):
-    assert main(["listen", str(clips["television"]), "--room-type", "living_room", "--json"]) == 0
+    argv = ["listen", str(clips["television"]), "--room-type", "living_room", "--json"]
+    assert main([*argv, "--profile", "tiny"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["target"] == "Television"
     assert set(out) >= {"transcript", "target", "confidence", "seconds"}
@@ -122,7 +123,9 @@ def test_listen_bad_input_exits_non_zero(clips, key, capsys):
 
 
 def test_listen_wrong_room_type_exits_non_zero(clips, capsys):
-    assert main(["listen", str(clips["fridge"]), "--room-type", "bathroom"]) == 2
+    assert (
+        main(["listen", str(clips["fridge"]), "--room-type", "bathroom", "--profile", "tiny"]) == 2
+    )
     assert "no known target of room type bathroom" in capsys.readouterr().err
 
 

@@ -169,10 +169,14 @@ def _listen(args, path: Path) -> int:
     backend = args.backend or cfg.backend
     # The file is checked before any model is loaded: a bad file is refused at once.
     audio = load_for_asr(path, cfg.max_audio_seconds)
-    # Loading the model, WordNet and the CMU dictionary happens once per process; `seconds`
+    # Loading the models, WordNet and the CMU dictionary happens once per process; `seconds`
     # is what each further command costs, `load_seconds` the one-off start.
     t0 = time.perf_counter()
     get_recognizer(cfg, backend)
+    if cfg.keyword_model and backend == "whisper":
+        from pipeline.speech.keywords import load_classifier
+
+        load_classifier(cfg.keyword_model, cfg.threads)
     extract_target("go to the daily vision")
     t1 = time.perf_counter()
     transcript, found = understand_audio(audio, cfg, args.room_type, backend)
