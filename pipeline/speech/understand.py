@@ -15,7 +15,7 @@
 4. With ``speech.keyword_model`` (Whisper only), a classifier trained on synthesised commands
    (:mod:`keywords`) reads the target class off the encoder for every command that names at
    most one target and negates none. Where it agrees with the transcript's name, that name is
-   taken without steps 3's scoring; where it reaches ``speech.keyword_threshold``, its class is
+   taken without step 3's scoring; where it reaches ``speech.keyword_threshold``, its class is
    taken, or the command refused when its class is ``none`` or a target the room type lacks;
    below the threshold, steps 2-3 decide as they would without it.
 """
