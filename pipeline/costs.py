@@ -21,6 +21,7 @@ from pipeline.protocol import max_steps
 from pipeline.rollouts.config import rollouts_config
 from pipeline.sim.scene import scene_ids
 from pipeline.speech.config import speech_config
+from pipeline.speech.keywords import VALIDATION_SHARE
 from train.config import train_config, variant_config
 
 UNIT_COSTS = Path(__file__).with_name("unit_costs.json")
@@ -208,9 +209,8 @@ def stages(cfg, rc, fc, tc, u: dict, cols: dict) -> list[dict]:
     speech = clips * sp["synth_s_per_clip"] + heard * recognise
     if u["keyword_clips"]:
         kc, kw = u["keyword_clips"], C["speech_keywords"]
-        keywords = (
-            kc * kw["s_per_clip"] + kc * 0.9 * u["keyword_epochs"] * kw["train_s_per_clip_epoch"]
-        )
+        fit = kc * (1 - VALIDATION_SHARE) * u["keyword_epochs"]  # the clips trained on
+        keywords = kc * kw["s_per_clip"] + fit * kw["train_s_per_clip_epoch"]
         add("speech_keywords", f"{n(kc)} commands x {u['keyword_epochs']} epochs",
             lambda g, c: keywords, kw["bytes"])  # fmt: skip
     add("speech", f"{n(clips)} clips, {n(heard)} recognised", lambda g, c: speech,

@@ -15,6 +15,11 @@ from pipeline.speech.extract import Extraction
 from pipeline.speech.understand import decide_with_keywords
 
 
+def _training(**settings) -> kw.KeywordTraining:
+    """The default profile's training settings with ``settings`` changed."""
+    return dataclasses.replace(kw.KeywordTraining.of(SpeechConfig()), **settings)
+
+
 def _heard(best: str, p: float) -> dict[str, float]:
     rest = (1.0 - p) / (len(kw.CLASSES) - 1)
     return {c: (p if c == best else rest) for c in kw.CLASSES}
@@ -78,7 +83,7 @@ def test_training_commands_hold_out_every_measured_voice_phrasing_and_non_target
     from pipeline.speech.vocabulary import DEV_NON_TARGETS
 
     cfg = SpeechConfig()
-    items = kw.plan(cfg, kw.KeywordTraining(clips=400))
+    items = kw.plan(cfg, _training(clips=400))
     held_voices = kw.held_out_voices(cfg)
     assert cfg.test_voices[0] in held_voices and "en-gb-x-gbcwmd" in held_voices
     assert not {it["voice"] for it in items} & held_voices
@@ -92,9 +97,9 @@ def test_training_commands_hold_out_every_measured_voice_phrasing_and_non_target
 
 def test_plan_is_drawn_from_its_seed():
     cfg = SpeechConfig()
-    a = kw.plan(cfg, kw.KeywordTraining(clips=50))
-    assert a == kw.plan(cfg, kw.KeywordTraining(clips=50))
-    assert a != kw.plan(cfg, kw.KeywordTraining(clips=50, seed=1))
+    a = kw.plan(cfg, _training(clips=50))
+    assert a == kw.plan(cfg, _training(clips=50))
+    assert a != kw.plan(cfg, _training(clips=50, seed=1))
 
 
 def test_a_missing_classifier_says_which_stage_makes_it(tmp_path):
@@ -109,7 +114,7 @@ def test_a_trained_classifier_is_saved_loaded_and_heard(tmp_path):
 
     cfg = SpeechConfig(room_types=("bathroom",))
     out = tmp_path / "model.pt"
-    train = kw.KeywordTraining(clips=40, epochs=2, hidden=8)
+    train = _training(clips=40, epochs=2, hidden=8)
     figures = kw.train_classifier(cfg, train, out, workers=1)
     assert figures["validation_clips"] == 4 and 0.0 <= figures["validation_accuracy"] <= 1.0
     assert not list(tmp_path.glob("*.tmp*")), "written under a temporary name, then renamed"

@@ -245,16 +245,17 @@ def _check_disjoint() -> None:
 
 @dataclass(frozen=True)
 class KeywordTraining:
-    """What the classifier is trained on and how (``speech.keyword_*`` of params.yaml)."""
+    """What the classifier is trained on and how: the ``speech.keyword_*`` settings of a
+    :class:`SpeechConfig` (:meth:`of`; its defaults are the only ones)."""
 
-    clips: int = 8000
+    clips: int
     """Synthesised training commands (one in :data:`NON_TARGET_SHARE` names no target)."""
-    epochs: int = 12
-    hidden: int = 192
-    seed: int = 0
-    whisper_model: str = ""
+    epochs: int
+    hidden: int
+    seed: int
+    whisper_model: str
     """The encoder whose frames the classifier reads (empty: tiny.en)."""
-    denoise: bool = True
+    denoise: bool
     """Spectral subtraction before encoding, as the recognition path does."""
 
     @classmethod
