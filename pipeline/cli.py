@@ -1,7 +1,10 @@
 """``python -m pipeline``: one entry point, sub-commands contributed by the stage packages.
 
 Each module in ``COMMAND_MODULES`` has ``register(subparsers)``, adding its sub-commands with a
-``func(args) -> int`` default. Errors a user can fix are printed as one line and exit 2.
+``func(args) -> int`` default. ``COMMANDS`` names the module of each sub-command, so that a run
+imports only the module of the command it runs (a stage's code deps are then its own command's
+imports, not every stage's); ``--help`` and an unknown command import them all. Errors a user
+can fix are printed as one line and exit 2.
 """
 
 from __future__ import annotations
@@ -14,28 +17,40 @@ from pipeline.errors import UserError
 
 __all__ = ["UserError", "add_profile_args", "build_parser", "main"]
 
-COMMAND_MODULES = [
-    "pipeline.sim.commands",
-    "pipeline.speech.commands",
-    "pipeline.speech.keyword_commands",
-    "pipeline.rollouts.commands",
-    "perception.commands",
-    "featurize.commands",
-    "evaluate.commands",
-    "train.commands",
-    "pipeline.savn_import.commands",
-    "pipeline.bench",
-    "pipeline.dvcgen",
-    "pipeline.estimate",
-]
+COMMANDS: dict[str, str] = {
+    **dict.fromkeys(
+        ("generate", "scenes", "info", "render", "topdown", "export-savn", "episodes"),
+        "pipeline.sim.commands",
+    ),
+    **dict.fromkeys(("speech", "say", "listen"), "pipeline.speech.commands"),
+    "speech-keywords": "pipeline.speech.keyword_commands",
+    **dict.fromkeys(("rollouts", "export-mcap"), "pipeline.rollouts.commands"),
+    "perception": "perception.commands",
+    "featurize": "featurize.commands",
+    **dict.fromkeys(("evaluate", "commands", "export-eval-mcap", "report"), "evaluate.commands"),
+    "train": "train.commands",
+    "import-savn": "pipeline.savn_import.commands",
+    "bench": "pipeline.bench",
+    **dict.fromkeys(("dvc-yaml", "profile"), "pipeline.dvcgen"),
+    "estimate": "pipeline.estimate",
+}
+"""Sub-command -> the module that registers it (a test checks it against ``register``)."""
+COMMAND_MODULES = list(dict.fromkeys(COMMANDS.values()))
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The parser of every sub-command, or of ``command``'s module only."""
     parser = argparse.ArgumentParser(prog="python -m pipeline", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for name in COMMAND_MODULES:
+    modules = [COMMANDS[command]] if command in COMMANDS else COMMAND_MODULES
+    for name in modules:
         importlib.import_module(name).register(sub)
     return parser
+
+
+def _command(argv: list[str]) -> str | None:
+    """The sub-command ``argv`` names (its first word that is not an option)."""
+    return next((a for a in argv if not a.startswith("-")), None)
 
 
 def add_profile_args(p: argparse.ArgumentParser) -> None:
@@ -49,7 +64,8 @@ def main(argv: list[str] | None = None) -> int:
     from pipeline.config import ConfigError
     from pipeline.sim.graph import UnknownStateError
 
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    args = build_parser(_command(argv)).parse_args(argv)
     try:
         return int(args.func(args) or 0)
     except (UserError, ConfigError, UnknownStateError, ValueError, FileNotFoundError) as e:

@@ -6,9 +6,8 @@ Each stage lists what it reads and nothing else, so DVC reruns exactly what a ch
 - params: the keys of params.yaml it reads (:func:`pipeline.provenance.stage_params`, the
   table its outputs' provenance embeds);
 - code: the project's modules its command imports, found by walking the imports (``ast``) from
-  the CLI and the stage's command module (module-level imports of the modules that only
-  register sub-commands; every import of those the stage runs), plus the modality modules the
-  registry imports by name;
+  the CLI and the stage's command module (the CLI imports no other command's module), plus
+  the modality modules the registry imports by name;
 - data: the outputs of the stages before it that it opens (``train@V`` the caches of V's
   inputs only; ``featurize@M`` those of the modalities M is made from).
 
@@ -60,9 +59,15 @@ def module_file(module: str) -> Path | None:
     return None
 
 
+TRAINING_MODULE = "train.model"
+"""The module that builds a policy from the modalities' processor factories: only a stage that
+imports it runs their bodies (``@<modality>.processor``), so only there do their imports count."""
+
+
 @cache
-def _imports(module: str) -> tuple[tuple[str, ...], tuple[str, ...]]:
-    """(module-level imports, imports anywhere) of project ``module``, as project modules."""
+def _imports(module: str, processors: bool = True) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """(module-level imports, imports anywhere) of project ``module``, as project modules;
+    without ``processors``, none from the bodies of processor factories."""
     path = module_file(module)
     if path is None:
         return (), ()
@@ -91,8 +96,8 @@ def _imports(module: str) -> tuple[tuple[str, ...], tuple[str, ...]]:
                 if at_top:
                     top.extend(found)
             elif isinstance(child, ast.FunctionDef | ast.AsyncFunctionDef | ast.Lambda):
-                # register(sub) runs when the CLI starts: its imports count as module-level.
-                visit(child, at_top and getattr(child, "name", "") == "register")
+                if processors or not _is_processor_factory(child):
+                    visit(child, False)
             elif isinstance(child, ast.If) and _is_type_checking(child.test):
                 continue
             else:
@@ -108,44 +113,52 @@ def _is_type_checking(test: ast.expr) -> bool:
     )
 
 
+def _is_processor_factory(node: ast.AST) -> bool:
+    """``@<modality>.processor(...)``: a training input's factory (``featurize.registry``)."""
+    return any(
+        isinstance(d, ast.Call) and isinstance(d.func, ast.Attribute) and d.func.attr == "processor"
+        for d in getattr(node, "decorator_list", ())
+    )
+
+
 def _with_parents(module: str) -> list[str]:
     parts = module.split(".")
     return [".".join(parts[: i + 1]) for i in range(len(parts))]
 
 
-def closure(full: list[str], registered: list[str] = ()) -> list[str]:
-    """Project modules imported when ``full`` run (all their imports, transitively) and
-    ``registered`` are only imported (their module-level imports, transitively)."""
-    seen_full: set[str] = set()
-    seen_top: set[str] = set()
-    todo = [(m, True) for m in full] + [(m, False) for m in registered]
-    while todo:
-        module, run = todo.pop()
-        for m in _with_parents(module):
-            if module_file(m) is None:
-                continue
-            if run and m == module:
-                if m in seen_full:
+def closure(full: list[str]) -> list[str]:
+    """Project modules imported when ``full`` run: all their imports, transitively (a module
+    only imported counts with its module-level imports). Processor factories' imports count
+    only where the closure holds the module that calls them (``TRAINING_MODULE``)."""
+    for processors in (False, True):
+        seen_full: set[str] = set()
+        seen_top: set[str] = set()
+        todo = [(m, True) for m in full]
+        while todo:
+            module, run = todo.pop()
+            for m in _with_parents(module):
+                if module_file(m) is None:
                     continue
-                seen_full.add(m)
-                seen_top.add(m)
-                todo += [(x, True) for x in _imports(m)[1]]
-            else:
-                if m in seen_top:
-                    continue
-                seen_top.add(m)
-                todo += [(x, False) for x in _imports(m)[0]]
+                if run and m == module:
+                    if m in seen_full:
+                        continue
+                    seen_full.add(m)
+                    seen_top.add(m)
+                    todo += [(x, True) for x in _imports(m, processors)[1]]
+                else:
+                    if m in seen_top:
+                        continue
+                    seen_top.add(m)
+                    todo += [(x, False) for x in _imports(m, processors)[0]]
+        if TRAINING_MODULE not in seen_top:
+            break
     return sorted(seen_top | seen_full)
 
 
 def code_deps(stage_module: str, extra: list[str] = ()) -> list[str]:
-    """The files of the project modules stage command ``stage_module`` imports (with the CLI
-    and the sub-command modules it registers), and those of ``extra`` modules."""
-    from pipeline.cli import COMMAND_MODULES
-
-    modules = closure(
-        [stage_module, *extra], ["pipeline.__main__", "pipeline.cli", *COMMAND_MODULES]
-    )
+    """The files of the project modules stage command ``stage_module`` imports, with the CLI
+    (which imports only the module of the command it runs), and those of ``extra`` modules."""
+    modules = closure([stage_module, *extra, "pipeline.__main__", "pipeline.cli"])
     return [str(module_file(m).relative_to(REPO)) for m in modules]
 
 

@@ -104,3 +104,37 @@ def test_an_encoder_setting_reruns_its_cache_and_what_reads_it(repo):
         "train@segmentation_region",
         "evaluate@segmentation_region",
     }
+
+
+def _touch(root: Path, module_file: str) -> None:
+    with open(root / module_file, "a") as f:
+        f.write("\n# an edit\n")
+
+
+def test_a_command_module_edit_reruns_only_the_stages_that_run_it(repo):
+    """The CLI imports only the module of the command it runs, so an edit of the evaluation
+    commands reruns the evaluation stages and nothing the data is made by."""
+    root, _ = repo
+    _touch(root, "evaluate/commands.py")
+    changed = _status(root)
+    assert "report" in changed and any(s.startswith("evaluate@") for s in changed)
+    made_by = ("scenes", "rollouts", "featurize@", "train@", "speech", "perception")
+    assert not {s for s in changed if s.startswith(made_by)}, changed
+
+
+def test_a_training_head_edit_leaves_the_rgb_and_segmentation_caches(repo):
+    """Training processors are imported only inside the rgb and segmentation modalities'
+    processor factories, which no featurize stage runs."""
+    root, _ = repo
+    _touch(root, "train/processors.py")
+    changed = _status(root)
+    assert any(s.startswith("train@") for s in changed)
+    assert not changed & {"scenes", "rollouts", "featurize@rgb", "featurize@segmentation"}
+
+
+def test_an_encoder_module_edit_reruns_its_cache_and_what_reads_it(repo):
+    root, params = repo
+    _touch(root, "featurize/modalities/segmentation.py")
+    changed = _status(root)
+    assert "featurize@segmentation" in changed
+    assert not changed & {"scenes", "rollouts", "featurize@rgb", "train@baseline"}

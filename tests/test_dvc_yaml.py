@@ -90,3 +90,19 @@ def test_stage_imports_only_declared_code(tmp_path, stage):
     imported = {f for m in json.loads(out.read_text()) if (f := _module_file(m))}
     deps = set(STAGES[stage]["deps"])
     assert imported - deps == set(), f"{stage} imports undeclared modules"
+
+
+def test_every_sub_command_is_named_with_the_module_that_registers_it():
+    """``pipeline.cli.COMMANDS`` (which module a run imports) against each module's
+    ``register``: a sub-command missing from the table would load every stage's code."""
+    import argparse
+    import importlib
+
+    from pipeline.cli import COMMAND_MODULES, COMMANDS
+
+    registered = {}
+    for module in COMMAND_MODULES:
+        sub = argparse.ArgumentParser().add_subparsers()
+        importlib.import_module(module).register(sub)
+        registered.update(dict.fromkeys(sub.choices, module))
+    assert registered == COMMANDS

@@ -28,7 +28,6 @@ from featurize.encoders import (
     load_state,
     to_float_images,
 )
-from train.processors import spatial
 
 RGB = registry.register(registry.Modality("rgb", settings=ModalityConfig))
 
@@ -188,4 +187,6 @@ class SavnResNet18(ResNet18):
 
 @RGB.processor("rgb")
 def _rgb(shapes, dropout=0.0):
+    from train.processors import spatial  # training code: not a dep of featurize@rgb
+
     return spatial(shapes, "rgb", dropout)

@@ -15,7 +15,6 @@ from featurize.config import ModalityConfig
 from featurize.encoders import RANDOM_SEED, Encoder, imagenet_normalise, load_state, to_float_images
 from pipeline.config import ConfigError
 from pipeline.constants import CLASSES
-from train.processors import spatial
 
 
 @dataclass(frozen=True)
@@ -82,4 +81,6 @@ class SemanticGrid(Encoder):
 @SEGMENTATION.processor("segmentation")
 def _segmentation(shapes, dropout=0.0):
     # model source: 2048-d vector (Table I: FC -> 64); sensor source: a C x 7 x 7 occupancy map.
+    from train.processors import spatial  # training code: not a dep of featurize@segmentation
+
     return spatial(shapes, "segmentation", 0.0)
