@@ -60,10 +60,8 @@ def write_reports(out: Path, variant: str, state: dict, resolved: dict) -> None:
     """``curves.json``, ``metrics.json`` and ``curves.png`` of a finished run."""
     curves, end = state["curves"], state["curves"][-1] if state["curves"] else {}
     write_text(out / "curves.json", json.dumps(curves, indent=1))
-    metrics = {
-        "variant": variant,
-        "trained": True,
-        "learner": resolved["train"]["learner"],
+    # Numbers only (DVC's metrics table): what made the run is in the checkpoint's config.
+    metrics = numbers({
         "world_size": resolved["world_size"],
         "updates": state["update"],
         "env_steps": state["env_steps"],
@@ -71,9 +69,20 @@ def write_reports(out: Path, variant: str, state: dict, resolved: dict) -> None:
         "random_val_success": state.get("random_val", {}).get("success"),
         "random_val_spl": state.get("random_val", {}).get("spl"),
         "final": end,
-    }
+    })  # fmt: skip
     write_text(out / "metrics.json", json.dumps(metrics, indent=1))
     plot_curves(curves, out / "curves.png", variant, state.get("random_val"))
+
+
+def numbers(d: dict) -> dict:
+    """``d`` with only its numeric entries (nested dicts kept, booleans and None dropped)."""
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out[k] = numbers(v)
+        elif isinstance(v, int | float) and not isinstance(v, bool):
+            out[k] = v
+    return out
 
 
 def plot_curves(curves: list[dict], path: Path, title: str, random: dict | None = None) -> None:
