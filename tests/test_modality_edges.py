@@ -24,7 +24,6 @@ from featurize import registry
 from featurize.config import ModalityConfig
 from featurize.encoders import Encoder
 from pipeline.config import ConfigError
-from train.processors import spatial
 
 # --- featurize/modalities/edges.py ---------------------------------------------------------------
 
@@ -71,6 +70,8 @@ class CannyCells(Encoder):
 
 @EDGES.processor("edges")
 def _edges(shapes, dropout=0.0):
+    from train.processors import spatial  # training code: not a dep of the featurize stage
+
     return spatial(shapes, "edges", 0.0)  # (1, 7, 7) map: 1x1 conv to 64 channels
 
 
@@ -169,3 +170,48 @@ def test_edges_modality_featurized_trained_and_evaluated(tmp_path, tiny_scene, t
                  "--timing", str(tmp_path / "timing.json"), "--overwrite"])  # fmt: skip
     assert code == 0
     assert json.loads((tmp_path / "models" / "edges" / "metrics.json").read_text())
+
+
+def test_the_generated_stages_include_the_new_modality(tiny_cfg, tmp_path):
+    """With the walkthrough's params, dvc.yaml gets the modality's featurize stage and the
+    variant's train and evaluate stages."""
+    from pipeline.dvcgen import expanded, render
+
+    cfg = with_edges(tiny_cfg, tmp_path)
+    stages = expanded(yaml.safe_load(render(json.loads(json.dumps(cfg.to_dict())))))
+    assert {"featurize@edges", "train@edges", "evaluate@edges"} <= set(stages)
+    assert "datasets/features/train/edges" in stages["train@edges"]["deps"]
+
+
+README_CHECK = r"""
+import json, sys
+import numpy as np, torch
+source = open(sys.argv[1]).read()
+block = source.split("## Adding a modality", 1)[1].split("```python\n", 1)[1].split("```", 1)[0]
+namespace = {"__name__": "featurize.modalities.edges"}
+exec(compile(block, "README.md", "exec"), namespace)
+from featurize import registry
+spec = namespace["EdgesConfig"](low=50.0, high=150.0)
+frames = torch.from_numpy(np.random.default_rng(0).integers(0, 256, (2, 32, 32, 3), np.uint8))
+out = registry.load("edges").encoders["sensor", "canny"](spec).encode({"rgb": frames})
+print(json.dumps({"processors": sorted(registry.load("edges").processors),
+                  "features": out["features"].tolist()}))
+"""
+
+
+def test_the_readme_walkthrough_is_the_module_tested_here(tmp_path):
+    """The README's code block, run on its own, registers the same modality: same encoder
+    output on the same frames, same training input."""
+    import subprocess
+    import sys
+
+    from conftest import REPO
+
+    proc = subprocess.run([sys.executable, "-c", README_CHECK, str(REPO / "README.md")],
+                          cwd=REPO, capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    got = json.loads(proc.stdout.splitlines()[-1])
+    frames = torch.from_numpy(np.random.default_rng(0).integers(0, 256, (2, 32, 32, 3), np.uint8))
+    mine = CannyCells(EdgesConfig(low=50.0, high=150.0)).encode({"rgb": frames})["features"]
+    assert got["processors"] == ["edges"]
+    assert np.array_equal(np.asarray(got["features"], np.float32), mine.numpy())
