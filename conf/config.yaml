@@ -63,20 +63,16 @@ speech:
   pocketsphinx_grammar: true
   threads: 1
   rescore: true
-  # Chosen on held-out development phrasings (`python -m pipeline bench speech`: grammar from
-  # dev half A, measured on half B, 336 target clips): every Whisper variant is within 3 points
-  # of accuracy (0.69-0.72); the pocketsphinx veto with denoising keeps 0.71 and cuts wrong
-  # targets from 0.9 % to 0.3 % (the 1 % cap with a margin), so both stay on.
+  # Chosen on held-out development phrasings (`python -m pipeline bench speech`; README, Speech).
   denoise: true
   second_opinion: pocketsphinx
   grammar_phrasings: dev
   min_confidence: 0.72
-  # The keyword classifier (the speech_keywords stage; pipeline/speech/keywords.py): trained on
-  # 8,000 synthesised commands in 420 espeak-ng voices, phrasings and noises that no
-  # measurement uses. "" turns it off.
+  # The keyword classifier (the speech_keywords stage; pipeline/speech/keywords.py). "" turns it
+  # off.
   keyword_model: datasets/speech_keywords/model.pt
-  # Development half B ties from 0.6 to 0.8 (0.976 right); the highest, a refusal being
-  # cheaper than a wrong target.
+  # The highest of the thresholds tied on development half B: a refusal is cheaper than a
+  # wrong target.
   keyword_threshold: 0.8
   keyword_clips: 8000
   keyword_epochs: 12
@@ -107,7 +103,8 @@ rollouts:
   appearances: 1
 
 # Per-frame tensors of each visual modality, cached once per split (featurize/config.py documents
-# every key; featurize/encoders.py lists the encoders). `dvc repro featurize@MODALITY` runs one.
+# every key; featurize/modalities/NAME.py registers each one's encoders). `dvc repro
+# featurize@MODALITY` runs one.
 # Weights: `pretrained` (a local file in $TORCH_HOME/hub/checkpoints, else the stage fails),
 # `random`, or a file path. Each modality's mapping starts from one option of its group in
 # conf/featurize/MODALITY/ (chosen in the defaults list above; a profile overrides the choice);
