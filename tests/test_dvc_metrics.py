@@ -197,3 +197,45 @@ def test_a_second_clone_pulls_to_a_clean_status(project, tmp_path):
     assert json.loads(run(clone, "dvc", "status", "--json") or "{}") == {}
     for f in ("reports/metrics.json", "reports/eval/report.md", "datasets/eval/oracle"):
         assert (clone / f).exists(), f
+
+
+def test_every_uncached_output_of_the_committed_pipeline_is_in_git():
+    """A metric or plot DVC does not cache lives only in git: one missing from git breaks
+    ``dvc metrics diff`` at that commit for everyone."""
+    if not (REPO / ".git").exists():
+        pytest.fail("the test needs the project's git checkout")
+    stages = expanded(yaml.safe_load((REPO / "dvc.yaml").read_text()))
+    uncached = {
+        path
+        for stage in stages.values()
+        for field in ("outs", "metrics", "plots")
+        for entry in stage.get(field, [])
+        if isinstance(entry, dict)
+        for path, opts in entry.items()
+        if (opts or {}).get("cache") is False
+    }
+    assert uncached, "dvc.yaml declares no uncached output"
+    listed = subprocess.run(["git", "ls-files", *sorted(uncached)], cwd=REPO, capture_output=True,
+                            text=True, check=True).stdout.split()  # fmt: skip
+    assert uncached - set(listed) == set()
+
+
+def test_training_metrics_hold_numbers_only(tmp_path):
+    """``dvc metrics show`` tabulates every value: training writes numbers, nothing else."""
+    from train.curves import write_reports
+
+    curve = {"update": 3, "episodes": 96, "env_steps": 900, "train_reward": 0.5,
+             "train_success": 0.25, "loss": 1.0, "phase": "a3c", "val_success": None,
+             "val_spl": 0.1, "val_reward": 0.0, "val_length": 20.0}  # fmt: skip
+    state = {"curves": [curve], "update": 3, "env_steps": 900, "best_success": 0.25,
+             "random_val": {"success": 0.05, "spl": None}}  # fmt: skip
+    write_reports(tmp_path, "baseline", state, {"train": {"learner": "a3c"}, "world_size": 1})
+
+    def leaves(d):
+        for v in d.values():
+            yield from leaves(v) if isinstance(v, dict) else [v]
+
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    values = list(leaves(metrics))
+    assert values and all(isinstance(v, int | float) and not isinstance(v, bool) for v in values)
+    assert metrics["final"]["val_spl"] == 0.1 and "phase" not in metrics["final"]
