@@ -130,14 +130,18 @@ def write_text(path: Path | str, text: str) -> Path:
 
 
 @contextlib.contextmanager
-def writing_folder(out: Path | str) -> Iterator[Path]:
+def writing_folder(out: Path | str, create: bool = True) -> Iterator[Path]:
     """A fresh temporary folder to fill; it replaces ``out`` atomically when the block ends
-    (and is removed when the block raises)."""
+    (and is removed when the block raises). ``create=False`` leaves making the folder to the
+    block (for a writer that refuses a folder that exists); its parent is made either way."""
     out = Path(out)
     tmp = temporary_path(out)
     if tmp.exists():
         shutil.rmtree(tmp)
-    tmp.mkdir(parents=True)
+    if create:
+        tmp.mkdir(parents=True)
+    else:
+        tmp.parent.mkdir(parents=True, exist_ok=True)
     try:
         yield tmp
     except BaseException:

@@ -36,7 +36,8 @@ ARMS = {
 }
 
 
-from pipeline.runs import run_name  # noqa: E402 (after the repository is on the path)
+from pipeline.outputs import write_text  # noqa: E402 (after the repository is on the path)
+from pipeline.runs import run_name  # noqa: E402
 
 
 def run(cmd: list[str], cwd: Path, log) -> float:
@@ -163,9 +164,7 @@ def main() -> int:
             print(f"[{arm}] {ws}", file=sys.stderr, flush=True)
             results[arm] = arm_run(ws, ARMS[arm], args.seeds, log)
         summary = summarise(results, args.work)
-        tmp = args.out.with_suffix(".tmp")
-        tmp.write_text(json.dumps(summary, indent=1) + "\n")
-        tmp.replace(args.out)
+        write_text(args.out, json.dumps(summary, indent=1) + "\n")
         print(json.dumps(summary[arm]), file=sys.stderr, flush=True)
     print(json.dumps(summary, indent=1))
     return 0

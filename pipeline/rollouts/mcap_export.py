@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.constants import CLASSES, OBS_DEPTH, OBS_OBJECTS, OBS_RGB, OBS_SEMANTIC, OBS_STATE
+from pipeline.outputs import replace, temporary_path
 
 _BYTES = {"type": "string", "contentEncoding": "base64"}
 _TIME = {
@@ -167,7 +168,7 @@ class FoxgloveWriter:
 
     def __init__(self, out: Path, topics: dict[str, str]):
         self.out, self.topics = Path(out), topics
-        self.tmp = self.out.with_name(self.out.name + ".tmp")
+        self.tmp = temporary_path(self.out)
         self.counts = dict.fromkeys(topics, 0)
 
     def __enter__(self) -> FoxgloveWriter:
@@ -196,7 +197,7 @@ class FoxgloveWriter:
             self._writer.finish()
         self._file.close()
         if exc_type is None:
-            self.tmp.replace(self.out)
+            replace(self.tmp, self.out)
         else:
             self.tmp.unlink(missing_ok=True)
 

@@ -6,7 +6,6 @@ dataset of the states that have an image (one episode per scene, frames in state
 from __future__ import annotations
 
 import dataclasses
-import os
 import shutil
 from pathlib import Path
 
@@ -14,7 +13,7 @@ import numpy as np
 
 from pipeline.config import PipelineConfig
 from pipeline.constants import ACTION, OBS_RGB, OBS_STATE, SCENE_ID, STATE_KEY
-from pipeline.outputs import replace
+from pipeline.outputs import writing_folder
 from pipeline.provenance import provenance
 from pipeline.savn_import.importer import (
     Release,
@@ -84,12 +83,9 @@ def write_rollouts(
             raise SavnFormatError(f"{final} exists: pass --overwrite to replace it")
         plans = [(imp, image_states(imp)) for imp in scenes]
         shape = None
-        tmp = final.with_name(f"{split}.{os.getpid()}.tmp")
-        if tmp.exists():
-            shutil.rmtree(tmp)
-        tmp.parent.mkdir(parents=True, exist_ok=True)
         ds, episodes, index = None, [], 0
-        try:
+        # LeRobot makes the dataset's folder itself and refuses one that exists.
+        with writing_folder(final, create=False) as tmp:
             for imp, states in plans:
                 if not states:
                     continue
@@ -150,10 +146,6 @@ def write_rollouts(
                 "provenance": provenance(cfg, stage="rollouts", inputs=release_inputs_of(scenes)),
             }  # fmt: skip
             write_json(tmp / ROLLOUTS_META, meta)
-            replace(tmp, final)
-        except BaseException:
-            shutil.rmtree(tmp, ignore_errors=True)
-            raise
         summary[split] = {
             "frames": index,
             "episodes": len(episodes),

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from pipeline.outputs import replace, temporary_path
 from pipeline.speech.errors import AudioFormatError, NoSpeechError
 
 SAMPLE_RATE = 16_000
@@ -151,14 +152,14 @@ def load_for_asr(path: Path | str, max_seconds: float = MAX_AUDIO_SECONDS) -> np
 def write_wav(path: Path | str, x: np.ndarray, rate: int) -> None:
     """16-bit PCM mono, written to a temporary name and renamed (readers never see half a file)."""
     path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
+    tmp = temporary_path(path)
     pcm = (np.clip(x, -1.0, 1.0) * 32767.0).astype("<i2")
     with wave.open(str(tmp), "wb") as w:
         w.setnchannels(1)
         w.setsampwidth(2)
         w.setframerate(rate)
         w.writeframes(pcm.tobytes())
-    tmp.replace(path)
+    replace(tmp, path)
 
 
 NOISE_KINDS = ("white", "pink", "babble")

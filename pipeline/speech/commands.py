@@ -67,6 +67,7 @@ def cmd_speech(args) -> int:
 
 
 def _run_speech(args) -> int:
+    from pipeline.outputs import write_text
     from pipeline.speech.corpus import build_corpus, read_manifest
     from pipeline.speech.evaluate import (
         breakdown,
@@ -102,14 +103,15 @@ def _run_speech(args) -> int:
         args.metrics.with_name("timing.json"),
         {b: {"latency_s": m["latency_s"]} for b, m in metrics.items()},
     )
-    args.results.parent.mkdir(parents=True, exist_ok=True)
-    tmp = args.results.with_name(args.results.name + ".tmp")
-    with tmp.open("w") as f:
-        for results in per_clip.values():
-            for r in results:
-                # Latency is in timing.json: the per-clip file DVC hashes holds no times.
-                f.write(json.dumps({k: v for k, v in r.__dict__.items() if k != "seconds"}) + "\n")
-    tmp.replace(args.results)
+    # Latency is in timing.json: the per-clip file DVC hashes holds no times.
+    write_text(
+        args.results,
+        "".join(
+            json.dumps({k: v for k, v in r.__dict__.items() if k != "seconds"}) + "\n"
+            for results in per_clip.values()
+            for r in results
+        ),
+    )
     args.plot.parent.mkdir(parents=True, exist_ok=True)
     n = len(evaluation_rows(cfg, rows))
     plot_confusion(

@@ -14,7 +14,7 @@ import numpy as np
 from tqdm import tqdm
 
 from pipeline.constants import TARGET_CLASSES
-from pipeline.outputs import write_text
+from pipeline.outputs import replace, temporary_path, write_text
 from pipeline.speech.asr import get_recognizer
 from pipeline.speech.audio import load_for_asr
 from pipeline.speech.config import SpeechConfig
@@ -233,10 +233,10 @@ def plot_confusion(
         bx.set_title("per noise condition (clips)", fontsize=9)
         bx.legend(fontsize=7, loc="lower right")
     fig.tight_layout()
-    tmp = path.with_name(path.name + ".tmp.png")
+    tmp = temporary_path(path, ".png")
     fig.savefig(tmp, dpi=120)
     plt.close(fig)
-    tmp.replace(path)
+    replace(tmp, path)
 
 
 def evaluation_rows(cfg: SpeechConfig, rows: list[ClipRow]) -> list[ClipRow]:

@@ -31,7 +31,7 @@ def register(sub) -> None:
 
 
 def cmd_speech_keywords(args) -> int:
-    from pipeline.outputs import output_lock
+    from pipeline.outputs import output_lock, write_text
     from pipeline.speech.config import speech_config
     from pipeline.speech.keywords import KeywordTraining, train_classifier
 
@@ -40,10 +40,7 @@ def cmd_speech_keywords(args) -> int:
     cfg = speech_config(load_config(args.profile, args.params))
     with output_lock(args.out, "keyword classifier"):
         figures = train_classifier(cfg, KeywordTraining.of(cfg), args.out, args.workers)
-    args.metrics.parent.mkdir(parents=True, exist_ok=True)
-    tmp = args.metrics.with_name(args.metrics.name + ".tmp")
-    tmp.write_text(json.dumps(figures, indent=1, sort_keys=True) + "\n")
-    tmp.replace(args.metrics)
+    write_text(args.metrics, json.dumps(figures, indent=1, sort_keys=True) + "\n")
     print(
         f"keyword classifier: {figures['validation_accuracy']:.3f} right on "
         f"{figures['validation_clips']} held-back training commands -> {args.out}",

@@ -512,7 +512,7 @@ def train_classifier(cfg, train: KeywordTraining, out: Path, workers: int = 1) -
     """Synthesise, encode, train and write the classifier to ``out`` (atomically)."""
     import torch
 
-    from pipeline.outputs import temporary_path
+    from pipeline.outputs import replace, temporary_path
 
     items = plan(cfg, train)
     frames = featurize_plan(items, train, workers)
@@ -533,7 +533,7 @@ def train_classifier(cfg, train: KeywordTraining, out: Path, workers: int = 1) -
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = temporary_path(out)
     torch.save(state, tmp)
-    tmp.replace(out)
+    replace(tmp, out)
     return figures
 
 
