@@ -25,6 +25,8 @@ from pipeline.outputs import (
     write_text,
 )
 from pipeline.provenance import provenance
+from pipeline.sim.graph import UNREACHABLE
+from pipeline.sim.graph import shortest_path as graph_shortest_path
 from pipeline.sim.scene import SAVN_FILES, check_room_type, parse_scene_id, scene_ids
 from pipeline.sim.store import DEFAULT_STORE, get_scene, save_scene
 
@@ -334,17 +336,12 @@ def cmd_topdown(args) -> int:
 
 
 def shortest_path(scene, start: int, target: str) -> list[int]:
-    """States along one shortest path from ``start`` to a state where ``target`` is visible."""
+    """States along the shortest path ``pipeline.sim.graph.shortest_path`` walks from ``start``
+    to a state where ``target`` is visible."""
     lengths = scene.optimal[target]
-    if lengths[start] < 0:
+    if lengths[start] == UNREACHABLE:
         raise UserError(f"{target} cannot be reached from {scene.graph.key(start)}")
-    path = [start]
-    while lengths[path[-1]] > 1:
-        s = path[-1]
-        path.append(
-            next(int(t) for t in scene.graph.next_state[s, :5] if lengths[t] == lengths[s] - 1)
-        )
-    return path
+    return graph_shortest_path(scene.graph.next_state, lengths, start)
 
 
 def cmd_export_savn(args) -> int:
