@@ -233,7 +233,7 @@ class RolloutFrames(FrameSource):
     def fingerprint(self) -> str:
         """The recorded dataset (its finalising metadata) and the subset taken of it."""
         from pipeline.provenance import file_fingerprint
-        from pipeline.rollouts.writer import ROLLOUTS_META
+        from pipeline.rollouts.layout import ROLLOUTS_META
 
         return dataset_fingerprint(file_fingerprint(self.root / ROLLOUTS_META), self.max_frames)
 

@@ -428,7 +428,7 @@ def run_featurize(
     devices, each rank on ``cuda:LOCAL_RANK``; gloo on CPUs) and every rank makes its share
     of each split's shards (``featurize_split``)."""
     from featurize.config import featurize_config
-    from pipeline.rollouts.writer import ROLLOUTS_META
+    from pipeline.rollouts.layout import ROLLOUTS_META
     from pipeline.savn_import.switch import rgb_uses_release
 
     if modality == "rgb" and rgb_uses_release(cfg):  # SAVN's own maps: imported, not encoded
@@ -477,7 +477,7 @@ def _run_splits(cfg, fcfg, modality, spec, rollouts, out, device, on_shard, prog
     from featurize.encoders import build_encoder
     from featurize.frames import RolloutFrames
     from pipeline.provenance import file_fingerprint, provenance
-    from pipeline.rollouts.writer import ROLLOUTS_META
+    from pipeline.rollouts.layout import ROLLOUTS_META
 
     roots = {s: Path(rollouts) / s for s in fcfg.splits}
     encoder = build_encoder(modality, spec, device)
@@ -537,7 +537,7 @@ def expected_for(cfg, modality: str, split: str, rollouts: Path = DEFAULT_ROLLOU
     from featurize.encoders import encoder_class
     from featurize.frames import dataset_fingerprint
     from pipeline.provenance import file_fingerprint
-    from pipeline.rollouts.writer import ROLLOUTS_META
+    from pipeline.rollouts.layout import ROLLOUTS_META
 
     fcfg = featurize_config(cfg)
     spec = fcfg.modality(modality)

@@ -220,7 +220,8 @@ def _real_dataset(env, tmp_path):
     """A LeRobotDataset being written by the rollout writer's own settings; and one rendered
     frame."""
     from pipeline.rollouts.config import rollouts_config
-    from pipeline.rollouts.writer import _create, render_frames
+    from pipeline.rollouts.frames import render_frames
+    from pipeline.rollouts.writer import _create
 
     cfg, rcfg = env["cfg"], rollouts_config(env["cfg"])
     ds = _create(tmp_path / "ds", "train", cfg, rcfg)

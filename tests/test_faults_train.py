@@ -108,7 +108,7 @@ def test_a_cache_from_another_encoder_is_refused(tmp_path, tiny_scene, tiny_cfg)
     another (encoder, weights, input size, or another rollout dataset) refuses it."""
     from featurize.cache import write_cache
     from featurize.stage import expected_for
-    from pipeline.rollouts.writer import ROLLOUTS_META
+    from pipeline.rollouts.layout import ROLLOUTS_META
     from train.synthetic import write_synthetic_caches
 
     rollouts = tmp_path / "rollouts"

@@ -107,7 +107,7 @@ def test_random_policy_length_and_legality(tiny_scene, tiny_cfg):
 def test_rgb_encoder_settings_checked_and_passed_to_lerobot():
     from pipeline.config import ConfigError, build
     from pipeline.rollouts.config import RolloutsConfig
-    from pipeline.rollouts.writer import rgb_encoder
+    from pipeline.rollouts.recording import rgb_encoder
 
     with pytest.raises(ConfigError, match="valid"):
         build(RolloutsConfig, {"rgb_codec": "vp9"}, "rollouts")
@@ -136,8 +136,8 @@ def test_unknown_policy_refused(tiny_cfg):
 def test_round_trip_against_fresh_render(rollout_env, split, scene_id):
     """Every frame against a fresh render; depth and masks exactly, every pixel: depth is stored
     as whole millimetres, so it reads back as the render rounded to the millimetre."""
+    from pipeline.rollouts.frames import depth_millimetres
     from pipeline.rollouts.reader import RolloutDataset
-    from pipeline.rollouts.writer import depth_millimetres
 
     ds = RolloutDataset(rollout_env["out"] / split)
     assert len(ds) == STEPS and ds.scene_ids == [scene_id]

@@ -87,7 +87,7 @@ def encode_rgb(frames: np.ndarray, rcfg, fps: int) -> tuple[bytes, float]:
 
     import av
 
-    from pipeline.rollouts.writer import rgb_encoder
+    from pipeline.rollouts.recording import rgb_encoder
 
     enc = rgb_encoder(rcfg)
     buf = io.BytesIO()
@@ -129,16 +129,10 @@ def bench_rollouts(args) -> dict:
     from pipeline.constants import OBS_RGB
     from pipeline.rollouts import writer
     from pipeline.rollouts.config import rollouts_config
-    from pipeline.rollouts.writer import (
-        EpisodePlan,
-        describe_video,
-        ordered_map,
-        plan_episodes,
-        quiet_video_logs,
-        record,
-        render_frames,
-        render_jobs,
-    )
+    from pipeline.rollouts.frames import ordered_map, render_frames, render_jobs
+    from pipeline.rollouts.plan import EpisodePlan, plan_episodes
+    from pipeline.rollouts.recording import describe_video, quiet_video_logs
+    from pipeline.rollouts.writer import record
     from pipeline.sim.store import DEFAULT_STORE, get_scene, save_scene
 
     cfg = load_config(args.profile or "default", args.params)

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.constants import APPEARANCE, OBS_DEPTH, SCENE_ID, STATE_KEY
-from pipeline.rollouts.writer import ROLLOUTS_META, SCENES_META
+from pipeline.rollouts.layout import ROLLOUTS_META, SCENES_META
 
 
 class CorruptDatasetError(ValueError):
