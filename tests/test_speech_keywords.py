@@ -118,6 +118,9 @@ def test_a_trained_classifier_is_saved_loaded_and_heard(tmp_path):
     figures = kw.train_classifier(cfg, train, out, workers=1)
     assert figures["validation_clips"] == 4 and 0.0 <= figures["validation_accuracy"] <= 1.0
     assert not list(tmp_path.glob("*.tmp*")), "written under a temporary name, then renamed"
+    # Same bytes from any process: the archive's records are not named after a temporary file.
+    names = __import__("zipfile").ZipFile(out).namelist()
+    assert names and all(n.startswith("archive/") for n in names), names
     clf = kw.load_classifier(str(out))
     x = to_mono_16k(*synthesize("go to the sink", "en-us"))
     heard = clf.posteriors(x)

@@ -16,6 +16,7 @@ the 30 s window the decoder needs, so the classifier adds about 30 ms a command.
 
 from __future__ import annotations
 
+import io
 import math
 import sys
 from dataclasses import asdict, dataclass
@@ -512,7 +513,7 @@ def train_classifier(cfg, train: KeywordTraining, out: Path, workers: int = 1) -
     """Synthesise, encode, train and write the classifier to ``out`` (atomically)."""
     import torch
 
-    from pipeline.outputs import replace, temporary_path
+    from pipeline.outputs import write_bytes
 
     items = plan(cfg, train)
     frames = featurize_plan(items, train, workers)
@@ -529,11 +530,11 @@ def train_classifier(cfg, train: KeywordTraining, out: Path, workers: int = 1) -
         "pool": POOL,
         "state_dict": net.state_dict(),
     }
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = temporary_path(out)
-    torch.save(state, tmp)
-    replace(tmp, out)
+    # Saved through a buffer: torch names the archive's records after the file it writes, and
+    # a temporary's name holds the process id, which would change the bytes from run to run.
+    buf = io.BytesIO()
+    torch.save(state, buf)
+    write_bytes(out, buf.getvalue())
     return figures
 
 
