@@ -28,7 +28,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from featurize.stage import featurize_split, float32_compute
+from featurize.compute import float32_compute
+from featurize.stage import featurize_split
 from pipeline.bench import benchmark
 
 

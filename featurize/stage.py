@@ -10,6 +10,10 @@ straddle two shards, so a resumed cache is identical to an uninterrupted one. At
 shards are joined into the cache (``featurize.cache.write_cache``: atomic, NaN/Inf refused,
 checksummed) and ``OUT.partial`` goes. One process at a time writes an output: a second run on
 the same cache is refused (``pipeline.outputs.output_lock``).
+
+Modules: ``expected`` (cache paths, numeric paths, what a cache must record), ``shards`` (shard
+files, their records and row batches), ``compute`` (true float32, prefetched batches); here, the
+run: one split into its cache, under ``torchrun`` or not, and the stage over every split.
 """
 
 from __future__ import annotations
@@ -17,203 +21,37 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import hashlib
-import io
 import json
 import os
-import queue
 import shutil
 import sys
-import threading
-import zipfile
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from featurize import openvino, registry
+from featurize import registry
 from featurize.cache import CacheError, write_cache
-from featurize.config import FeaturizeConfig, ModalityConfig, settings_record
+from featurize.compute import float32_compute, prefetched
+from featurize.config import FeaturizeConfig, settings_record
 from featurize.encoders import Encoder, storage_dtype
+from featurize.expected import (
+    DEFAULT_OUT,
+    DEFAULT_ROLLOUTS,
+    cache_path,
+    expected_for,
+    numeric_meta,
+    spec_record,
+)
 from featurize.frames import FrameSource
+from featurize.shards import BadShard, read_shard, save_shard, shard_batches, shard_file
 from pipeline.config import dumps
-from pipeline.outputs import clean_stale_temporaries, output_lock, write_bytes, write_text
-
-DEFAULT_ROLLOUTS = Path("datasets/rollouts")
-DEFAULT_OUT = Path("datasets/features")
-COMPUTE_PATHS = {
-    "float32": "float32; autocast and TF32 off",
-    "bfloat16": "float32 pre-processing; network under torch.autocast(bfloat16), channels_last",
-}
-"""What an encoder computes in, by ``ModalityConfig.precision``. Either way the stage runs it
-inside ``float32_compute`` (autocast and TF32 off), so a cache's numbers depend on its weights,
-inputs and this setting, not on global torch flags a process happened to set; the bfloat16
-path turns autocast on around the network's forward pass only (``RGBMapEncoder``). A cache
-records ``compute_precision`` and ``compute_path``; ``expected_for`` asks for both."""
-SHARD_RECORD = "__shard__"
-"""Key of a shard's own record (plan, row range, checksums) inside its ``.npz``."""
-
-
-def cache_path(out: Path, split: str, modality: str) -> Path:
-    return Path(out) / split / modality
-
-
-def spec_record(spec: ModalityConfig) -> dict:
-    """A modality's resolved settings as meta.json holds them (every key the encoder takes)."""
-    return settings_record(spec)
-
-
-def numeric_meta(fcfg: FeaturizeConfig, precision: str) -> dict:
-    """The numeric path of a cache: float storage type and the encoder's compute precision."""
-    # OpenVINO's path names its version, the precision it runs and this machine's CPU.
-    ov = precision == openvino.PRECISION
-    path = openvino.compute_path() if ov else COMPUTE_PATHS[precision]
-    return {"storage_dtype": fcfg.dtype, "compute_precision": precision, "compute_path": path}
-
-
-def expected_meta(encoder_cls_or_enc, spec, dataset_fingerprint: str) -> dict:
-    """What ``open_cache(expect=...)`` should ask of a cache made under ``spec``."""
-    return {
-        "modality": encoder_cls_or_enc.modality,
-        "source": encoder_cls_or_enc.source,
-        "encoder": encoder_cls_or_enc.name,
-        "weights_fingerprint": encoder_cls_or_enc.fingerprint(spec),
-        "dataset_fingerprint": dataset_fingerprint,
-    }
-
-
-@contextlib.contextmanager
-def float32_compute() -> Iterator[None]:
-    """Run the block in true float32: no autocast, no TF32 (CUDA convolutions and matmuls
-    default to or may be set to TF32, which changes the features at the 1e-3 level)."""
-    matmul, cudnn = torch.get_float32_matmul_precision(), torch.backends.cudnn.allow_tf32
-    torch.set_float32_matmul_precision("highest")
-    torch.backends.cudnn.allow_tf32 = False
-    try:
-        with contextlib.ExitStack() as stack:
-            stack.enter_context(torch.autocast("cpu", enabled=False))
-            if torch.cuda.is_available():
-                stack.enter_context(torch.autocast("cuda", enabled=False))
-            yield
-    finally:
-        torch.set_float32_matmul_precision(matmul)
-        torch.backends.cudnn.allow_tf32 = cudnn
-
-
-def shard_batches(
-    shards: list[int], rows: int, shard_size: int, batch_size: int
-) -> list[list[int]]:
-    """Row batches of the given shards, in order; none crosses a shard boundary."""
-    out = []
-    for k in shards:
-        lo, hi = k * shard_size, min((k + 1) * shard_size, rows)
-        out += [list(range(i, min(i + batch_size, hi))) for i in range(lo, hi, batch_size)]
-    return out
-
-
-def prefetched(items: Iterable, depth: int = 2) -> Iterator:
-    """``items`` produced by a background thread up to ``depth`` ahead of the consumer: with no
-    loader processes, decoding the next batch (PyAV decodes without the GIL) overlaps the
-    encoder's pass over this one (torch and OpenVINO also run without it). An exception in the
-    producer is raised here; a consumer that stops early stops the producer."""
-    q: queue.Queue = queue.Queue(maxsize=depth)
-    stop = threading.Event()
-    done = object()
-
-    def put(entry) -> bool:
-        """Queue ``entry`` unless the consumer has stopped (then it never takes one again)."""
-        while not stop.is_set():
-            try:
-                q.put(entry, timeout=0.1)
-                return True
-            except queue.Full:
-                continue
-        return False
-
-    def produce():
-        try:
-            for item in items:
-                if not put((item, None)):
-                    return
-            put((done, None))
-        except BaseException as e:  # noqa: BLE001 - re-raised in the consumer
-            put((done, e))
-
-    thread = threading.Thread(target=produce, name="featurize-prefetch", daemon=True)
-    thread.start()
-    try:
-        while True:
-            item, error = q.get()
-            if item is done:
-                if error is not None:
-                    raise error
-                return
-            yield item
-    finally:
-        stop.set()
-        thread.join()
+from pipeline.outputs import clean_stale_temporaries, output_lock, write_text
 
 
 def _worker_init(_):
     torch.set_num_threads(1)  # decoding workers must not compete with the encoder's threads
-
-
-# --- Shards --------------------------------------------------------------------------------------
-
-
-class BadShard(Exception):
-    """A shard file that does not hold what this run's plan needs at its place."""
-
-
-def shard_file(partial: Path, k: int) -> Path:
-    return Path(partial) / f"shard-{k:05d}.npz"
-
-
-def array_sha256(a: np.ndarray) -> str:
-    """Checksum of an array's type, shape and values."""
-    a = np.ascontiguousarray(a)
-    h = hashlib.sha256(f"{a.dtype.str}{a.shape}".encode())
-    h.update(a.reshape(-1).view(np.uint8).data)
-    return h.hexdigest()
-
-
-def save_shard(path: Path, plan_id: str, rows: tuple[int, int], arrays: dict[str, np.ndarray]):
-    """Write a shard and its record atomically, through a temporary unique to this process."""
-    record = {
-        "plan": plan_id,
-        "rows": list(rows),
-        "arrays": {n: {"shape": list(a.shape), "dtype": str(a.dtype), "sha256": array_sha256(a)}
-                   for n, a in arrays.items()},
-    }  # fmt: skip
-    buf = io.BytesIO()  # a file object: np.savez would append .npz to a name
-    np.savez(buf, **arrays, **{SHARD_RECORD: np.array(json.dumps(record, sort_keys=True))})
-    write_bytes(path, buf.getvalue())
-
-
-def read_shard(
-    path: Path, plan_id: str, rows: tuple[int, int], outputs: dict[str, tuple[tuple, np.dtype]]
-) -> dict[str, np.ndarray]:
-    """The arrays of a shard, verified against its record and what ``plan_id`` puts at
-    ``rows``; raises BadShard saying what is wrong (torn, another plan's, other rows, edited)."""
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            record = json.loads(str(z[SHARD_RECORD][()]))
-            if not isinstance(record, dict) or not isinstance(record.get("arrays"), dict):
-                raise BadShard("its record is not one this stage writes")
-            if record.get("plan") != plan_id:
-                raise BadShard(f"it was made under another plan ({record.get('plan')})")
-            if record.get("rows") != list(rows):
-                raise BadShard(f"it holds rows {record.get('rows')}, not {list(rows)}")
-            arrays = {n: z[n] for n in outputs}
-    except (zipfile.BadZipFile, OSError, EOFError, ValueError, KeyError) as e:
-        raise BadShard(f"it is torn or unreadable ({type(e).__name__}: {e})") from None
-    for n, (shape, dtype) in outputs.items():
-        a, want = arrays[n], record["arrays"].get(n, {})
-        if a.shape != (rows[1] - rows[0], *shape) or a.dtype != dtype:
-            raise BadShard(f"its {n!r} is {a.shape} {a.dtype}, not {(rows[1] - rows[0], *shape)}")
-        if array_sha256(a) != want.get("sha256"):
-            raise BadShard(f"its {n!r} does not match its checksum")
-    return arrays
 
 
 def _check_finite(name: str, a: np.ndarray, rows: np.ndarray, frames: FrameSource, modality: str):
@@ -526,28 +364,3 @@ def open_rgb_cache(cfg, out: Path, split: str, rollouts: Path = DEFAULT_ROLLOUTS
             f"the region features are pooled from the rgb cache (featurize.region.backbone: "
             f"cache), and it is not usable: {e}"
         ) from None
-
-
-def expected_for(cfg, modality: str, split: str, rollouts: Path = DEFAULT_ROLLOUTS) -> dict:
-    """``open_cache(path, expect=expected_for(cfg, modality, split))`` for training and
-    evaluation: refuses a cache made with another encoder, source, weights, input size, encoder
-    setting (``spec``), dataset or subset of it, float storage type or compute precision than
-    ``cfg`` asks for."""
-    from featurize.config import featurize_config
-    from featurize.encoders import encoder_class
-    from featurize.frames import dataset_fingerprint
-    from pipeline.provenance import file_fingerprint
-    from pipeline.rollouts.layout import ROLLOUTS_META
-
-    fcfg = featurize_config(cfg)
-    spec = fcfg.modality(modality)
-    cls = encoder_class(modality, spec)
-    ds = dataset_fingerprint(
-        file_fingerprint(Path(rollouts) / split / ROLLOUTS_META), fcfg.max_frames
-    )
-    return {
-        **expected_meta(cls, spec, ds),
-        "input_size": cls.input_size_of(spec),
-        **numeric_meta(fcfg, cls.compute_precision_of(spec)),
-        "spec": spec_record(spec),  # after the numeric path: a refusal names that setting
-    }

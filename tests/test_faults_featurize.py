@@ -25,8 +25,10 @@ from test_featurize import SCENE, Interrupt, small_cfg, tiny_spec
 import featurize.cache as cache_mod
 from featurize.cache import CacheError, open_cache, verified_dir, write_cache
 from featurize.encoders import build_encoder
+from featurize.expected import expected_for
 from featurize.frames import SimFrames
-from featurize.stage import expected_for, featurize_split, shard_file
+from featurize.shards import shard_file
+from featurize.stage import featurize_split
 from pipeline.cli import main
 from pipeline.outputs import OutputBusyError
 
@@ -203,7 +205,7 @@ def test_expected_for_refuses_a_cache_made_differently(rollout_env, stage_caches
 def test_encoders_run_in_true_float32():
     """The numeric path a cache records is the one the stage runs: no TF32, no autocast, and
     the process's own settings are back afterwards."""
-    from featurize.stage import float32_compute
+    from featurize.compute import float32_compute
 
     torch.backends.cudnn.allow_tf32 = True
     torch.set_float32_matmul_precision("high")  # what a training process may have set

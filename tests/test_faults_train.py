@@ -107,7 +107,7 @@ def test_a_cache_from_another_encoder_is_refused(tmp_path, tiny_scene, tiny_cfg)
     """The cache is written as featurize writes it under one encoder setting; training under
     another (encoder, weights, input size, or another rollout dataset) refuses it."""
     from featurize.cache import write_cache
-    from featurize.stage import expected_for
+    from featurize.expected import expected_for
     from pipeline.rollouts.layout import ROLLOUTS_META
     from train.synthetic import write_synthetic_caches
 

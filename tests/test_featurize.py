@@ -20,8 +20,9 @@ from featurize import registry
 from featurize.cache import CacheError, open_cache, write_cache
 from featurize.config import FeaturizeConfig, ModalityConfig, featurize_config
 from featurize.encoders import WeightsMissingError, build_encoder, storage_dtype
+from featurize.expected import expected_for
 from featurize.frames import SimFrames
-from featurize.stage import expected_for, featurize_split
+from featurize.stage import featurize_split
 from pipeline.cli import main
 from pipeline.config import RenderConfig
 from pipeline.constants import CLASS_INDEX, CLASSES
@@ -169,8 +170,8 @@ def test_config_refuses_bad_values():
 @pytest.mark.parametrize("name", ["resnet18", "efficientnet_lite0"])
 def test_float32_path_is_the_plain_forward_pass(name):
     """float32 runs the network as it is (contiguous tensors, no autocast): bit for bit."""
+    from featurize.compute import float32_compute
     from featurize.encoders import imagenet_normalise, to_float_images
-    from featurize.stage import float32_compute
 
     enc = build_encoder("rgb", tiny_spec("model", name))
     rgb = hand_batch()["rgb"]
@@ -191,7 +192,7 @@ def test_bfloat16_path_is_close_to_float32(name):
     """bfloat16 (autocast, channels_last) gives float32 contiguous maps close to float32's.
     EfficientNet-Lite0 with its ImageNet weights: randomly initialised, its batch norms
     amplify rounding until the maps are unrelated (cosine ~0.3)."""
-    from featurize.stage import float32_compute
+    from featurize.compute import float32_compute
 
     b = {"rgb": hand_batch(4)["rgb"]}
     kw = {"weights": "pretrained", "input_size": (64, 64)} if name != "resnet18" else {}
@@ -213,7 +214,7 @@ def test_openvino_path_is_close_to_float32_and_batch_independent(name):
     upsampled (OpenVINO's pre-processing) or downsampled (torch's antialiased resize traced
     into the graph), and a frame's map does not depend on its batch: a cache is the same
     bytes whatever the batch size or the rank that made a shard."""
-    from featurize.stage import float32_compute
+    from featurize.compute import float32_compute
 
     b = {"rgb": hand_batch(4)["rgb"]}  # 48x64 frames
     weights = {"weights": "pretrained"} if name != "resnet18" else {}
@@ -257,7 +258,7 @@ def test_openvino_cache_records_its_runtime(sim_frames, tmp_path):
 
 
 def test_prefetched_yields_in_order_raises_and_stops():
-    from featurize.stage import prefetched
+    from featurize.compute import prefetched
 
     assert list(prefetched(iter(range(50)), depth=2)) == list(range(50))
 

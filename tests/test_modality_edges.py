@@ -119,7 +119,7 @@ def test_edges_modality_featurized_trained_and_evaluated(tmp_path, tiny_scene, t
     from pipeline.cli import main
     from pipeline.config import RenderConfig
     from pipeline.provenance import file_fingerprint
-    from pipeline.rollouts.writer import ROLLOUTS_META
+    from pipeline.rollouts.layout import ROLLOUTS_META
     from pipeline.sim.scene import scene_ids
     from pipeline.sim.store import save_scene
     from train.config import INPUT_CACHE

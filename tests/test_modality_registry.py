@@ -43,7 +43,7 @@ def test_featurize_rgb_imports_only_rgb():
     code = (
         "from featurize.config import featurize_config\n"
         "from featurize.encoders import build_encoder\n"
-        "from featurize.stage import expected_meta\n"
+        "from featurize.stage import featurize_split\n"
         "fcfg = featurize_config({'rgb': {'encoder': 'resnet18', 'weights': 'random'}})\n"
         "build_encoder('rgb', fcfg.modality('rgb'))\n"
         "from featurize import registry\n"

@@ -194,7 +194,7 @@ def test_round_trip_gives_the_same_training_inputs(imported, ours, cfg):
 
 def test_rgb_cache_is_accepted_and_holds_the_release_maps(imported, ours, cfg):
     from featurize.cache import open_cache
-    from featurize.stage import expected_for
+    from featurize.expected import expected_for
 
     _, out = imported
     cached = {"train": [], "val": [], "test": []}
@@ -438,7 +438,7 @@ def savn_params(imported, params, tmp_path_factory):
 
 def test_stages_import_the_release(savn_params, imported, ours, tmp_path, capsys, monkeypatch):
     from featurize.cache import open_cache
-    from featurize.stage import expected_for
+    from featurize.expected import expected_for
     from pipeline.cli import main
     from pipeline.config import load_config
     from pipeline.sim.store import get_scene

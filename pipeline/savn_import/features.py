@@ -34,7 +34,7 @@ def write_rgb_caches(release: Release, cfg: PipelineConfig, rollouts: Path, feat
     split, so training accepts it once ``featurize.rgb`` names that encoder."""
     from featurize.cache import write_cache
     from featurize.config import featurize_config
-    from featurize.stage import cache_path, expected_for
+    from featurize.expected import cache_path, expected_for
 
     savn_cfg = savn_rgb_config(cfg)
     dtype = np.float16 if featurize_config(savn_cfg).dtype == "float16" else np.float32
