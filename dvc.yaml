@@ -4,33 +4,21 @@ stages:
   scenes:
     cmd: python -m pipeline generate --out datasets/scenes
     deps:
-    - evaluate/__init__.py
-    - evaluate/commands.py
     - featurize/__init__.py
-    - featurize/commands.py
     - featurize/config.py
     - featurize/registry.py
-    - perception/__init__.py
-    - perception/commands.py
     - pipeline/__init__.py
     - pipeline/__main__.py
-    - pipeline/bench.py
     - pipeline/caches.py
     - pipeline/cli.py
     - pipeline/config.py
     - pipeline/constants.py
-    - pipeline/dvcgen.py
     - pipeline/errors.py
-    - pipeline/estimate.py
-    - pipeline/jsonl.py
     - pipeline/outputs.py
     - pipeline/protocol.py
     - pipeline/provenance.py
-    - pipeline/rollouts/__init__.py
-    - pipeline/rollouts/commands.py
     - pipeline/runs.py
     - pipeline/savn_import/__init__.py
-    - pipeline/savn_import/commands.py
     - pipeline/savn_import/importer.py
     - pipeline/savn_import/layout.py
     - pipeline/savn_import/release.py
@@ -39,7 +27,12 @@ stages:
     - pipeline/savn_import/unpickle.py
     - pipeline/sim/__init__.py
     - pipeline/sim/appearance.py
-    - pipeline/sim/assets.py
+    - pipeline/sim/assets/__init__.py
+    - pipeline/sim/assets/distractors.py
+    - pipeline/sim/assets/furniture.py
+    - pipeline/sim/assets/materials.py
+    - pipeline/sim/assets/parts.py
+    - pipeline/sim/assets/targets.py
     - pipeline/sim/commands.py
     - pipeline/sim/episodes.py
     - pipeline/sim/floorplan.py
@@ -52,12 +45,6 @@ stages:
     - pipeline/sim/scene.py
     - pipeline/sim/store.py
     - pipeline/sim/topdown.py
-    - pipeline/speech/__init__.py
-    - pipeline/speech/commands.py
-    - pipeline/speech/config.py
-    - pipeline/speech/keyword_commands.py
-    - train/__init__.py
-    - train/commands.py
     params:
     - scenes
     - render
@@ -69,25 +56,16 @@ stages:
     cmd: python -m pipeline rollouts --scenes datasets/scenes --out datasets/rollouts
     deps:
     - datasets/scenes
-    - evaluate/__init__.py
-    - evaluate/commands.py
     - featurize/__init__.py
-    - featurize/commands.py
     - featurize/config.py
     - featurize/registry.py
-    - perception/__init__.py
-    - perception/commands.py
     - pipeline/__init__.py
     - pipeline/__main__.py
-    - pipeline/bench.py
     - pipeline/caches.py
     - pipeline/cli.py
     - pipeline/config.py
     - pipeline/constants.py
-    - pipeline/dvcgen.py
     - pipeline/errors.py
-    - pipeline/estimate.py
-    - pipeline/jsonl.py
     - pipeline/outputs.py
     - pipeline/protocol.py
     - pipeline/provenance.py
@@ -95,14 +73,17 @@ stages:
     - pipeline/rollouts/commands.py
     - pipeline/rollouts/config.py
     - pipeline/rollouts/encoder.py
+    - pipeline/rollouts/frames.py
+    - pipeline/rollouts/layout.py
     - pipeline/rollouts/mcap_export.py
+    - pipeline/rollouts/plan.py
     - pipeline/rollouts/policies.py
     - pipeline/rollouts/reader.py
+    - pipeline/rollouts/recording.py
     - pipeline/rollouts/stats.py
     - pipeline/rollouts/writer.py
     - pipeline/runs.py
     - pipeline/savn_import/__init__.py
-    - pipeline/savn_import/commands.py
     - pipeline/savn_import/importer.py
     - pipeline/savn_import/layout.py
     - pipeline/savn_import/release.py
@@ -112,8 +93,12 @@ stages:
     - pipeline/savn_import/unpickle.py
     - pipeline/sim/__init__.py
     - pipeline/sim/appearance.py
-    - pipeline/sim/assets.py
-    - pipeline/sim/commands.py
+    - pipeline/sim/assets/__init__.py
+    - pipeline/sim/assets/distractors.py
+    - pipeline/sim/assets/furniture.py
+    - pipeline/sim/assets/materials.py
+    - pipeline/sim/assets/parts.py
+    - pipeline/sim/assets/targets.py
     - pipeline/sim/episodes.py
     - pipeline/sim/floorplan.py
     - pipeline/sim/geometry.py
@@ -125,12 +110,6 @@ stages:
     - pipeline/sim/scene.py
     - pipeline/sim/store.py
     - pipeline/sim/topdown.py
-    - pipeline/speech/__init__.py
-    - pipeline/speech/commands.py
-    - pipeline/speech/config.py
-    - pipeline/speech/keyword_commands.py
-    - train/__init__.py
-    - train/commands.py
     params:
     - scenes
     - render
@@ -147,11 +126,15 @@ stages:
         - featurize/modalities/rgb.py
         - featurize/modalities/rgb.py
         - featurize/modalities/rgb.py
+        - featurize/modalities/rgb.py
+        - featurize/modalities/rgb.py
         params:
         - featurize.rgb
         - featurize.rgb
       segmentation:
         deps:
+        - featurize/modalities/segmentation.py
+        - featurize/modalities/segmentation.py
         - featurize/modalities/segmentation.py
         - featurize/modalities/segmentation.py
         - featurize/modalities/segmentation.py
@@ -163,6 +146,8 @@ stages:
       depth:
         deps:
         - featurize/modalities/depth.py
+        - train/__init__.py
+        - train/processors.py
         - featurize/modalities/depth.py
         - featurize/modalities/depth.py
         - featurize/modalities/depth.py
@@ -177,6 +162,8 @@ stages:
         - datasets/features/test/rgb
         - featurize/modalities/region.py
         - featurize/modalities/rgb.py
+        - train/__init__.py
+        - train/processors.py
         params:
         - featurize.region
         - featurize.rgb
@@ -185,45 +172,34 @@ stages:
       cmd: python -m pipeline featurize --modality ${key} --rollouts datasets/rollouts --out datasets/features
       deps:
       - datasets/rollouts
-      - evaluate/__init__.py
-      - evaluate/commands.py
       - featurize/__init__.py
       - featurize/cache.py
       - featurize/commands.py
+      - featurize/compute.py
       - featurize/config.py
       - featurize/encoders.py
+      - featurize/expected.py
       - featurize/frames.py
       - featurize/modalities/__init__.py
       - featurize/openvino.py
       - featurize/registry.py
+      - featurize/shards.py
       - featurize/stage.py
-      - perception/__init__.py
-      - perception/commands.py
       - pipeline/__init__.py
       - pipeline/__main__.py
-      - pipeline/bench.py
       - pipeline/caches.py
       - pipeline/cli.py
       - pipeline/config.py
       - pipeline/constants.py
-      - pipeline/dvcgen.py
       - pipeline/errors.py
-      - pipeline/estimate.py
-      - pipeline/jsonl.py
       - pipeline/outputs.py
       - pipeline/protocol.py
       - pipeline/provenance.py
       - pipeline/rollouts/__init__.py
-      - pipeline/rollouts/commands.py
-      - pipeline/rollouts/config.py
-      - pipeline/rollouts/encoder.py
-      - pipeline/rollouts/policies.py
+      - pipeline/rollouts/layout.py
       - pipeline/rollouts/reader.py
-      - pipeline/rollouts/stats.py
-      - pipeline/rollouts/writer.py
       - pipeline/runs.py
       - pipeline/savn_import/__init__.py
-      - pipeline/savn_import/commands.py
       - pipeline/savn_import/features.py
       - pipeline/savn_import/importer.py
       - pipeline/savn_import/layout.py
@@ -233,8 +209,12 @@ stages:
       - pipeline/savn_import/unpickle.py
       - pipeline/sim/__init__.py
       - pipeline/sim/appearance.py
-      - pipeline/sim/assets.py
-      - pipeline/sim/commands.py
+      - pipeline/sim/assets/__init__.py
+      - pipeline/sim/assets/distractors.py
+      - pipeline/sim/assets/furniture.py
+      - pipeline/sim/assets/materials.py
+      - pipeline/sim/assets/parts.py
+      - pipeline/sim/assets/targets.py
       - pipeline/sim/episodes.py
       - pipeline/sim/floorplan.py
       - pipeline/sim/geometry.py
@@ -245,18 +225,13 @@ stages:
       - pipeline/sim/render.py
       - pipeline/sim/scene.py
       - pipeline/sim/store.py
-      - pipeline/speech/__init__.py
-      - pipeline/speech/commands.py
-      - pipeline/speech/config.py
-      - pipeline/speech/keyword_commands.py
-      - train/__init__.py
-      - train/commands.py
-      - train/processors.py
       - ${item.deps[0]}
       - ${item.deps[1]}
       - ${item.deps[2]}
       - ${item.deps[3]}
       - ${item.deps[4]}
+      - ${item.deps[5]}
+      - ${item.deps[6]}
       params:
       - featurize.splits
       - featurize.batch_size
@@ -278,45 +253,18 @@ stages:
       and phrasings no measurement uses.
     cmd: python -m pipeline speech-keywords --out datasets/speech_keywords/model.pt --metrics reports/speech/keywords.json
     deps:
-    - evaluate/__init__.py
-    - evaluate/commands.py
-    - featurize/__init__.py
-    - featurize/commands.py
-    - featurize/registry.py
-    - perception/__init__.py
-    - perception/commands.py
     - pipeline/__init__.py
     - pipeline/__main__.py
-    - pipeline/bench.py
     - pipeline/cli.py
     - pipeline/config.py
     - pipeline/constants.py
-    - pipeline/dvcgen.py
     - pipeline/errors.py
-    - pipeline/estimate.py
-    - pipeline/jsonl.py
     - pipeline/outputs.py
-    - pipeline/provenance.py
-    - pipeline/rollouts/__init__.py
-    - pipeline/rollouts/commands.py
-    - pipeline/savn_import/__init__.py
-    - pipeline/savn_import/commands.py
     - pipeline/sim/__init__.py
-    - pipeline/sim/assets.py
-    - pipeline/sim/commands.py
-    - pipeline/sim/floorplan.py
-    - pipeline/sim/geometry.py
     - pipeline/sim/graph.py
-    - pipeline/sim/layout.py
-    - pipeline/sim/placement.py
-    - pipeline/sim/recipes.py
-    - pipeline/sim/render.py
-    - pipeline/sim/scene.py
-    - pipeline/sim/store.py
     - pipeline/speech/__init__.py
     - pipeline/speech/asr.py
     - pipeline/speech/audio.py
-    - pipeline/speech/commands.py
     - pipeline/speech/config.py
     - pipeline/speech/corpus.py
     - pipeline/speech/devcheck.py
@@ -327,8 +275,6 @@ stages:
     - pipeline/speech/models.py
     - pipeline/speech/synth.py
     - pipeline/speech/vocabulary.py
-    - train/__init__.py
-    - train/commands.py
     params:
     - speech.dev_voices
     - speech.test_voices
@@ -350,44 +296,21 @@ stages:
       reports/speech/confusion.png --results reports/speech/results.jsonl
     deps:
     - datasets/speech_keywords/model.pt
-    - evaluate/__init__.py
-    - evaluate/commands.py
     - featurize/__init__.py
-    - featurize/commands.py
     - featurize/config.py
     - featurize/registry.py
-    - perception/__init__.py
-    - perception/commands.py
     - pipeline/__init__.py
     - pipeline/__main__.py
-    - pipeline/bench.py
     - pipeline/caches.py
     - pipeline/cli.py
     - pipeline/config.py
     - pipeline/constants.py
-    - pipeline/dvcgen.py
     - pipeline/errors.py
-    - pipeline/estimate.py
-    - pipeline/jsonl.py
     - pipeline/outputs.py
     - pipeline/provenance.py
-    - pipeline/rollouts/__init__.py
-    - pipeline/rollouts/commands.py
     - pipeline/runs.py
-    - pipeline/savn_import/__init__.py
-    - pipeline/savn_import/commands.py
     - pipeline/sim/__init__.py
-    - pipeline/sim/assets.py
-    - pipeline/sim/commands.py
-    - pipeline/sim/floorplan.py
-    - pipeline/sim/geometry.py
     - pipeline/sim/graph.py
-    - pipeline/sim/layout.py
-    - pipeline/sim/placement.py
-    - pipeline/sim/recipes.py
-    - pipeline/sim/render.py
-    - pipeline/sim/scene.py
-    - pipeline/sim/store.py
     - pipeline/speech/__init__.py
     - pipeline/speech/asr.py
     - pipeline/speech/audio.py
@@ -398,15 +321,12 @@ stages:
     - pipeline/speech/errors.py
     - pipeline/speech/evaluate.py
     - pipeline/speech/extract.py
-    - pipeline/speech/keyword_commands.py
     - pipeline/speech/keywords.py
     - pipeline/speech/models.py
     - pipeline/speech/rescore.py
     - pipeline/speech/synth.py
     - pipeline/speech/understand.py
     - pipeline/speech/vocabulary.py
-    - train/__init__.py
-    - train/commands.py
     params:
     - speech
     outs:
@@ -474,58 +394,41 @@ stages:
       - datasets/rollouts/val/meta/rollouts.json
       - datasets/features/train/rgb
       - datasets/features/val/rgb
-      - evaluate/__init__.py
-      - evaluate/commands.py
       - featurize/__init__.py
       - featurize/cache.py
-      - featurize/commands.py
       - featurize/config.py
       - featurize/encoders.py
+      - featurize/expected.py
       - featurize/frames.py
       - featurize/modalities/__init__.py
       - featurize/modalities/rgb.py
       - featurize/openvino.py
       - featurize/registry.py
-      - featurize/stage.py
-      - perception/__init__.py
-      - perception/commands.py
       - pipeline/__init__.py
       - pipeline/__main__.py
-      - pipeline/bench.py
       - pipeline/caches.py
       - pipeline/cli.py
       - pipeline/config.py
       - pipeline/constants.py
-      - pipeline/dvcgen.py
       - pipeline/errors.py
-      - pipeline/estimate.py
-      - pipeline/jsonl.py
       - pipeline/outputs.py
       - pipeline/protocol.py
       - pipeline/provenance.py
       - pipeline/rollouts/__init__.py
-      - pipeline/rollouts/commands.py
-      - pipeline/rollouts/config.py
-      - pipeline/rollouts/encoder.py
-      - pipeline/rollouts/policies.py
+      - pipeline/rollouts/layout.py
       - pipeline/rollouts/reader.py
-      - pipeline/rollouts/stats.py
-      - pipeline/rollouts/writer.py
       - pipeline/runs.py
       - pipeline/savn_import/__init__.py
-      - pipeline/savn_import/commands.py
-      - pipeline/savn_import/features.py
-      - pipeline/savn_import/importer.py
       - pipeline/savn_import/layout.py
-      - pipeline/savn_import/release.py
-      - pipeline/savn_import/scenes.py
-      - pipeline/savn_import/switch.py
-      - pipeline/savn_import/unpickle.py
       - pipeline/seeds.py
       - pipeline/sim/__init__.py
       - pipeline/sim/appearance.py
-      - pipeline/sim/assets.py
-      - pipeline/sim/commands.py
+      - pipeline/sim/assets/__init__.py
+      - pipeline/sim/assets/distractors.py
+      - pipeline/sim/assets/furniture.py
+      - pipeline/sim/assets/materials.py
+      - pipeline/sim/assets/parts.py
+      - pipeline/sim/assets/targets.py
       - pipeline/sim/episodes.py
       - pipeline/sim/floorplan.py
       - pipeline/sim/geometry.py
@@ -537,10 +440,7 @@ stages:
       - pipeline/sim/scene.py
       - pipeline/sim/store.py
       - pipeline/speech/__init__.py
-      - pipeline/speech/commands.py
-      - pipeline/speech/config.py
       - pipeline/speech/embedding.py
-      - pipeline/speech/keyword_commands.py
       - train/__init__.py
       - train/checkpoint.py
       - train/commands.py
@@ -627,53 +527,40 @@ stages:
     - evaluate/voice.py
     - featurize/__init__.py
     - featurize/cache.py
-    - featurize/commands.py
     - featurize/config.py
     - featurize/encoders.py
+    - featurize/expected.py
     - featurize/frames.py
     - featurize/openvino.py
     - featurize/registry.py
-    - featurize/stage.py
-    - perception/__init__.py
-    - perception/commands.py
     - pipeline/__init__.py
     - pipeline/__main__.py
-    - pipeline/bench.py
     - pipeline/caches.py
     - pipeline/cli.py
     - pipeline/config.py
     - pipeline/constants.py
-    - pipeline/dvcgen.py
     - pipeline/errors.py
-    - pipeline/estimate.py
     - pipeline/jsonl.py
     - pipeline/outputs.py
     - pipeline/protocol.py
     - pipeline/provenance.py
     - pipeline/rollouts/__init__.py
-    - pipeline/rollouts/commands.py
-    - pipeline/rollouts/config.py
-    - pipeline/rollouts/encoder.py
+    - pipeline/rollouts/layout.py
     - pipeline/rollouts/mcap_export.py
-    - pipeline/rollouts/policies.py
     - pipeline/rollouts/reader.py
-    - pipeline/rollouts/stats.py
-    - pipeline/rollouts/writer.py
     - pipeline/runs.py
     - pipeline/savn_import/__init__.py
-    - pipeline/savn_import/commands.py
     - pipeline/savn_import/episodes.py
-    - pipeline/savn_import/features.py
-    - pipeline/savn_import/importer.py
     - pipeline/savn_import/layout.py
     - pipeline/savn_import/release.py
-    - pipeline/savn_import/scenes.py
-    - pipeline/savn_import/switch.py
-    - pipeline/savn_import/unpickle.py
     - pipeline/sim/__init__.py
     - pipeline/sim/appearance.py
-    - pipeline/sim/assets.py
-    - pipeline/sim/commands.py
+    - pipeline/sim/assets/__init__.py
+    - pipeline/sim/assets/distractors.py
+    - pipeline/sim/assets/furniture.py
+    - pipeline/sim/assets/materials.py
+    - pipeline/sim/assets/parts.py
+    - pipeline/sim/assets/targets.py
     - pipeline/sim/episodes.py
     - pipeline/sim/floorplan.py
     - pipeline/sim/geometry.py
@@ -688,7 +575,6 @@ stages:
     - pipeline/speech/__init__.py
     - pipeline/speech/asr.py
     - pipeline/speech/audio.py
-    - pipeline/speech/commands.py
     - pipeline/speech/config.py
     - pipeline/speech/corpus.py
     - pipeline/speech/devcheck.py
@@ -696,7 +582,6 @@ stages:
     - pipeline/speech/errors.py
     - pipeline/speech/evaluate.py
     - pipeline/speech/extract.py
-    - pipeline/speech/keyword_commands.py
     - pipeline/speech/keywords.py
     - pipeline/speech/models.py
     - pipeline/speech/rescore.py
@@ -705,7 +590,6 @@ stages:
     - pipeline/speech/vocabulary.py
     - train/__init__.py
     - train/checkpoint.py
-    - train/commands.py
     - train/config.py
     - train/env.py
     - train/features.py
@@ -749,53 +633,40 @@ stages:
       - evaluate/voice.py
       - featurize/__init__.py
       - featurize/cache.py
-      - featurize/commands.py
       - featurize/config.py
       - featurize/encoders.py
+      - featurize/expected.py
       - featurize/frames.py
       - featurize/openvino.py
       - featurize/registry.py
-      - featurize/stage.py
-      - perception/__init__.py
-      - perception/commands.py
       - pipeline/__init__.py
       - pipeline/__main__.py
-      - pipeline/bench.py
       - pipeline/caches.py
       - pipeline/cli.py
       - pipeline/config.py
       - pipeline/constants.py
-      - pipeline/dvcgen.py
       - pipeline/errors.py
-      - pipeline/estimate.py
       - pipeline/jsonl.py
       - pipeline/outputs.py
       - pipeline/protocol.py
       - pipeline/provenance.py
       - pipeline/rollouts/__init__.py
-      - pipeline/rollouts/commands.py
-      - pipeline/rollouts/config.py
-      - pipeline/rollouts/encoder.py
+      - pipeline/rollouts/layout.py
       - pipeline/rollouts/mcap_export.py
-      - pipeline/rollouts/policies.py
       - pipeline/rollouts/reader.py
-      - pipeline/rollouts/stats.py
-      - pipeline/rollouts/writer.py
       - pipeline/runs.py
       - pipeline/savn_import/__init__.py
-      - pipeline/savn_import/commands.py
       - pipeline/savn_import/episodes.py
-      - pipeline/savn_import/features.py
-      - pipeline/savn_import/importer.py
       - pipeline/savn_import/layout.py
       - pipeline/savn_import/release.py
-      - pipeline/savn_import/scenes.py
-      - pipeline/savn_import/switch.py
-      - pipeline/savn_import/unpickle.py
       - pipeline/sim/__init__.py
       - pipeline/sim/appearance.py
-      - pipeline/sim/assets.py
-      - pipeline/sim/commands.py
+      - pipeline/sim/assets/__init__.py
+      - pipeline/sim/assets/distractors.py
+      - pipeline/sim/assets/furniture.py
+      - pipeline/sim/assets/materials.py
+      - pipeline/sim/assets/parts.py
+      - pipeline/sim/assets/targets.py
       - pipeline/sim/episodes.py
       - pipeline/sim/floorplan.py
       - pipeline/sim/geometry.py
@@ -810,7 +681,6 @@ stages:
       - pipeline/speech/__init__.py
       - pipeline/speech/asr.py
       - pipeline/speech/audio.py
-      - pipeline/speech/commands.py
       - pipeline/speech/config.py
       - pipeline/speech/corpus.py
       - pipeline/speech/devcheck.py
@@ -818,7 +688,6 @@ stages:
       - pipeline/speech/errors.py
       - pipeline/speech/evaluate.py
       - pipeline/speech/extract.py
-      - pipeline/speech/keyword_commands.py
       - pipeline/speech/keywords.py
       - pipeline/speech/models.py
       - pipeline/speech/rescore.py
@@ -827,7 +696,6 @@ stages:
       - pipeline/speech/vocabulary.py
       - train/__init__.py
       - train/checkpoint.py
-      - train/commands.py
       - train/config.py
       - train/env.py
       - train/features.py
@@ -910,55 +778,42 @@ stages:
       - evaluate/voice.py
       - featurize/__init__.py
       - featurize/cache.py
-      - featurize/commands.py
       - featurize/config.py
       - featurize/encoders.py
+      - featurize/expected.py
       - featurize/frames.py
       - featurize/modalities/__init__.py
       - featurize/modalities/rgb.py
       - featurize/openvino.py
       - featurize/registry.py
-      - featurize/stage.py
-      - perception/__init__.py
-      - perception/commands.py
       - pipeline/__init__.py
       - pipeline/__main__.py
-      - pipeline/bench.py
       - pipeline/caches.py
       - pipeline/cli.py
       - pipeline/config.py
       - pipeline/constants.py
-      - pipeline/dvcgen.py
       - pipeline/errors.py
-      - pipeline/estimate.py
       - pipeline/jsonl.py
       - pipeline/outputs.py
       - pipeline/protocol.py
       - pipeline/provenance.py
       - pipeline/rollouts/__init__.py
-      - pipeline/rollouts/commands.py
-      - pipeline/rollouts/config.py
-      - pipeline/rollouts/encoder.py
+      - pipeline/rollouts/layout.py
       - pipeline/rollouts/mcap_export.py
-      - pipeline/rollouts/policies.py
       - pipeline/rollouts/reader.py
-      - pipeline/rollouts/stats.py
-      - pipeline/rollouts/writer.py
       - pipeline/runs.py
       - pipeline/savn_import/__init__.py
-      - pipeline/savn_import/commands.py
       - pipeline/savn_import/episodes.py
-      - pipeline/savn_import/features.py
-      - pipeline/savn_import/importer.py
       - pipeline/savn_import/layout.py
       - pipeline/savn_import/release.py
-      - pipeline/savn_import/scenes.py
-      - pipeline/savn_import/switch.py
-      - pipeline/savn_import/unpickle.py
       - pipeline/sim/__init__.py
       - pipeline/sim/appearance.py
-      - pipeline/sim/assets.py
-      - pipeline/sim/commands.py
+      - pipeline/sim/assets/__init__.py
+      - pipeline/sim/assets/distractors.py
+      - pipeline/sim/assets/furniture.py
+      - pipeline/sim/assets/materials.py
+      - pipeline/sim/assets/parts.py
+      - pipeline/sim/assets/targets.py
       - pipeline/sim/episodes.py
       - pipeline/sim/floorplan.py
       - pipeline/sim/geometry.py
@@ -973,7 +828,6 @@ stages:
       - pipeline/speech/__init__.py
       - pipeline/speech/asr.py
       - pipeline/speech/audio.py
-      - pipeline/speech/commands.py
       - pipeline/speech/config.py
       - pipeline/speech/corpus.py
       - pipeline/speech/devcheck.py
@@ -981,7 +835,6 @@ stages:
       - pipeline/speech/errors.py
       - pipeline/speech/evaluate.py
       - pipeline/speech/extract.py
-      - pipeline/speech/keyword_commands.py
       - pipeline/speech/keywords.py
       - pipeline/speech/models.py
       - pipeline/speech/rescore.py
@@ -990,7 +843,6 @@ stages:
       - pipeline/speech/vocabulary.py
       - train/__init__.py
       - train/checkpoint.py
-      - train/commands.py
       - train/config.py
       - train/env.py
       - train/features.py
@@ -1090,53 +942,40 @@ stages:
     - evaluate/voice.py
     - featurize/__init__.py
     - featurize/cache.py
-    - featurize/commands.py
     - featurize/config.py
     - featurize/encoders.py
+    - featurize/expected.py
     - featurize/frames.py
     - featurize/openvino.py
     - featurize/registry.py
-    - featurize/stage.py
-    - perception/__init__.py
-    - perception/commands.py
     - pipeline/__init__.py
     - pipeline/__main__.py
-    - pipeline/bench.py
     - pipeline/caches.py
     - pipeline/cli.py
     - pipeline/config.py
     - pipeline/constants.py
-    - pipeline/dvcgen.py
     - pipeline/errors.py
-    - pipeline/estimate.py
     - pipeline/jsonl.py
     - pipeline/outputs.py
     - pipeline/protocol.py
     - pipeline/provenance.py
     - pipeline/rollouts/__init__.py
-    - pipeline/rollouts/commands.py
-    - pipeline/rollouts/config.py
-    - pipeline/rollouts/encoder.py
+    - pipeline/rollouts/layout.py
     - pipeline/rollouts/mcap_export.py
-    - pipeline/rollouts/policies.py
     - pipeline/rollouts/reader.py
-    - pipeline/rollouts/stats.py
-    - pipeline/rollouts/writer.py
     - pipeline/runs.py
     - pipeline/savn_import/__init__.py
-    - pipeline/savn_import/commands.py
     - pipeline/savn_import/episodes.py
-    - pipeline/savn_import/features.py
-    - pipeline/savn_import/importer.py
     - pipeline/savn_import/layout.py
     - pipeline/savn_import/release.py
-    - pipeline/savn_import/scenes.py
-    - pipeline/savn_import/switch.py
-    - pipeline/savn_import/unpickle.py
     - pipeline/sim/__init__.py
     - pipeline/sim/appearance.py
-    - pipeline/sim/assets.py
-    - pipeline/sim/commands.py
+    - pipeline/sim/assets/__init__.py
+    - pipeline/sim/assets/distractors.py
+    - pipeline/sim/assets/furniture.py
+    - pipeline/sim/assets/materials.py
+    - pipeline/sim/assets/parts.py
+    - pipeline/sim/assets/targets.py
     - pipeline/sim/episodes.py
     - pipeline/sim/floorplan.py
     - pipeline/sim/geometry.py
@@ -1151,7 +990,6 @@ stages:
     - pipeline/speech/__init__.py
     - pipeline/speech/asr.py
     - pipeline/speech/audio.py
-    - pipeline/speech/commands.py
     - pipeline/speech/config.py
     - pipeline/speech/corpus.py
     - pipeline/speech/devcheck.py
@@ -1159,7 +997,6 @@ stages:
     - pipeline/speech/errors.py
     - pipeline/speech/evaluate.py
     - pipeline/speech/extract.py
-    - pipeline/speech/keyword_commands.py
     - pipeline/speech/keywords.py
     - pipeline/speech/models.py
     - pipeline/speech/rescore.py
@@ -1168,7 +1005,6 @@ stages:
     - pipeline/speech/vocabulary.py
     - train/__init__.py
     - train/checkpoint.py
-    - train/commands.py
     - train/config.py
     - train/env.py
     - train/features.py

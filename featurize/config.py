@@ -21,8 +21,8 @@ from pipeline.constants import SPLITS
 
 SOURCES: tuple[str, ...] = ("model", "sensor")
 PRECISIONS: tuple[str, ...] = ("float32", "bfloat16", "openvino_bfloat16")
-"""Numeric paths of a network encoder (``ModalityConfig.precision``; ``featurize.stage``
-documents each one)."""
+"""Numeric paths of a network encoder (``ModalityConfig.precision``;
+``featurize.expected.COMPUTE_PATHS`` documents each one)."""
 
 
 def check_size(name: str, v: tuple[int, ...]) -> None:

@@ -16,8 +16,8 @@ def expected_cache(cfg, modality: str, split: str, scenes: list, rollouts: Path 
     """What the ``modality`` cache of ``split`` must say it was made with (encoder, source,
     weights, input size, numeric path, dataset fingerprint) under ``cfg``'s featurize section;
     generated caches (source ``synthetic``, ``train.synthetic``) are fingerprinted by scenes."""
-    from featurize.stage import expected_for
-    from pipeline.rollouts.writer import ROLLOUTS_META
+    from featurize.expected import expected_for
+    from pipeline.rollouts.layout import ROLLOUTS_META
     from train.synthetic import SYNTHETIC, expected_synthetic
 
     spec = cfg.section("featurize").get(modality) or {}

@@ -47,7 +47,7 @@ PREVIOUS = {
     "encoder_threads": 0,
 }
 """The earlier settings, recorded by today's writer: rendered in the writing process, LeRobot's
-AV1 defaults, and LeRobot's row-by-row embedding pass (see ``writer.skip_empty_embedding``)."""
+AV1 defaults, and LeRobot's row-by-row embedding pass (see ``recording.skip_empty_embedding``)."""
 
 
 @contextlib.contextmanager

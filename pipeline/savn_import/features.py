@@ -30,7 +30,7 @@ def savn_rgb_config(cfg: PipelineConfig) -> PipelineConfig:
 
 def write_rgb_caches(release: Release, cfg: PipelineConfig, rollouts: Path, features: Path) -> dict:
     """The rgb cache of every split from ``resnet18_featuremap.hdf5``, with the metadata
-    ``featurize.stage.expected_for`` asks of a ``savn_resnet18`` cache of the imported rollout
+    ``featurize.expected.expected_for`` asks of a ``savn_resnet18`` cache of the imported rollout
     split, so training accepts it once ``featurize.rgb`` names that encoder."""
     from featurize.cache import write_cache
     from featurize.config import featurize_config

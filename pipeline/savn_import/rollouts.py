@@ -30,7 +30,7 @@ NO_ACTION = -1
 
 def frame_features(height: int, width: int) -> dict:
     """LeRobot features of an imported frame: the release has RGB only (no depth, masks or
-    object boxes), so only those of ``pipeline.rollouts.writer.features`` it can fill."""
+    object boxes), so only those of ``pipeline.rollouts.layout.features`` it can fill."""
     return {
         OBS_RGB: {
             "dtype": "video",
@@ -61,15 +61,14 @@ def write_rollouts(
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     from pipeline.rollouts.config import rollouts_config
-    from pipeline.rollouts.writer import (
+    from pipeline.rollouts.layout import (
         FORMAT_VERSION,
         ROLLOUTS_META,
         SCENES_META,
-        VIDEO_BACKEND,
         repo_id,
-        rgb_encoder,
         task_text,
     )
+    from pipeline.rollouts.recording import VIDEO_BACKEND, rgb_encoder
 
     rcfg = rollouts_config(cfg)
     out = Path(out)
