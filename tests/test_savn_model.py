@@ -13,6 +13,7 @@ from torch import nn
 
 from train.config import INPUT_CACHE
 from train.model import MVVIN, TARGET_DIM, InteractionLoss
+from train.processors import ReLUDropout
 
 SHAPES = {"rgb": {"features": [512, 7, 7]}, "depth": {"features": [1, 48, 64]}}
 
@@ -51,7 +52,7 @@ def test_dropout_follows_the_pointwise_aggregation():
     model = MVVIN(("rgb",), SHAPES, INPUT_CACHE, hidden_size=8, dropout=0.5)
     # Only the aggregation's dropout left: the processor's is switched off.
     for m in model.processors.modules():
-        if isinstance(m, nn.Dropout):
+        if isinstance(m, ReLUDropout):
             m.p = 0.0
     obs, target, action = _inputs(64)
     model.eval()
@@ -125,3 +126,27 @@ def test_pointwise_is_a_1x1_convolution_batched_and_per_example():
         fast = pointwise(x, w, b)
     assert fast.dtype == torch.bfloat16
     assert (fast.float() - want).abs().max() < 0.05 * want.abs().max()
+
+
+def test_relu_dropout_keeps_each_value_with_its_probability_and_scales_it_back():
+    from torch.func import vmap
+
+    torch.manual_seed(0)
+    drop = ReLUDropout(0.25)
+    assert drop.scale == 4 / 3
+    x = torch.randn(64, 64, 7, 7, requires_grad=True)
+    y = drop(x)
+    positive = x > 0
+    kept = y != 0
+    assert not (kept & ~positive).any()
+    assert 0.74 < kept[positive].float().mean().item() < 0.76
+    torch.testing.assert_close(y[kept], x[kept] * 4 / 3)
+    y.backward(torch.ones_like(y))
+    assert torch.equal(x.grad, kept.float() * 4 / 3)  # the gradient flows where it was kept
+    drop.eval()
+    assert torch.equal(drop(x), F.relu(x))
+    # Per-episode weights (savn) run it under vmap, each example with its own mask.
+    drop.train()
+    out = vmap(drop, randomness="different")(torch.ones(8, 1000))
+    assert out.shape == (8, 1000) and not torch.equal(out[0], out[1])
+    assert set(out.unique().tolist()) <= {0.0, torch.tensor(4 / 3).item()}

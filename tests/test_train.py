@@ -192,17 +192,23 @@ def float64_line_setup():
     return tables, store, model, InteractionLoss(2).double()
 
 
-def test_meta_gradient_matches_finite_differences():
+STAGGERED_ACTIONS = torch.tensor([[5, 4, 1], [5, 1, 0], [5, 5, 3], [5, 5, 0], [5, 5, 4], [5, 5, 5]])
+"""(T, N) actions of three episodes: one done before the first inner step, one between the
+first and the second (so the second holds fewer episodes' weights), one to the cap."""
+
+
+@pytest.mark.parametrize("actions", [FORCED_ACTIONS, STAGGERED_ACTIONS], ids=["two", "staggered"])
+def test_meta_gradient_matches_finite_differences(actions):
     """d L_nav(theta - lr * d L_int(theta, phi)/d theta) / d(theta, phi), eq. (5), through two
     inner steps with create_graph, against central differences (float64, forced actions)."""
     tables, store, model, loss_net = float64_line_setup()
     cfg = TrainConfig(inner_every=2, inner_max=2, inner_lr=0.5)
-    targets, actions = torch.rand(C, 50, dtype=torch.float64), FORCED_ACTIONS
-    w = torch.rand(3, 6, 2, dtype=torch.float64)
+    targets, n = torch.rand(C, 50, dtype=torch.float64), actions.shape[1]
+    w = torch.rand(3, 6, n, dtype=torch.float64)
 
     def outer_loss():
         env = NavEnv(tables)
-        env.reset([0, 0], [SINK, SINK], [0, 1], 6)
+        env.reset([0] * n, [SINK] * n, [i % 2 for i in range(n)], 6)
         ro = rollout(model, env, store, targets, cfg, forced(actions), InnerLoop(loss_net))
         # A3C's loss detaches its advantages (so finite differences would not see the same
         # function); a fixed mix of the same per-step terms tests the path through the

@@ -274,10 +274,10 @@ def start_run(cfg, tc, vc, variant, out, fresh, scenes) -> Run:
             f"train and val caches differ in shape: {shapes} vs {array_shapes(val_split.caches)}"
         )
     # What made this run, not which other runs the profile has (the lists of variants and
-    # seeds it trains), so that adding a run leaves this one's bytes alone.
+    # seeds it trains) nor the profile's name, so that adding a run, or composing the same
+    # settings under another name, leaves this one's bytes alone.
     train_settings = {k: v for k, v in dataclasses.asdict(tc).items() if k not in RUN_LISTS}
     resolved = {
-        "profile": cfg.profile,
         "variant": variant,
         "run": run_name(variant, tc.seed),
         "train": train_settings,

@@ -10,8 +10,8 @@ its 30-step training episodes, so each update is one episode per worker there to
   ``inner_max`` updates, its weights take one SGD step on the learned interaction loss
   (``create_graph=True``); the A3C loss of the whole trajectory, computed with the weights in
   use at each step, is then differentiated through those steps to the initial weights theta
-  and to the loss's own weights phi (paper eq. (5)). Each episode has its own adapted weights:
-  a dict of (N, ...) tensors used through ``torch.func.functional_call`` under ``vmap``.
+  and to the loss's own weights phi (paper eq. (5)). Each episode has its own adapted weights
+  (``EpisodeWeights``), used through ``torch.func.functional_call`` under ``vmap``.
 """
 
 from __future__ import annotations
@@ -104,28 +104,74 @@ def adapted_names(model, prefixes: tuple[str, ...]) -> list[str]:
     return [k for k in names if not prefixes or k.startswith(tuple(prefixes))]
 
 
-def inner_update(loss_net, params, history, active, lr: float, create_graph: bool):
-    """One SGD step per episode on the learned interaction loss of its last steps.
+class EpisodeWeights:
+    """savn's per-episode weights over one batch of ``n`` episodes.
 
-    ``history`` (N, steps, H + 6); ``active`` (N,) bool picks the episodes that adapt. The
-    loss's weights phi are not adapted (SAVN). Returns the new per-episode weights."""
-    loss = (loss_net(history) * active).sum()
-    names = list(params)
-    grads = torch.autograd.grad(
-        loss, [params[k] for k in names], create_graph=create_graph, allow_unused=True
-    )
-    if all(g is None for g in grads):
-        raise RuntimeError("the interaction loss does not depend on the adapted weights")
-    step = active.to(loss.dtype)
-    new = {}
-    for k, g in zip(names, grads, strict=True):
-        if g is None:
-            new[k] = params[k]
-        else:
-            new[k] = params[k] - lr * step.view(-1, *[1] * (g.dim() - 1)) * g
+    Until the first inner step every episode runs theta, and each step's rows get views of it
+    (``expand``), whose gradient is one sum. An inner step gives a (len(held), ...) tensor per
+    weight for the episodes still running (``held``: their ids, ascending), so finished
+    episodes cost nothing afterwards. The weights a step runs are fresh views, recorded until
+    the next inner step: its gradient is taken with respect to them and summed per episode,
+    which is the gradient with respect to the weights each episode used (paper eq. (5))
+    without a gradient the size of the whole batch at every step."""
+
+    def __init__(self, theta: dict[str, torch.Tensor], n: int):
+        self.theta, self.n = theta, n
+        self.held: torch.Tensor | None = None
+        self.params: dict[str, torch.Tensor] | None = None
+        self.views: list[tuple[torch.Tensor, dict[str, torch.Tensor]]] = []
+
+    def names(self) -> list[str]:
+        return list(self.theta)
+
+    def _rows_of(self, rows: torch.Tensor) -> dict[str, torch.Tensor]:
+        if self.params is None:
+            return {k: w.unsqueeze(0).expand(len(rows), *w.shape) for k, w in self.theta.items()}
+        if len(rows) == len(self.held):
+            return {k: w.view_as(w) for k, w in self.params.items()}
+        at = torch.searchsorted(self.held, rows)
+        return {k: w.index_select(0, at) for k, w in self.params.items()}
+
+    def of(self, rows: torch.Tensor) -> dict[str, torch.Tensor]:
+        """The (len(rows), ...) weights of episodes ``rows`` (ascending ids) for one step."""
+        views = self._rows_of(rows)
+        self.views.append((rows, views))
+        return views
+
+    def inner_step(self, loss_net, history, running, alive, lr: float, create_graph: bool):
+        """One SGD step of each ``running`` episode on the learned interaction loss of its last
+        steps; ``history`` (n, steps, H + 6), ``running`` and ``alive`` (n,) bool. The loss's
+        weights phi are not adapted (SAVN). Afterwards the weights are held for ``alive``."""
+        loss = (loss_net(history) * running).sum()
+        names = self.names()
+        inputs = [v[k] for _, v in self.views for k in names]
+        grads = torch.autograd.grad(loss, inputs, create_graph=create_graph, allow_unused=True)
+        if all(g is None for g in grads):
+            raise RuntimeError("the interaction loss does not depend on the adapted weights")
+        keep = alive.nonzero().squeeze(1)
+        slot = torch.full((self.n,), -1, dtype=torch.long, device=keep.device)
+        slot[keep] = torch.arange(len(keep), device=keep.device)
+        base = self._rows_of(keep)
+        step = running[keep].to(loss.dtype)
+        new = {}
+        for j, k in enumerate(names):
+            at, parts = [], []
+            for i, (rows, _) in enumerate(self.views):
+                g = grads[i * len(names) + j]
+                if g is None:
+                    continue
+                s = slot[rows]
+                mine = s >= 0
+                at.append(s[mine])
+                parts.append(g[mine])
+            w = base[k]
+            if parts:
+                total = torch.zeros_like(w).index_add(0, torch.cat(at), torch.cat(parts))
+                w = w - lr * step.view(-1, *[1] * (w.dim() - 1)) * total
             if not create_graph:  # test time: a fresh leaf for the next inner step
-                new[k] = new[k].detach().requires_grad_()
-    return new
+                w = w.detach().requires_grad_()
+            new[k] = w
+        self.params, self.held, self.views = new, keep, []
 
 
 ActionRule = Callable[[torch.Tensor, int], torch.Tensor]
@@ -180,20 +226,14 @@ def rollout(
     emb = target_table[env.target].to(dtype)
     # The cached features go to the network in the dtype its first products run in.
     features = torch.bfloat16 if cfg.precision == "bfloat16" else dtype
-    params, adapt = None, inner is not None
+    weights, adapt = None, inner is not None
     create_graph = inner is None or inner.create_graph
     if adapt:
-        # Per-episode views of theta from the first step on: the inner gradient of episode i
-        # must be taken with respect to the weights episode i used.
         chosen = set(adapted_names(model, cfg.adapt))
-        params = {
-            k: v.unsqueeze(0).expand(n, *v.shape)
-            for k, v in model.named_parameters()
-            if k in chosen
-        }
+        weights = EpisodeWeights({k: v for k, v in model.named_parameters() if k in chosen}, n)
     # Training rollouts of shared LSTM weights take the gates' weight gradient once per batch
     # (``TimeBatchedGates``); test-time adaptation (no outer gradient) keeps the plain cell.
-    shared_lstm = params is None or not any(k.startswith("lstm.") for k in params)
+    shared_lstm = weights is None or not any(k.startswith("lstm.") for k in weights.names())
     batched = torch.is_grad_enabled() and create_graph and shared_lstm
     updates, history = torch.zeros(n, dtype=torch.long, device=dev), []
     keys = ("log_prob", "entropy", "value", "reward", "mask", "actions")
@@ -210,7 +250,7 @@ def rollout(
             every = len(rows) == n
             pick = partial(_take, rows=None if every else rows)
             obs = store.gather(pick(env.state), features)
-            mine = None if params is None else {k: pick(v) for k, v in params.items()}
+            mine = None if weights is None else weights.of(rows)
             with autocast(cfg, dev):
                 logits, value, h, c = forward(model, mine, obs, pick(emb), pick(prev),
                                               pick(hx), pick(cx))  # fmt: skip
@@ -243,14 +283,8 @@ def rollout(
                 running = ~done & (updates < cfg.inner_max)
                 if t % cfg.inner_every == 0 and bool(running.any()):
                     with torch.enable_grad():
-                        params = inner_update(
-                            inner.loss_net,
-                            params,
-                            torch.stack(history, 1),
-                            running,
-                            cfg.inner_lr,
-                            create_graph,
-                        )
+                        weights.inner_step(inner.loss_net, torch.stack(history, 1), running,
+                                           ~done, cfg.inner_lr, create_graph)  # fmt: skip
                     updates += running
                 if not create_graph and t % cfg.inner_every == 0:
                     # Test-time adaptation needs no outer gradient: cut the graph once per window,

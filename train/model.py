@@ -23,7 +23,7 @@ from torch import nn
 
 from featurize import registry
 from pipeline.constants import NUM_ACTIONS
-from train.processors import A_CHANNELS, GRID, Standardised, pointwise, tile
+from train.processors import A_CHANNELS, GRID, ReLUDropout, Standardised, pointwise, tile
 
 RELU_GAIN = math.sqrt(2.0)  # paper Sec. III.C: conv weights scaled for ReLU
 TARGET_DIM = 50  # GloVe 6B 50-d by default (the paper's 300-d: train.target_embedding)
@@ -171,7 +171,7 @@ class MVVIN(nn.Module):
         self.fuse = nn.Conv2d(channels, A_CHANNELS, 1)  # Sec. III.C: pointwise aggregation
         # SAVN drops out the image embedding (in its processor) and again after the pointwise
         # aggregation, before the LSTM.
-        self.dropout = nn.Dropout(dropout)
+        self.relu_dropout = ReLUDropout(dropout)
         self.lstm = LSTMCell(A_CHANNELS * GRID * GRID, hidden_size)
         self.actor, self.critic = nn.Linear(hidden_size, NUM_ACTIONS), nn.Linear(hidden_size, 1)
         self.hidden_size = hidden_size
@@ -210,7 +210,7 @@ class MVVIN(nn.Module):
         parts.append(tile(F.relu(self.target(target_emb))))
         parts.append(tile(F.relu(self.action(prev_probs))))
         fused = pointwise(torch.cat(parts, dim=-3), self.fuse.weight, self.fuse.bias)
-        return self.dropout(F.relu(fused)).flatten(-3)
+        return self.relu_dropout(fused).flatten(-3)
 
     def forward(self, obs, target_emb, prev_probs, hx=None, cx=None):
         """Logits, value and the new LSTM state; without a state (``hx`` None) the embedding

@@ -14,6 +14,8 @@ Every op uses negative dimensions, so a processor runs on a batch (N, ...) and, 
 
 from __future__ import annotations
 
+import math
+
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -96,7 +98,7 @@ class MapProcessor(Standardised):
     def __init__(self, channels: int, dropout: float = 0.0, dim_out: int = A_CHANNELS):
         super().__init__()
         self.conv, self.out_channels = nn.Conv2d(channels, dim_out, 1), dim_out
-        self.dropout = nn.Dropout(dropout)  # SAVN: dropout 0.25 after the RGB 1x1 conv
+        self.relu_dropout = ReLUDropout(dropout)  # SAVN: dropout 0.25 after the RGB 1x1 conv
 
     def first(self):
         return self.conv
@@ -104,7 +106,68 @@ class MapProcessor(Standardised):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if tuple(x.shape[-2:]) != (GRID, GRID):
             x = batched(lambda y: F.adaptive_avg_pool2d(y, GRID), x)
-        return self.dropout(F.relu(batched(self.first_layer, x)))
+        return self.relu_dropout(batched(self.first_layer, x))
+
+
+class _ReLUDropout(torch.autograd.Function):
+    """ReLU then inverted dropout with a given keep mask, one pass each way: the backward pass
+    keeps the gradient where the input was positive and kept, times ``scale``."""
+
+    @staticmethod
+    def forward(ctx, x, keep, scale: float):
+        passed = keep & (x > 0)
+        ctx.save_for_backward(passed)
+        ctx.scale = scale
+        return torch.where(passed, x * scale, x.new_zeros(()))
+
+    @staticmethod
+    def backward(ctx, g):
+        (passed,) = ctx.saved_tensors
+        return torch.where(passed, g * ctx.scale, g.new_zeros(())), None, None
+
+
+class ReLUDropout(nn.Module):
+    """``dropout(relu(x))`` (SAVN's order) with the keep mask drawn from 16 random bits per
+    element: four elements per 64-bit draw of torch's default generator, several times cheaper
+    on CPU than ``nn.Dropout``'s Bernoulli draws, which were a tenth of an a3c update. ``p`` is
+    taken to the nearest 1/65536 (0.25 exactly) and the kept values are scaled by the inverse
+    of the keep probability actually used. Under ``vmap`` (savn's per-episode weights) it runs
+    ``nn.functional.dropout``, whose randomness vmap batches."""
+
+    BITS = 16
+
+    def __init__(self, p: float = 0.0):
+        super().__init__()
+        if not 0 <= p < 1:
+            raise ValueError(f"dropout probability {p} is not in [0, 1)")
+        self.p = p
+
+    @property
+    def dropped(self) -> int:
+        """How many of the 2**16 values a draw can take drop the element."""
+        return round(self.p * 2**self.BITS)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if not self.training or self.dropped == 0:
+            return F.relu(x)
+        if torch._C._functorch.is_batchedtensor(x):
+            return F.dropout(F.relu(x), self.p, True)
+        return _ReLUDropout.apply(x, self.keep_mask(x.shape, x.device), self.scale)
+
+    @property
+    def scale(self) -> float:
+        return 2**self.BITS / (2**self.BITS - self.dropped)
+
+    def keep_mask(self, shape, device) -> torch.Tensor:
+        """A bool mask of ``shape``, each element kept with probability 1 - dropped / 2**16."""
+        n = math.prod(shape)
+        words = torch.randint(-(2**63), 2**63 - 1, ((n + 3) // 4,), dtype=torch.int64,
+                              device=device)  # fmt: skip
+        bits = words.view(torch.int16)[:n].view(shape)
+        return bits >= self.dropped - 2 ** (self.BITS - 1)
+
+    def extra_repr(self) -> str:
+        return f"p={self.p}"
 
 
 def batched(fn, x: torch.Tensor) -> torch.Tensor:
