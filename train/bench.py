@@ -74,8 +74,8 @@ def timed_update(tc, split, model, loss_net, opt, u: int, device) -> tuple[float
 @benchmark("train")
 def bench_train(args) -> dict:
     """a3c and savn env steps/s under ``train.precision: bfloat16`` (the fast path: bfloat16
-    matrix products on AMX) and float32, at the paper's shapes; the four are timed in turns,
-    one update each per round, so a busy machine slows them alike."""
+    matrix products on AMX) and float32, at the paper's shapes; per learner, the two
+    precisions are timed in turns, one update each per round."""
     from pipeline.config import load_config
 
     cfg = load_config(args.profile, args.params)
@@ -90,38 +90,45 @@ def bench_train(args) -> dict:
     # episodes (a product's row count) changes every step, so the first updates of a process
     # are slower on that path.
     n_env, warm, rounds = (16, 1, 1) if quick else (256, 3, 8)
-    runs = {}
-    for learner in ("a3c", "savn"):
-        for precision in ("bfloat16", "float32"):
-            tc, split, model, loss_net = _setup(cfg, learner, n_env, 512, device, precision)
-            params = list(model.parameters()) + list(loss_net.parameters())
-            opt = torch.optim.Adam(params, lr=tc.lr, eps=tc.adam_eps, amsgrad=True)
-            runs[learner, precision] = (tc, split, model, loss_net, opt)
+    stepping = _setup(cfg, "a3c", n_env, 512, device)[1]
     out = {
         "device": device,
         "threads": torch.get_num_threads(),
         "num_envs": n_env,
         "hidden_size": 512,
         "env_steps_per_s_stepping": env_steps_per_second(
-            runs["a3c", "float32"][1], 4096 if quick else 65536, 20 if quick else 200, device
+            stepping, 4096 if quick else 65536, 20 if quick else 200, device
         ),
     }
-    seconds = {k: 0.0 for k in runs}
-    steps = {k: 0 for k in runs}
-    for u in range(warm + rounds):
-        for key, run in runs.items():
-            dt, n = timed_update(*run, u, device)
-            if u >= warm:
-                seconds[key] += dt
-                steps[key] += n
+    del stepping
+    # One learner at a time, as a training process runs one: with savn's runs interleaved,
+    # a3c's updates ran at about half their speed alone (allocator and oneDNN kernel caches
+    # shared with savn's larger, per-episode tensors). The two precisions of a learner are
+    # timed in turns, one update each per round, so a busy machine slows them alike.
     for learner in ("a3c", "savn"):
-        fast = steps[learner, "bfloat16"] / seconds[learner, "bfloat16"]
-        fp32 = steps[learner, "float32"] / seconds[learner, "float32"]
+        runs = {}
+        for precision in ("bfloat16", "float32"):
+            tc, split, model, loss_net = _setup(cfg, learner, n_env, 512, device, precision)
+            params = list(model.parameters()) + list(loss_net.parameters())
+            opt = torch.optim.Adam(params, lr=tc.lr, eps=tc.adam_eps, amsgrad=True)
+            runs[precision] = (tc, split, model, loss_net, opt)
+        seconds = {k: 0.0 for k in runs}
+        steps = {k: 0 for k in runs}
+        for u in range(warm + rounds):
+            for key, run in runs.items():
+                dt, n = timed_update(*run, u, device)
+                if u >= warm:
+                    seconds[key] += dt
+                    steps[key] += n
+        fast = steps["bfloat16"] / seconds["bfloat16"]
+        fp32 = steps["float32"] / seconds["float32"]
         out[f"{learner}_env_steps_per_s"] = fast
         out[f"{learner}_fp32_env_steps_per_s"] = fp32
         out[f"{learner}_speedup_vs_fp32"] = fast / fp32
+        if learner == "savn":
+            out["savn_adapted"] = list(runs["float32"][0].adapt)
+        del runs
     out["fast_path"] = "train.precision: bfloat16"
-    out["savn_adapted"] = list(runs["savn", "float32"][0].adapt)
     return {k: round(v, 3) if isinstance(v, float) else v for k, v in out.items()}
 
 
