@@ -517,8 +517,12 @@ stages:
     - evaluate/agents.py
     - evaluate/attention.py
     - evaluate/commands.py
+    - evaluate/evaluations.py
+    - evaluate/figures.py
     - evaluate/mcap_export.py
     - evaluate/metrics.py
+    - evaluate/paper.py
+    - evaluate/perception_report.py
     - evaluate/policy.py
     - evaluate/report.py
     - evaluate/rows.py
@@ -623,8 +627,12 @@ stages:
       - evaluate/agents.py
       - evaluate/attention.py
       - evaluate/commands.py
+      - evaluate/evaluations.py
+      - evaluate/figures.py
       - evaluate/mcap_export.py
       - evaluate/metrics.py
+      - evaluate/paper.py
+      - evaluate/perception_report.py
       - evaluate/policy.py
       - evaluate/report.py
       - evaluate/rows.py
@@ -768,8 +776,12 @@ stages:
       - evaluate/agents.py
       - evaluate/attention.py
       - evaluate/commands.py
+      - evaluate/evaluations.py
+      - evaluate/figures.py
       - evaluate/mcap_export.py
       - evaluate/metrics.py
+      - evaluate/paper.py
+      - evaluate/perception_report.py
       - evaluate/policy.py
       - evaluate/report.py
       - evaluate/rows.py
@@ -932,8 +944,12 @@ stages:
     - evaluate/agents.py
     - evaluate/attention.py
     - evaluate/commands.py
+    - evaluate/evaluations.py
+    - evaluate/figures.py
     - evaluate/mcap_export.py
     - evaluate/metrics.py
+    - evaluate/paper.py
+    - evaluate/perception_report.py
     - evaluate/policy.py
     - evaluate/report.py
     - evaluate/rows.py

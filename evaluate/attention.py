@@ -46,7 +46,7 @@ def draw_attention(
     """Draw up to ``frames`` frames of ``record``'s episode; None if the policy has no attention."""
     import cv2
 
-    from evaluate.report import episode_states
+    from evaluate.figures import episode_states
 
     processors = agent.policy.model.processors
     found = attention_input(processors)

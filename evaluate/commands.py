@@ -220,8 +220,8 @@ def cmd_evaluate(args) -> int:
 
 
 def _evaluate(args, cfg, out: Path) -> int:
+    from evaluate.evaluations import steps_file
     from evaluate.metrics import evaluate_metrics
-    from evaluate.report import steps_file
 
     split = args.split or cfg.episodes.split
     if out.exists() and not args.overwrite:
@@ -269,7 +269,7 @@ def _evaluate(args, cfg, out: Path) -> int:
 
 
 def cmd_commands(args) -> int:
-    from evaluate.report import COMMANDS_TIMING
+    from evaluate.evaluations import COMMANDS_TIMING
 
     cfg = load_config(args.profile, args.params)
     _, episodes = _episodes(cfg, args.split or cfg.episodes.split, args.scenes)
@@ -319,7 +319,7 @@ def _attention_figure(agent, scenes, records, split, cfg) -> list[Path]:
 def timing_path(args, out: Path) -> Path:
     """The timing summary: ``--timing``, else ``reports/timing/NAME.json`` for the default
     output folder, else ``OUT.timing.json`` beside an output folder given with ``--out``; the
-    per-step times go beside it (:func:`evaluate.report.steps_file`)."""
+    per-step times go beside it (:func:`evaluate.evaluations.steps_file`)."""
     if args.timing:
         return args.timing
     if args.out:

@@ -58,7 +58,7 @@ def export_evaluation_episode(
     normalised x, y, w, h, mask (N,7))`` adds the policy's attention, or None."""
     import matplotlib.pyplot as plt
 
-    from evaluate.report import episode_states
+    from evaluate.figures import episode_states
     from pipeline.sim.topdown import draw_topdown
 
     states = episode_states(scene, record)

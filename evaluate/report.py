@@ -8,192 +8,19 @@ from pathlib import Path
 
 import numpy as np
 
+from evaluate.evaluations import check_complete, load_evaluations, ordered, profile_runs
+from evaluate.figures import (
+    plot_bars,
+    plot_inference_time,
+    plot_success_by_length,
+    plot_trajectories,
+)
+from evaluate.paper import PAPER_TABLE_II, SAVN_PAPER
+from evaluate.perception_report import perception_markdown, read_perception
 from pipeline.errors import UserError
 from pipeline.outputs import write_text, writing_folder
+from pipeline.protocol import REFERENCE_AGENTS
 from pipeline.provenance import provenance
-
-# The MVV-IN paper's Table II and SAVN's paper (AI2-THOR, test, percent): SPL all, success all,
-# SPL L>=5, success L>=5. Reported on AI2-THOR, not on our simulator: not directly comparable.
-PAPER_TABLE_II = {
-    "Baseline - SAVN (RGB)": (13.86, 40.20, 12.27, 25.25),
-    "Segmentation": (15.52, 45.50, 12.46, 27.24),
-    "Depth": (14.85, 43.40, 12.69, 26.41),
-    "Region (Feature)": (15.26, 46.00, 12.03, 28.07),
-    "Region (Feature) with Self-Attention": (16.04, 46.50, 12.02, 27.74),
-    "Region (Proposal)": (15.55, 46.10, 13.83, 29.57),
-    "Segmentation + Region (Proposal)": (17.04, 47.00, 14.86, 30.90),
-    "Segmentation + Region (Feature)": (17.27, 48.70, 13.63, 30.90),
-}
-SAVN_PAPER = {
-    "Non-adaptive A3C": (14.68, 33.04, 11.69, 21.44),
-    "Scene Priors": (15.47, 35.13, 11.37, 22.25),
-    "SAVN": (16.15, 40.86, 13.91, 28.70),
-}
-REFERENCE_AGENTS = ("random", "oracle")
-COMMANDS_TIMING = "commands.json"
-"""The spoken commands' wall-clock summary (``commands --timing``), beside the evaluations'."""
-
-
-def _rerun(name: str) -> str:
-    stage = f"reference@{name}" if name in REFERENCE_AGENTS else f"evaluate@{name}"
-    return f"re-run `dvc repro {stage}`"
-
-
-def _read_json(path: Path, name: str):
-    try:
-        return json.loads(path.read_text())
-    except FileNotFoundError:
-        raise UserError(
-            f"{path} is missing: the evaluation is incomplete; {_rerun(name)}"
-        ) from None
-    except json.JSONDecodeError as e:
-        raise UserError(f"{path} is corrupt ({e.msg}); {_rerun(name)}") from None
-
-
-def check_evaluation(d: Path, metrics: dict, episodes: list[dict], timing: Path, steps) -> None:
-    """Refuse an evaluation whose files disagree: the table comes from metrics.json, the plots
-    from episodes.jsonl and the per-step times of the steps file ``timing``, so they must
-    describe the same episodes."""
-    from evaluate.metrics import evaluate_metrics
-
-    name = d.name
-    said = metrics.get("true_target", {}).get("all", {}).get("episodes")
-    if said != len(episodes) or len(steps) != len(episodes):
-        raise UserError(
-            f"{d}: metrics.json counts {said} episodes, episodes.jsonl has {len(episodes)} and "
-            f"{timing} {len(steps)}: the evaluation is damaged or mixed; {_rerun(name)}"
-        )
-    lengths = [r["episode_length"] for r in episodes]
-    if [len(s) for s in steps] != lengths:
-        raise UserError(
-            f"{timing} does not time the steps of {d}/episodes.jsonl (another run's?); "
-            f"{_rerun(name)}"
-        )
-    again = evaluate_metrics(episodes)["all"]
-    for key in ("success", "spl"):
-        if not np.isclose(again[key], metrics["true_target"]["all"][key], rtol=0, atol=1e-9):
-            raise UserError(
-                f"{d}: metrics.json says {key} {metrics['true_target']['all'][key]:.6f}, its "
-                f"episodes.jsonl gives {again[key]:.6f}; {_rerun(name)}"
-            )
-
-
-def timing_file(evals_root: Path, name: str, timing_root: Path | None) -> Path:
-    """Where the evaluation ``name`` keeps its wall-clock summary (see ``evaluate --timing``)."""
-    if timing_root is not None:
-        return Path(timing_root) / f"{name}.json"
-    beside = Path(evals_root) / f"{name}.timing.json"
-    return beside if beside.exists() else Path("reports/timing") / f"{name}.json"
-
-
-def steps_file(timing: Path) -> Path:
-    """The per-step decision times beside the timing summary ``timing`` (``NAME.json`` ->
-    ``NAME.steps.json``): a plain output, as DVC's metrics files hold summary numbers only."""
-    timing = Path(timing)
-    return timing.with_name(f"{timing.stem}.steps.json")
-
-
-def _numbers(tree) -> bool:
-    if isinstance(tree, dict):
-        return all(_numbers(v) for v in tree.values())
-    return isinstance(tree, int | float) and not isinstance(tree, bool)
-
-
-def read_timing(tfile: Path, name: str) -> tuple[dict, list[list[float]], Path]:
-    """The summary in ``tfile`` and the per-step times of its steps file, checked to belong
-    together; (summary, one list of step seconds per episode, the steps file)."""
-    summary = _read_json(tfile, name)
-    sfile = steps_file(tfile)
-    if not isinstance(summary, dict) or not _numbers(summary) or "latency" not in summary:
-        raise UserError(
-            f"{tfile} is not a timing summary of numbers only (the per-step times belong in "
-            f"{sfile}): an older or damaged file; {_rerun(name)}"
-        )
-    data = _read_json(sfile, name)
-    steps = data.get("episode_step_seconds") if isinstance(data, dict) else None
-    if not isinstance(steps, list) or not all(
-        isinstance(ts, list) and all(_numbers(t) for t in ts) for ts in steps
-    ):
-        raise UserError(
-            f"{sfile} has no list of per-step seconds per episode (episode_step_seconds); "
-            f"{_rerun(name)}"
-        )
-    lat = summary["latency"]
-    flat = [t for ts in steps for t in ts]
-    if lat.get("steps") != len(flat) or not np.isclose(
-        lat.get("total_s", np.nan), sum(flat), rtol=1e-6, atol=1e-9
-    ):
-        raise UserError(
-            f"{tfile} summarises {lat.get('steps')} steps ({lat.get('total_s')} s), {sfile} "
-            f"times {len(flat)} ({sum(flat)} s): they come from different runs; {_rerun(name)}"
-        )
-    return summary, steps, sfile
-
-
-def _commands_seconds(path: Path) -> float:
-    try:
-        return float(json.loads(path.read_text())["seconds_mean"])
-    except (json.JSONDecodeError, KeyError, TypeError, ValueError):
-        raise UserError(
-            f"{path} is not the spoken commands' timing summary: re-run `dvc repro commands`"
-        ) from None
-
-
-def load_evaluations(
-    root: Path, timing_root: Path | None = None, names: list[str] | None = None
-) -> dict[str, dict]:
-    """Every finished evaluation under ``root`` (or only those of ``names``) with its timing
-    summary (``timing_root/NAME.json``) and per-step times (``NAME.steps.json`` beside it), each
-    checked for agreement between its files."""
-    from pipeline.jsonl import read_jsonl
-
-    out, commands_seconds = {}, {}  # the commands' summary: read once per folder
-    for d in sorted(Path(root).glob("*")):
-        if not d.is_dir() or ".tmp" in d.name or (names is not None and d.name not in names):
-            continue
-        metrics = _read_json(d / "metrics.json", d.name)
-        episodes = read_jsonl(d / "episodes.jsonl", _rerun(d.name))
-        tfile = timing_file(root, d.name, timing_root)
-        timing, steps, sfile = read_timing(tfile, d.name)
-        check_evaluation(d, metrics, episodes, sfile, steps)
-        out[d.name] = {
-            "metrics": metrics,
-            "episodes": episodes,
-            "timing": steps,
-            "latency": timing["latency"],
-            "speech_seconds": timing.get("speech_seconds_mean"),
-        }
-        if out[d.name]["speech_seconds"] is None and "speech" in metrics:
-            # Told the targets of `commands`' file: its wall-clock summary lies beside.
-            commands = tfile.with_name(COMMANDS_TIMING)
-            if commands not in commands_seconds and commands.exists():
-                commands_seconds[commands] = _commands_seconds(commands)
-            out[d.name]["speech_seconds"] = commands_seconds.get(commands)
-    if not out:
-        raise FileNotFoundError(
-            f"no evaluations under {root}: run `dvc repro` (or `python -m pipeline evaluate`) first"
-        )
-    return out
-
-
-def profile_runs(cfg) -> list[str]:
-    """The training runs of a profile: each trained variant with each seed. With the reference
-    agents, the evaluations its report reads; others under the evaluations' folder (a
-    profile's rows from before, runs made by hand) are not its inputs and stay out."""
-    from pipeline.provenance import trained_runs
-
-    return [name for name, _, _ in trained_runs(cfg.to_dict())]
-
-
-def check_complete(cfg, root: Path, evals: dict) -> None:
-    """Every run the profile trains must have its evaluation: one missing is an error, not a
-    row silently left out."""
-    for name in profile_runs(cfg):
-        if name not in evals:
-            raise UserError(
-                f"{Path(root) / name} is missing, but profile {cfg.profile!r} trains {name}; "
-                f"run `dvc repro evaluate@{name}` (after `dvc repro train@{name}`)"
-            )
 
 
 def _cell(m: dict, key: str) -> str:
@@ -201,17 +28,12 @@ def _cell(m: dict, key: str) -> str:
     return f"{100 * m[key]:.1f} [{100 * lo:.1f}, {100 * hi:.1f}]"
 
 
-def _order(names) -> list[str]:
-    refs = [n for n in REFERENCE_AGENTS if n in names]
-    return sorted(n for n in names if n not in REFERENCE_AGENTS) + refs
-
-
 def table_rows(evals: dict[str, dict], which: str = "true_target") -> list[str]:
     rows = [
         "| agent | SPL (All) | Success (All) | SPL (L>=5) | Success (L>=5) | episodes |",
         "|---|---|---|---|---|---|",
     ]
-    for name in _order(evals):
+    for name in ordered(evals):
         m = evals[name]["metrics"].get(which)
         if m is None:
             continue
@@ -327,69 +149,6 @@ def write_report(
     return out / "report.md"
 
 
-PERCEPTION_FIGURES = {
-    "segmentation": (("miou", "mIoU"), ("pixel_accuracy", "pixel accuracy")),
-    "depth": (("absrel", "AbsRel"), ("rmse", "RMSE (m)"), ("delta_1.25", "delta < 1.25")),
-    "detection": (("map_50", "mAP@0.5"), ("map", "mAP@[.5:.95]"), ("mar_100", "AR@100")),
-}
-
-
-def read_perception(root: Path | None) -> dict | None:
-    """The perception stage's metrics (``ROOT/metrics.json``), checked; None without a root."""
-    if root is None:
-        return None
-    path = root / "metrics.json"
-    rerun = "re-run `dvc repro perception`"
-    try:
-        data = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise UserError(f"{path} is missing; {rerun}") from None
-    except json.JSONDecodeError as e:
-        raise UserError(f"{path} is not JSON ({e}); {rerun}") from None
-    ok = isinstance(data, dict) and _numbers(data)
-    bad = [t for t in data if t not in PERCEPTION_FIGURES] if ok else []
-    ok = (
-        ok
-        and not bad
-        and all(
-            {"val", "test", "steps"} <= set(data[t])
-            and all(
-                {k for k, _ in PERCEPTION_FIGURES[t]} <= set(data[t][s]) for s in ("val", "test")
-            )
-            for t in data
-        )
-    )
-    if not ok:
-        what = f" (unknown tasks {bad})" if bad else ""
-        raise UserError(f"{path}: not the perception stage's metrics{what}; {rerun}")
-    return data
-
-
-def perception_markdown(data: dict, root: Path) -> str:
-    """The estimated modalities' quality on unseen scenes, and their pictures."""
-    lines = [
-        "",
-        "## Perception: the estimated modalities on unseen scenes",
-        "",
-        "The networks behind the est_ rows, trained on the training scenes' ground truth "
-        "(`reports/perception/metrics.json`; torchmetrics, COCO mAP by pycocotools).",
-        "",
-        "| network | figure | validation | test |",
-        "|---|---|---|---|",
-    ]
-    for task, figures in PERCEPTION_FIGURES.items():
-        if task not in data:
-            continue
-        for key, name in figures:
-            v, t = data[task]["val"][key], data[task]["test"][key]
-            lines.append(f"| {task} ({data[task]['steps']} steps) | {name} | {v:.3f} | {t:.3f} |")
-    lines.append("")
-    for task in data:
-        if (root / f"{task}.png").exists():
-            lines += [f"![{task}: predicted against ground truth](perception_{task}.png)", ""]
-    return "\n".join(lines) + "\n"
-
-
 def _write_report_files(
     cfg, evals: dict, evals_root: Path, tmp: Path, scenes_store: Path, rows: list, flat: str
 ) -> None:
@@ -398,7 +157,7 @@ def _write_report_files(
     plot_inference_time(evals, tmp / "inference_time.png")
     samples = plot_trajectories(cfg, evals, tmp / "trajectories.png", scenes_store)
     extra = []
-    for name in _order(evals):
+    for name in ordered(evals):
         src = evals_root / name / "attention.png"
         if src.exists():
             shutil.copy(src, tmp / f"attention_{name}.png")
@@ -470,7 +229,7 @@ def render_markdown(
             "| speech seconds per command |",
             "|---|---|---|---|",
         ]
-        for name in _order(evals):
+        for name in ordered(evals):
             m = evals[name]["metrics"]
             s = m.get("speech")
             if s:
@@ -488,7 +247,7 @@ def render_markdown(
         "| agent | ms per step (mean) | p95 | steps |",
         "|---|---|---|---|",
     ]
-    for name in _order(evals):
+    for name in ordered(evals):
         lat = evals[name]["latency"]
         if lat.get("mean_ms") is not None:
             lines.append(
@@ -526,136 +285,3 @@ def render_markdown(
         "",
     ]
     return "\n".join(lines)
-
-
-def plot_bars(evals: dict[str, dict], path: Path) -> None:
-    import matplotlib.pyplot as plt
-
-    names = _order(evals)
-    fig, axes = plt.subplots(1, 2, figsize=(max(7, 1.4 * len(names) + 3), 4), dpi=110, sharey=True)
-    for ax, bucket, title in zip(axes, ("all", "hard"), ("All", "L >= 5"), strict=True):
-        x = np.arange(len(names))
-        for off, key, color in ((-0.2, "spl", "#1f77b4"), (0.2, "success", "#ff7f0e")):
-            vals = np.array([100 * evals[n]["metrics"]["true_target"][bucket][key] for n in names])
-            ci = np.array(
-                [
-                    [100 * c for c in evals[n]["metrics"]["true_target"][bucket][f"{key}_ci"]]
-                    for n in names
-                ]
-            )
-            err = np.abs(np.stack([vals - ci[:, 0], ci[:, 1] - vals]))
-            ax.bar(
-                x + off,
-                vals,
-                0.4,
-                yerr=np.nan_to_num(err),
-                capsize=3,
-                color=color,
-                label=key.upper() if key == "spl" else "Success",
-            )
-        ax.set_xticks(x, names, rotation=30, ha="right")
-        ax.set_title(title)
-        ax.set_ylabel("percent")
-        ax.set_ylim(0, 105)
-        ax.legend()
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-
-
-def plot_success_by_length(evals: dict[str, dict], path: Path) -> None:
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(7, 4), dpi=110)
-    edges = [1, 3, 5, 8, 12, 17, 25, 1000]
-    labels = ["1-2", "3-4", "5-7", "8-11", "12-16", "17-24", "25+"]
-    for name in _order(evals):
-        eps = evals[name]["episodes"]
-        opt = np.array([e["optimal_length"] for e in eps])
-        s = np.array([e["success"] for e in eps], float)
-        rates = [
-            s[(opt >= a) & (opt < b)].mean() * 100 if ((opt >= a) & (opt < b)).any() else np.nan
-            for a, b in zip(edges[:-1], edges[1:], strict=True)
-        ]
-        ax.plot(labels, rates, "o-", label=name)
-    ax.set_xlabel("optimal length (actions, Done included)")
-    ax.set_ylabel("success (%)")
-    ax.set_ylim(-2, 102)
-    ax.legend(fontsize=8)
-    ax.set_title("Success against optimal length")
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-
-
-def plot_inference_time(evals: dict[str, dict], path: Path) -> None:
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(7, 4), dpi=110)
-    for name in _order(evals):
-        per_episode = [sum(t) for t in evals[name]["timing"]]
-        ax.plot(np.arange(1, len(per_episode) + 1), np.cumsum(per_episode), label=name)
-    ax.set_xlabel("episodes evaluated")
-    ax.set_ylabel("cumulative inference time (s)")
-    ax.set_title("Cumulative inference time over the evaluation (cf. the paper's Fig. 7)")
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-
-
-def episode_states(scene, record: dict) -> list[int]:
-    from pipeline.constants import ACTIONS, DONE
-
-    s = scene.graph.index(record["start_key"])
-    states = [s]
-    for a in record["actions"]:
-        idx = ACTIONS.index(a)
-        if idx == DONE:
-            break
-        s = scene.graph.step(s, idx)
-        states.append(s)
-    return states
-
-
-def plot_trajectories(
-    cfg, evals: dict[str, dict], path: Path, scenes_store: Path, n: int = 4
-) -> list[str]:
-    """Top-down maps of sample episodes of the best non-reference agent (or the first one)."""
-    import matplotlib.pyplot as plt
-
-    from pipeline.sim.store import get_scene
-    from pipeline.sim.topdown import draw_topdown
-
-    learned = [k for k in evals if k not in REFERENCE_AGENTS]
-    pool = learned or list(evals)
-    best = max(pool, key=lambda k: evals[k]["metrics"]["true_target"]["all"]["spl"])
-    eps = evals[best]["episodes"]
-    # One episode per room type where possible, successes first: they read best.
-    chosen, seen = [], set()
-    for e in sorted(eps, key=lambda e: (not e["success"], e["episode_id"])):
-        if e["room_type"] not in seen:
-            chosen.append(e)
-            seen.add(e["room_type"])
-        if len(chosen) == n:
-            break
-    fig, axes = plt.subplots(1, len(chosen), figsize=(5 * len(chosen), 5), dpi=100, squeeze=False)
-    captions = []
-    for ax, e in zip(axes[0], chosen, strict=True):
-        scene = get_scene(e["scene"], cfg, scenes_store)
-        states = episode_states(scene, e)
-        verdict = "success" if e["success"] else "failure"
-        draw_topdown(
-            scene,
-            path_states=states,
-            target=e["target"],
-            ax=ax,
-            title=f"{best}: {e['scene']} -> {e['target']} ({verdict}, {e['episode_length']} vs {e['optimal_length']})",
-        )
-        captions.append(
-            f"{best}, {e['episode_id']}: {e['scene']} find {e['target']} from {e['start_key']}: {verdict} in {e['episode_length']} actions (optimal {e['optimal_length']})"
-        )
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return captions

@@ -13,14 +13,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from evaluate.report import PAPER_TABLE_II, REFERENCE_AGENTS
+from evaluate.paper import PAPER_TABLE_II
 from evaluate.stats import Interval, aligned, paired_difference, row_interval
 from pipeline.errors import UserError
-from pipeline.protocol import is_hard, spl_terms
+from pipeline.protocol import REFERENCE_AGENTS, is_hard, spl_terms
 from pipeline.runs import parse_run_name
 
 BASELINE = "baseline"
-# The row of the MVV-IN paper's Table II (``evaluate.report.PAPER_TABLE_II``) of each variant.
+# The row of the MVV-IN paper's Table II (``evaluate.paper.PAPER_TABLE_II``) of each variant.
 PAPER_ROW_OF = {
     "baseline": "Baseline - SAVN (RGB)",
     "segmentation": "Segmentation",

@@ -31,12 +31,12 @@ import yaml
 
 from pipeline.config import DEFAULT_PARAMS
 from pipeline.errors import UserError
+from pipeline.protocol import REFERENCE_AGENTS
 
 REPO = Path(__file__).resolve().parents[1]
 PACKAGES = ("pipeline", "perception", "featurize", "train", "evaluate")
 """The project's import packages; imports of anything else are not deps."""
 DVC_YAML = Path("dvc.yaml")
-REFERENCE_AGENTS = ("random", "oracle")
 SPLITS = ("train", "val", "test")
 ROLLOUTS_META = "meta/rollouts.json"
 HEADER = (

@@ -10,6 +10,9 @@ from typing import Any
 
 import numpy as np
 
+REFERENCE_AGENTS = ("random", "oracle")
+"""The reference agents every report sets beside the trained ones (``evaluate.agents``)."""
+
 MAX_STEPS = 100
 """Step cap of an evaluation episode (SAVN: 100 actions)."""
 MAX_STEPS_LIVING_ROOM = 200

@@ -90,7 +90,7 @@ def fake(root: Path, out: str, metrics: set[str]) -> None:
 
 
 def fake_perception_metrics() -> dict:
-    from evaluate.report import PERCEPTION_FIGURES
+    from evaluate.perception_report import PERCEPTION_FIGURES
 
     return {
         task: {"steps": 1, **{s: {k: 0.5 for k, _ in figures} for s in ("val", "test")}}

@@ -136,7 +136,7 @@ def test_voice_from_recognised_commands(tmp_path, store, capsys):
     # The oracle walks to the wrong target; it succeeds only where that is also in sight.
     assert m["voice"]["all"]["success"] < 0.7
     # The report's seconds per command come from the commands' own timing summary.
-    from evaluate.report import load_evaluations
+    from evaluate.evaluations import load_evaluations
     from pipeline.errors import UserError
 
     assert (
@@ -245,7 +245,7 @@ def test_export_evaluation_episode_to_mcap(tmp_path, store, tiny_scene, tiny_cfg
 
 
 def test_timing_goes_beside_an_out_folder(tmp_path, store):
-    from evaluate.report import load_evaluations
+    from evaluate.evaluations import load_evaluations
 
     out = tmp_path / "evals" / "oracle"
     args = ["evaluate", "--agent", "oracle", "--profile", "tiny", "--params", PARAMS]
@@ -264,7 +264,7 @@ def test_timing_goes_beside_an_out_folder(tmp_path, store):
 def test_timing_files_that_disagree_are_refused_by_name(tmp_path, store):
     """The summary (DVC's metrics) and the per-step times (a plain output beside it) must
     come from one run of one evaluation; a missing, old or mixed file names itself."""
-    from evaluate.report import load_evaluations
+    from evaluate.evaluations import load_evaluations
     from pipeline.errors import UserError
 
     code, out = evaluate(tmp_path, store, "random")
