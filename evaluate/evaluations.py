@@ -160,7 +160,7 @@ def profile_runs(cfg) -> list[str]:
     """The training runs of a profile: each trained variant with each seed. With the reference
     agents, the evaluations its report reads; others under the evaluations' folder (a
     profile's rows from before, runs made by hand) are not its inputs and stay out."""
-    from pipeline.provenance import trained_runs
+    from pipeline.runs import trained_runs
 
     return [name for name, _, _ in trained_runs(cfg.to_dict())]
 

@@ -69,10 +69,16 @@ def caches_read(modalities: list[str], params: Mapping[str, Any]) -> list[str]:
     return out
 
 
+def variant_caches(params: Mapping[str, Any], variant: str) -> list[str]:
+    """The feature caches variant ``variant``'s inputs read."""
+    inputs = ((params.get("variants") or {}).get(variant) or {}).get("inputs") or []
+    return list(dict.fromkeys(input_cache(i) for i in inputs))
+
+
 def featurized_modalities(params: Mapping[str, Any]) -> list[str]:
     """The caches a profile makes: ``featurize.modalities`` and those its trained variants
     read (with the caches they are made from)."""
-    from pipeline.provenance import trained_variants, variant_caches
+    from pipeline.runs import trained_variants
 
     listed = list((params.get("featurize") or {}).get("modalities") or [])
     needed = [c for v in trained_variants(params) for c in variant_caches(params, v)]

@@ -198,8 +198,9 @@ def stages(params: Mapping[str, Any]) -> dict[str, Any]:
         caches_read,
         featurized_modalities,
         reads_perception,
+        variant_caches,
     )
-    from pipeline.provenance import trained_runs, variant_caches
+    from pipeline.runs import trained_runs
 
     out: dict[str, Any] = {}
     out["scenes"] = {

@@ -53,29 +53,6 @@ def _sections(cfg: Any) -> dict[str, Any]:
     return {k: v for k, v in dict(cfg).items() if k != "profile"}
 
 
-def trained_variants(params: Mapping[str, Any]) -> list[str]:
-    """The variants a profile trains: ``train.variants``, or every one when it is empty."""
-    every = list((params.get("variants") or {}).keys())
-    return list((params.get("train") or {}).get("variants") or every)
-
-
-def trained_runs(params: Mapping[str, Any]) -> list[tuple[str, str, int]]:
-    """(name, variant, seed) of every run a profile trains: each trained variant with each of
-    ``train.seeds`` (``pipeline.runs``)."""
-    from pipeline.runs import runs
-
-    seeds = list((params.get("train") or {}).get("seeds") or [0])
-    return runs(trained_variants(params), seeds)
-
-
-def variant_caches(params: Mapping[str, Any], variant: str) -> list[str]:
-    """The feature caches variant ``variant``'s inputs read."""
-    from pipeline.caches import input_cache
-
-    inputs = ((params.get("variants") or {}).get(variant) or {}).get("inputs") or []
-    return list(dict.fromkeys(input_cache(i) for i in inputs))
-
-
 def featurize_keys(params: Mapping[str, Any], modality: str) -> list[str]:
     """What ``featurize@modality`` reads: its own mapping, the mappings of the caches it reads,
     and the shared keys (not the other modalities' mappings)."""
@@ -141,6 +118,7 @@ def stage_params(stage: str, params: Mapping[str, Any]) -> list[str]:
     # setting but the lists of variants and seeds trained; their command names the seed.
     train = [f"train.{k}" for k in params.get("train") or {} if k not in RUN_LIST_KEYS]
     if name in ("train", "evaluate"):
+        from pipeline.caches import variant_caches
         from pipeline.runs import parse_run_name
 
         variant, _ = parse_run_name(item)
@@ -156,6 +134,8 @@ def stage_params(stage: str, params: Mapping[str, Any]) -> list[str]:
     if name == "reference":
         return [*SCENE_SECTIONS, "episodes"]
     if name == "report":
+        from pipeline.runs import trained_variants
+
         return [
             "train.variants",
             "train.seeds",

@@ -7,6 +7,9 @@ with one seed has the folders it always had.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+from typing import Any
+
 SEED_SUFFIX = "-seed"
 
 
@@ -28,3 +31,16 @@ def parse_run_name(name: str) -> tuple[str, int]:
 def runs(variants: list[str], seeds: list[int]) -> list[tuple[str, str, int]]:
     """(name, variant, seed) of every run, variant by variant, seeds in the given order."""
     return [(run_name(v, s), v, s) for v in variants for s in seeds]
+
+
+def trained_variants(params: Mapping[str, Any]) -> list[str]:
+    """The variants a profile trains: ``train.variants``, or every one when it is empty."""
+    every = list((params.get("variants") or {}).keys())
+    return list((params.get("train") or {}).get("variants") or every)
+
+
+def trained_runs(params: Mapping[str, Any]) -> list[tuple[str, str, int]]:
+    """(name, variant, seed) of every run a profile trains: each trained variant with each of
+    ``train.seeds``."""
+    seeds = list((params.get("train") or {}).get("seeds") or [0])
+    return runs(trained_variants(params), seeds)
