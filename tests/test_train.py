@@ -544,3 +544,34 @@ def test_shared_lstm_outside_vmap_is_the_same_function():
     whole = forward(model, {**heads, **lstm}, obs, *args)
     for a, b in zip(split, whole, strict=True):
         assert torch.allclose(a, b, rtol=1e-10, atol=1e-12)
+
+
+def test_adaptation_keeps_no_step_weights_once_no_inner_step_is_left(monkeypatch):
+    """Test-time savn: after the last inner step the per-step weights are not kept (they
+    would hold every step's copy for the rest of the episodes); the rollout is the same."""
+    import train.learners as learners
+
+    made = []
+
+    class Recorded(learners.EpisodeWeights):
+        def __init__(self, *args):
+            super().__init__(*args)
+            made.append(self)
+
+    monkeypatch.setattr(learners, "EpisodeWeights", Recorded)
+    tables, store, model, loss_net = float64_line_setup()
+    cfg = TrainConfig(inner_every=2, inner_max=1, inner_lr=0.5)
+    targets = torch.rand(C, 50, dtype=torch.float64)
+
+    def run():
+        env = NavEnv(tables)
+        env.reset([0, 0], [SINK, SINK], [0, 1], 6)
+        inner = InnerLoop(loss_net, create_graph=False)
+        return rollout(model, env, store, targets, cfg, forced(FORCED_ACTIONS), inner)
+
+    lean = run()
+    assert not made[-1].adapting and made[-1].views == []
+    monkeypatch.setattr(Recorded, "stop_adapting", lambda self: None)
+    kept = run()
+    assert len(made[-1].views) > 0
+    assert torch.equal(lean.log_prob, kept.log_prob) and torch.equal(lean.value, kept.value)

@@ -120,6 +120,9 @@ class EpisodeWeights:
         self.held: torch.Tensor | None = None
         self.params: dict[str, torch.Tensor] | None = None
         self.views: list[tuple[torch.Tensor, dict[str, torch.Tensor]]] = []
+        self.adapting = True
+        """False once no episode has an inner step left: views are then no longer kept (at
+        test time they would hold every step's weights for the rest of the episodes)."""
 
     def names(self) -> list[str]:
         return list(self.theta)
@@ -135,8 +138,12 @@ class EpisodeWeights:
     def of(self, rows: torch.Tensor) -> dict[str, torch.Tensor]:
         """The (len(rows), ...) weights of episodes ``rows`` (ascending ids) for one step."""
         views = self._rows_of(rows)
-        self.views.append((rows, views))
+        if self.adapting:
+            self.views.append((rows, views))
         return views
+
+    def stop_adapting(self) -> None:
+        self.adapting, self.views = False, []
 
     def inner_step(self, loss_net, history, running, alive, lr: float, create_graph: bool):
         """One SGD step of each ``running`` episode on the learned interaction loss of its last
@@ -286,6 +293,8 @@ def rollout(
                         weights.inner_step(inner.loss_net, torch.stack(history, 1), running,
                                            ~done, cfg.inner_lr, create_graph)  # fmt: skip
                     updates += running
+                if weights.adapting and not bool((~done & (updates < cfg.inner_max)).any()):
+                    weights.stop_adapting()
                 if not create_graph and t % cfg.inner_every == 0:
                     # Test-time adaptation needs no outer gradient: cut the graph once per window,
                     # so it spans just the steps the learned loss sees.
