@@ -30,6 +30,7 @@ def main() -> None:
     ap.add_argument("--learner", choices=("a3c", "savn"), default="a3c")
     ap.add_argument("--rounds", type=int, default=8, help="timed rounds (after 2 warm-up ones)")
     ap.add_argument("--profile", default="default")
+    ap.add_argument("--threads", type=int, default=2, help="torch threads (bench train: 2)")
     args = ap.parse_args()
 
     import torch
@@ -55,7 +56,7 @@ def main() -> None:
                 return F.relu(x)
             return F.dropout(F.relu(x), self.p, True)
 
-    torch.set_num_threads(2)
+    torch.set_num_threads(args.threads)
     cfg = load_config(args.profile, str(REPO / "params.yaml"))
     this_rollout, runs = learners.rollout, {}
     for precision in ("float32", "bfloat16"):
@@ -83,7 +84,7 @@ def main() -> None:
     for p in ("float32", "bfloat16"):
         out[f"{args.learner}_{p}_speedup"] = round(out[f"{args.learner}_{p}_this"]
                                                    / out[f"{args.learner}_{p}_base"], 3)  # fmt: skip
-    out["base"] = args.base
+    out["base"], out["threads"] = args.base, torch.get_num_threads()
     print(json.dumps(out))
 
 

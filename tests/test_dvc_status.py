@@ -133,8 +133,9 @@ def test_a_training_head_edit_leaves_the_rgb_and_segmentation_caches(repo):
 
 
 def test_an_encoder_module_edit_reruns_its_cache_and_what_reads_it(repo):
-    root, params = repo
+    root, _ = repo
     _touch(root, "featurize/modalities/segmentation.py")
     changed = _status(root)
-    assert "featurize@segmentation" in changed
+    assert {"featurize@segmentation", "train@segmentation_region",
+            "evaluate@segmentation_region"} <= changed  # fmt: skip
     assert not changed & {"scenes", "rollouts", "featurize@rgb", "train@baseline"}

@@ -194,8 +194,10 @@ from featurize import registry
 spec = namespace["EdgesConfig"](low=50.0, high=150.0)
 frames = torch.from_numpy(np.random.default_rng(0).integers(0, 256, (2, 32, 32, 3), np.uint8))
 out = registry.load("edges").encoders["sensor", "canny"](spec).encode({"rgb": frames})
+proc = registry.load("edges").processors["edges"]({"features": [1, 7, 7]}, 0.0)
 print(json.dumps({"processors": sorted(registry.load("edges").processors),
-                  "features": out["features"].tolist()}))
+                  "features": out["features"].tolist(),
+                  "weights": {k: list(v.shape) for k, v in proc.state_dict().items()}}))
 """
 
 
@@ -214,4 +216,6 @@ def test_the_readme_walkthrough_is_the_module_tested_here(tmp_path):
     frames = torch.from_numpy(np.random.default_rng(0).integers(0, 256, (2, 32, 32, 3), np.uint8))
     mine = CannyCells(EdgesConfig(low=50.0, high=150.0)).encode({"rgb": frames})["features"]
     assert got["processors"] == ["edges"]
+    proc = _edges({"features": [1, 7, 7]})
+    assert got["weights"] == {k: list(v.shape) for k, v in proc.state_dict().items()}
     assert np.array_equal(np.asarray(got["features"], np.float32), mine.numpy())

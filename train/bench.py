@@ -102,7 +102,7 @@ def bench_train(args) -> dict:
     }
     del stepping
     # One learner at a time, as a training process runs one: with savn's runs interleaved,
-    # a3c's updates ran at about half their speed alone (allocator and oneDNN kernel caches
+    # a3c's updates ran at about two thirds of their speed alone (allocator and oneDNN kernel caches
     # shared with savn's larger, per-episode tensors). The two precisions of a learner are
     # timed in turns, one update each per round, so a busy machine slows them alike.
     for learner in ("a3c", "savn"):

@@ -62,7 +62,7 @@ def expert_nll(log_probs: torch.Tensor, label: torch.Tensor) -> torch.Tensor:
 
 
 def forward(model, params, obs, emb, prev, hx, cx):
-    """Shared weights (``params`` None) run batched; per-episode weights ``params`` (N, ...)
+    """Shared weights (``params`` None) run batched; per-episode weights ``params`` (rows, ...)
     run under vmap, with the parameters that are not adapted shared (``in_dims`` None).
     An LSTM that is not adapted runs outside vmap, batched like a3c's (its weights are the
     same for every episode; ``TimeBatchedGates`` then applies), and so do the heads."""
@@ -113,7 +113,7 @@ class EpisodeWeights:
     episodes cost nothing afterwards. The weights a step runs are fresh views, recorded until
     the next inner step: its gradient is taken with respect to them and summed per episode,
     which is the gradient with respect to the weights each episode used (paper eq. (5))
-    without a gradient the size of the whole batch at every step."""
+    with a gradient the size of the running episodes' weights at each step."""
 
     def __init__(self, theta: dict[str, torch.Tensor], n: int):
         self.theta, self.n = theta, n
@@ -128,6 +128,7 @@ class EpisodeWeights:
         return list(self.theta)
 
     def _rows_of(self, rows: torch.Tensor) -> dict[str, torch.Tensor]:
+        # ``rows`` are always among ``held``: an episode done at an inner step never runs again.
         if self.params is None:
             return {k: w.unsqueeze(0).expand(len(rows), *w.shape) for k, w in self.theta.items()}
         if len(rows) == len(self.held):
@@ -160,20 +161,19 @@ class EpisodeWeights:
         slot[keep] = torch.arange(len(keep), device=keep.device)
         base = self._rows_of(keep)
         step = running[keep].to(loss.dtype)
-        new = {}
+        grads, new = list(grads), {}
         for j, k in enumerate(names):
-            at, parts = [], []
+            w, total = base[k], None
             for i, (rows, _) in enumerate(self.views):
-                g = grads[i * len(names) + j]
+                g, grads[i * len(names) + j] = grads[i * len(names) + j], None  # freed as added
                 if g is None:
                     continue
                 s = slot[rows]
                 mine = s >= 0
-                at.append(s[mine])
-                parts.append(g[mine])
-            w = base[k]
-            if parts:
-                total = torch.zeros_like(w).index_add(0, torch.cat(at), torch.cat(parts))
+                if not mine.all():
+                    s, g = s[mine], g[mine]
+                total = (torch.zeros_like(w) if total is None else total).index_add(0, s, g)
+            if total is not None:
                 w = w - lr * step.view(-1, *[1] * (w.dim() - 1)) * total
             if not create_graph:  # test time: a fresh leaf for the next inner step
                 w = w.detach().requires_grad_()

@@ -129,10 +129,11 @@ class _ReLUDropout(torch.autograd.Function):
 class ReLUDropout(nn.Module):
     """``dropout(relu(x))`` (SAVN's order) with the keep mask drawn from 16 random bits per
     element: four elements per 64-bit draw of torch's default generator, several times cheaper
-    on CPU than ``nn.Dropout``'s Bernoulli draws, which were a tenth of an a3c update. ``p`` is
-    taken to the nearest 1/65536 (0.25 exactly) and the kept values are scaled by the inverse
-    of the keep probability actually used. Under ``vmap`` (savn's per-episode weights) it runs
-    ``nn.functional.dropout``, whose randomness vmap batches."""
+    on CPU than ``nn.Dropout``'s one Bernoulli draw per element. ``p`` is taken to the nearest
+    1/65536 (0.25 exactly) and the kept values are scaled by the inverse of the keep
+    probability actually used. Under ``vmap`` (savn's per-episode weights) it runs
+    ``nn.functional.dropout`` with ``p`` itself, whose randomness vmap batches (detected with
+    ``torch._C._functorch.is_batchedtensor``, checked on torch 2.11)."""
 
     BITS = 16
 
@@ -140,6 +141,8 @@ class ReLUDropout(nn.Module):
         super().__init__()
         if not 0 <= p < 1:
             raise ValueError(f"dropout probability {p} is not in [0, 1)")
+        if 0 < p < 2 ** -(self.BITS + 1):
+            raise ValueError(f"dropout probability {p} is below the mask's resolution 2**-17")
         self.p = p
 
     @property
