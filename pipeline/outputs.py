@@ -124,6 +124,19 @@ def write_bytes(path: Path | str, data: bytes) -> Path:
     return replace(tmp, path)
 
 
+def write_torch(path: Path | str, obj) -> Path:
+    """``torch.save(obj)`` written atomically. Saved through a buffer: torch names the archive's
+    records after the file it writes, and a temporary's name holds the process id, which would
+    change the bytes from run to run."""
+    import io
+
+    import torch
+
+    buf = io.BytesIO()
+    torch.save(obj, buf)
+    return write_bytes(path, buf.getvalue())
+
+
 def write_text(path: Path | str, text: str) -> Path:
     """Write a text file atomically (unique temporary, then rename)."""
     return write_bytes(path, text.encode())

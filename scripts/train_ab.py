@@ -38,7 +38,7 @@ def main() -> None:
 
     import train.learners as learners
     from pipeline.config import load_config
-    from train.bench import _setup, timed_update
+    from train.bench import rates_in_turns, timed_run
     from train.processors import ReLUDropout
 
     source = subprocess.run(["git", "show", f"{args.base}:train/learners.py"], cwd=REPO,
@@ -62,25 +62,18 @@ def main() -> None:
     for precision in ("float32", "bfloat16"):
         for kind in ("base", "this"):
             torch.manual_seed(0)
-            tc, split, model, loss_net = _setup(cfg, args.learner, 256, 512, "cpu", precision)
+            runs[precision, kind] = timed_run(cfg, args.learner, 256, "cpu", precision)
             if kind == "base":
-                for m in model.modules():
+                for m in runs[precision, kind][2].modules():
                     if type(m) is ReLUDropout:
                         m.__class__ = BaseDropout
-            params = list(model.parameters()) + list(loss_net.parameters())
-            opt = torch.optim.Adam(params, lr=tc.lr, eps=tc.adam_eps, amsgrad=True)
-            runs[precision, kind] = (tc, split, model, loss_net, opt)
-    seconds = {k: 0.0 for k in runs}
-    steps = {k: 0 for k in runs}
-    for u in range(2 + args.rounds):
-        for key, run in runs.items():
-            learners.rollout = base.rollout if key[1] == "base" else this_rollout
-            dt, n = timed_update(*run, u, "cpu")
-            if u >= 2:
-                seconds[key] += dt
-                steps[key] += n
+
+    def swap(key) -> None:
+        learners.rollout = base.rollout if key[1] == "base" else this_rollout
+
+    rates = rates_in_turns(runs, 2, args.rounds, "cpu", before=swap)
     learners.rollout = this_rollout
-    out = {f"{args.learner}_{p}_{k}": round(steps[p, k] / seconds[p, k], 1) for p, k in runs}
+    out = {f"{args.learner}_{p}_{k}": round(rates[p, k], 1) for p, k in runs}
     for p in ("float32", "bfloat16"):
         out[f"{args.learner}_{p}_speedup"] = round(out[f"{args.learner}_{p}_this"]
                                                    / out[f"{args.learner}_{p}_base"], 3)  # fmt: skip

@@ -71,6 +71,30 @@ def timed_update(tc, split, model, loss_net, opt, u: int, device) -> tuple[float
     return time.perf_counter() - t, info["env_steps"]
 
 
+def timed_run(cfg, learner: str, num_envs: int, device: str, precision: str) -> tuple:
+    """(tc, split, model, loss_net, optimiser) of one timed training setup at hidden 512."""
+    tc, split, model, loss_net = _setup(cfg, learner, num_envs, 512, device, precision)
+    params = list(model.parameters()) + list(loss_net.parameters())
+    return tc, split, model, loss_net, torch.optim.Adam(params, lr=tc.lr, eps=tc.adam_eps,
+                                                         amsgrad=True)  # fmt: skip
+
+
+def rates_in_turns(runs: dict, warm: int, rounds: int, device, before=None) -> dict:
+    """Env steps/s of each of ``runs`` (key -> ``timed_run``), one update each per round so a
+    busy machine slows them alike; ``warm`` rounds untimed; ``before(key)`` runs before each."""
+    seconds = {k: 0.0 for k in runs}
+    steps = {k: 0 for k in runs}
+    for u in range(warm + rounds):
+        for key, run in runs.items():
+            if before is not None:
+                before(key)
+            dt, n = timed_update(*run, u, device)
+            if u >= warm:
+                seconds[key] += dt
+                steps[key] += n
+    return {k: steps[k] / seconds[k] for k in runs}
+
+
 @benchmark("train")
 def bench_train(args) -> dict:
     """a3c and savn env steps/s under ``train.precision: bfloat16`` (the fast path: bfloat16
@@ -106,22 +130,9 @@ def bench_train(args) -> dict:
     # shared with savn's larger, per-episode tensors). The two precisions of a learner are
     # timed in turns, one update each per round, so a busy machine slows them alike.
     for learner in ("a3c", "savn"):
-        runs = {}
-        for precision in ("bfloat16", "float32"):
-            tc, split, model, loss_net = _setup(cfg, learner, n_env, 512, device, precision)
-            params = list(model.parameters()) + list(loss_net.parameters())
-            opt = torch.optim.Adam(params, lr=tc.lr, eps=tc.adam_eps, amsgrad=True)
-            runs[precision] = (tc, split, model, loss_net, opt)
-        seconds = {k: 0.0 for k in runs}
-        steps = {k: 0 for k in runs}
-        for u in range(warm + rounds):
-            for key, run in runs.items():
-                dt, n = timed_update(*run, u, device)
-                if u >= warm:
-                    seconds[key] += dt
-                    steps[key] += n
-        fast = steps["bfloat16"] / seconds["bfloat16"]
-        fp32 = steps["float32"] / seconds["float32"]
+        runs = {p: timed_run(cfg, learner, n_env, device, p) for p in ("bfloat16", "float32")}
+        rates = rates_in_turns(runs, warm, rounds, device)
+        fast, fp32 = rates["bfloat16"], rates["float32"]
         out[f"{learner}_env_steps_per_s"] = fast
         out[f"{learner}_fp32_env_steps_per_s"] = fp32
         out[f"{learner}_speedup_vs_fp32"] = fast / fp32

@@ -6,25 +6,20 @@ learned loss, the optimizer and the loop state; the same run gives the same byte
 
 from __future__ import annotations
 
-import io
 from pathlib import Path
 
 import torch
 
 from pipeline.config import dumps
 from pipeline.errors import UserError
-from pipeline.outputs import write_bytes
+from pipeline.outputs import write_torch
 
 REQUIRED = ("config", "shapes", "inputs", "model", "state")
 
 
 def save_checkpoint(path: Path, record: dict) -> None:
-    """Write ``record`` to ``path`` atomically. Saved through a buffer: torch names the
-    archive's records after the file, and the temporary's name holds the process id, which
-    would change the bytes from run to run."""
-    buf = io.BytesIO()
-    torch.save(record, buf)
-    write_bytes(path, buf.getvalue())
+    """Write ``record`` to ``path`` atomically, the same bytes from any process."""
+    write_torch(path, record)
 
 
 def load_checkpoint(path: Path, device, mend: str) -> dict:

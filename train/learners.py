@@ -293,7 +293,8 @@ def rollout(
                         weights.inner_step(inner.loss_net, torch.stack(history, 1), running,
                                            ~done, cfg.inner_lr, create_graph)  # fmt: skip
                     updates += running
-                if weights.adapting and not bool((~done & (updates < cfg.inner_max)).any()):
+                    running = ~done & (updates < cfg.inner_max)
+                if weights.adapting and not bool(running.any()):
                     weights.stop_adapting()
                 if not create_graph and t % cfg.inner_every == 0:
                     # Test-time adaptation needs no outer gradient: cut the graph once per window,

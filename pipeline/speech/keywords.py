@@ -16,7 +16,6 @@ the 30 s window the decoder needs, so the classifier adds about 30 ms a command.
 
 from __future__ import annotations
 
-import io
 import math
 import sys
 from dataclasses import asdict, dataclass
@@ -511,9 +510,8 @@ def predict(net, frames: list[np.ndarray]) -> np.ndarray:
 
 def train_classifier(cfg, train: KeywordTraining, out: Path, workers: int = 1) -> dict:
     """Synthesise, encode, train and write the classifier to ``out`` (atomically)."""
-    import torch
 
-    from pipeline.outputs import write_bytes
+    from pipeline.outputs import write_torch
 
     items = plan(cfg, train)
     frames = featurize_plan(items, train, workers)
@@ -530,11 +528,7 @@ def train_classifier(cfg, train: KeywordTraining, out: Path, workers: int = 1) -
         "pool": POOL,
         "state_dict": net.state_dict(),
     }
-    # Saved through a buffer: torch names the archive's records after the file it writes, and
-    # a temporary's name holds the process id, which would change the bytes from run to run.
-    buf = io.BytesIO()
-    torch.save(state, buf)
-    write_bytes(out, buf.getvalue())
+    write_torch(out, state)  # the same bytes from any process
     return figures
 
 
