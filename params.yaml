@@ -226,7 +226,7 @@ variants:
   depth:
     inputs:
     - rgb
-    - depth
+    - depth_native
     description: Depth
   region_feature:
     inputs:
@@ -263,7 +263,7 @@ variants:
   est_depth:
     inputs:
     - rgb
-    - est_depth
+    - est_depth_native
     description: Depth (estimated)
   est_region_feature:
     inputs:

@@ -105,6 +105,7 @@ def fake_obs(shapes, n):
         (("rgb",), 64 + 64 + 10),  # SAVN: 138 channels before the pointwise conv
         (("rgb", "segmentation"), 138 + 64),
         (("rgb", "depth"), 138 + 64),
+        (("rgb", "depth_native"), 138 + 64),
         (("rgb", "region_attention", "region_proposal"), 138 + 64 + 10),
         (("rgb", "segmentation", "region_feature"), 138 + 64 + 64),
     ],
@@ -138,6 +139,35 @@ def test_depth_stack_is_table_i():
     for c in convs:
         x = c(x)
     assert x.shape == (2, 64, 7, 7)  # the paper's 384x512 map -> exactly 7x7
+
+
+def test_native_depth_stack_keeps_the_map_size():
+    from featurize.modalities.depth import native_stack
+
+    # 128x128 (the default's render): 63, 31, 15, 7 with four stride-2 unpadded 3x3 convs.
+    proc = MVVIN(("depth_native",), {"depth": {"features": [1, 128, 128]}}, INPUT_CACHE,
+                 hidden_size=8).processors["depth_native"]  # fmt: skip
+    convs = proc.convs
+    assert [c.stride for c in convs] == [(2, 2)] * 4 and native_stack((128, 128)) == 4
+    assert [c.out_channels for c in convs] == [16, 32, 64, 64]
+    assert all(c.kernel_size == (3, 3) and c.padding == (0, 0) for c in convs)
+    # No resize: the map goes into the first conv as it is (the Table I input resizes it).
+    x = torch.rand(2, 1, 128, 128)
+    y = x
+    for c in convs:
+        y = torch.relu(c(y))
+    assert y.shape == (2, 64, 7, 7)
+    torch.testing.assert_close(proc(x), y)
+    # Sides still above 7 are average-pooled: 48x64 -> 23x31 -> 11x15 -> pooled 7x7.
+    proc = MVVIN(("depth_native",), shapes_for("depth"), INPUT_CACHE,
+                 hidden_size=8).processors["depth_native"]  # fmt: skip
+    assert len(proc.convs) == 2
+    x = torch.rand(3, 1, 48, 64)
+    y = torch.relu(proc.convs[1](torch.relu(proc.convs[0](x))))
+    assert y.shape == (3, 64, 11, 15)
+    torch.testing.assert_close(proc(x), torch.nn.functional.adaptive_avg_pool2d(y, 7))
+    with pytest.raises(ValueError, match="too small"):
+        native_stack((14, 64))
 
 
 def test_attention_masks_padded_regions():

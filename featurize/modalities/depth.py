@@ -1,6 +1,7 @@
 """The depth modality: a depth map per frame (paper: MonoDepth's, 384x512), rendered or
-predicted from RGB, and the training input ``depth`` (Table I's depth row: five unpadded
-strided 3x3 convs to 7x7).
+predicted from RGB, and two training inputs reading it: ``depth`` (Table I's depth row: five
+unpadded strided 3x3 convs to 7x7, the map resized to 384x512 first) and ``depth_native``
+(not in the paper: stride-2 convs at the map's own size, for maps smaller than the paper's).
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from train.processors import Standardised, batched
 DEPTH_STACK = ((3, 3), (2, 3), (2, 3), (2, 1), (2, 2))  # Table I strides of the 3x3 convs
 DEPTH_INPUT = (384, 512)  # the paper's MonoDepth map: unpadded convs above make it 7x7
 DEPTH_CHANNELS = (16, 32, 64, 64, 64)  # paper silent on the inner widths: chosen, last is 64
+GRID = 7  # every processor's output side
 
 
 @dataclass(frozen=True)
@@ -124,33 +126,78 @@ class MonoDepth(Encoder):
 
 
 class DepthProcessor(Standardised):
-    """Table I's depth row: five unpadded 3x3 convs with strides 3x3, 2x3, 2x3, 2x1, 2x2 take
-    the paper's 384x512 map to 7x7. A map of another size is resized to 384x512 first
-    (bilinear; our renders are smaller), so the stack is the paper's whatever the cache."""
+    """Unpadded 3x3 convs with ReLUs from a depth map to 7x7. By default Table I's depth row:
+    five convs with strides 3x3, 2x3, 2x3, 2x1, 2x2 take the paper's 384x512 map to 7x7, and a
+    map of another size is resized to ``input_size`` (384x512) first (bilinear; our renders
+    are smaller), so the stack is the paper's whatever the cache. Output sides above 7 are
+    average-pooled to 7."""
 
-    def __init__(self, channels: int = 1):
+    def __init__(
+        self,
+        channels: int = 1,
+        strides: tuple[tuple[int, int], ...] = DEPTH_STACK,
+        widths: tuple[int, ...] = DEPTH_CHANNELS,
+        input_size: tuple[int, int] = DEPTH_INPUT,
+    ):
         super().__init__()
-        widths = (channels, *DEPTH_CHANNELS)
+        w = (channels, *widths)
         self.convs = nn.ModuleList(
-            nn.Conv2d(widths[i], widths[i + 1], 3, stride=s) for i, s in enumerate(DEPTH_STACK)
+            nn.Conv2d(w[i], w[i + 1], 3, stride=s) for i, s in enumerate(strides)
         )
-        self.out_channels = DEPTH_CHANNELS[-1]
+        self.out_channels, self.input_size = widths[-1], tuple(input_size)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if x.dim() == 2 or (x.dim() == 3 and x.shape[-3] != self.convs[0].in_channels):
             x = x.unsqueeze(-3)  # (H, W) or (N, H, W) depth without a channel axis
-        if tuple(x.shape[-2:]) != DEPTH_INPUT:
-            x = batched(lambda y: F.interpolate(y, DEPTH_INPUT, mode="bilinear"), x)
+        if tuple(x.shape[-2:]) != self.input_size:
+            x = batched(lambda y: F.interpolate(y, self.input_size, mode="bilinear"), x)
         x = F.relu(batched(self.first_layer, x))
         for conv in self.convs[1:]:
             x = F.relu(conv(x))
+        if tuple(x.shape[-2:]) != (GRID, GRID):
+            x = batched(lambda y: F.adaptive_avg_pool2d(y, GRID), x)
         return x
 
     def first(self):
         return self.convs[0]
 
 
+def native_stack(size: tuple[int, int]) -> int:
+    """How many stride-2 unpadded 3x3 convs a ``size`` map takes while both sides stay >= 7
+    (128x128: 63, 31, 15, 7, four convs; 64x64: three)."""
+    h, w = size
+    n = 0
+    while min((h - 3) // 2 + 1, (w - 3) // 2 + 1) >= GRID:
+        h, w, n = (h - 3) // 2 + 1, (w - 3) // 2 + 1, n + 1
+    if n == 0:
+        raise ValueError(
+            f"depth_native: a {h}x{w} depth map is too small for one stride-2 3x3 conv to "
+            f"keep {GRID}x{GRID}; store depth at >= 15x15 (featurize.depth.map_size)"
+        )
+    return n
+
+
+def native_depth_processor(size: tuple[int, int], channels: int = 1) -> DepthProcessor:
+    """Not in the paper: the depth map at its own size (no 9x upsampling of a 128x128 render
+    to 384x512), through :func:`native_stack`'s stride-2 convs of widths 16, 32, 64, 64, ...
+    (the last 64), then average pooling to 7x7 where a side is still larger. At 128x128 that
+    is 63, 31, 15, 7: about a fifth of Table I's stack's compute, forward and backward."""
+    n = native_stack(size)
+    widths = (*(min(16 * 2**i, DEPTH_CHANNELS[-1]) for i in range(n - 1)), DEPTH_CHANNELS[-1])
+    return DepthProcessor(channels, ((2, 2),) * n, widths, size)
+
+
+def _map_shape(shapes) -> tuple[int, tuple[int, int]]:
+    shape = shapes["features"]
+    return (shape[0] if len(shape) == 3 else 1), tuple(shape[-2:])
+
+
 @DEPTH.processor("depth")
 def _depth(shapes, dropout=0.0):
-    shape = shapes["features"]
-    return DepthProcessor(shape[0] if len(shape) == 3 else 1)
+    return DepthProcessor(_map_shape(shapes)[0])
+
+
+@DEPTH.processor("depth_native")
+def _depth_native(shapes, dropout=0.0):
+    channels, size = _map_shape(shapes)
+    return native_depth_processor(size, channels)
