@@ -3,16 +3,20 @@
 Each arm is the ``default`` profile with other ``scenes.train_per_room_type`` and
 ``rollouts.appearances``; the validation and test scenes are the same in every arm. Per arm,
 in its own workspace (a copy of this checkout's tracked files, sharing ``.venv``): scenes,
-rollouts, the rgb cache, the baseline trained with each seed, and its evaluation told the true
-target (no speech) on the test episodes and, by the same protocol, on episodes of the training
-scenes. The summary gives per arm the training frames
-featurized, training and test success with intervals over seeds and episodes, the gap between
-them, and each arm's paired difference to the first arm on the same test episodes.
+rollouts, the caches the variants read, each variant (``--variants``, the baseline first)
+trained with each seed, and its evaluation told the true target (no speech) on the test
+episodes and, by the same protocol, on episodes of the training scenes. The summary gives per
+arm and variant the training frames featurized, training and test success with intervals over
+seeds and episodes and the gap between them; per arm each variant's paired difference to the
+arm's baseline, and each arm's baseline's paired difference to the first arm's, on the same
+test episodes.
 
     python scripts/generalisation.py [--arms scenes2_app1 scenes4_app1 scenes2_app2]
-        [--seeds 0 1] [--work /work/arms] [--out docs/results/generalisation.json]
+        [--variants baseline depth] [--seeds 0 1] [--work /work/arms]
+        [--out docs/results/generalisation.json]
 
-Run on an otherwise idle machine: it takes about 20 minutes per arm on 2 cores.
+Run on an otherwise idle machine: it takes about 20 minutes per arm and variant on 2 cores
+(a second arm of twice the scenes about 15 minutes more for its rollouts and caches).
 """
 
 from __future__ import annotations
@@ -33,6 +37,8 @@ ARMS = {
     "scenes2_app1": {"scenes.train_per_room_type": 2, "rollouts.appearances": 1},
     "scenes4_app1": {"scenes.train_per_room_type": 4, "rollouts.appearances": 1},
     "scenes2_app2": {"scenes.train_per_room_type": 2, "rollouts.appearances": 2},
+    "scenes8_app1": {"scenes.train_per_room_type": 8, "rollouts.appearances": 1},
+    "scenes12_app1": {"scenes.train_per_room_type": 12, "rollouts.appearances": 1},
 }
 
 
@@ -66,40 +72,54 @@ def workspace(work: Path, arm: str) -> Path:
     return ws
 
 
-def arm_run(ws: Path, overrides: dict, seeds: list[int], log) -> dict:
+def caches_of(ws: Path, variants: list[str]) -> list[str]:
+    """The caches ``variants`` read under the workspace's params, the rgb cache first (the
+    default's region cache pools it)."""
+    import yaml
+
+    from featurize.registry import input_cache
+
+    defs = yaml.safe_load((ws / "params.yaml").read_text())["variants"]
+    wanted = {input_cache(i) for v in variants for i in defs[v]["inputs"]}
+    return sorted(wanted, key=lambda m: (m != "rgb", m))
+
+
+def arm_run(ws: Path, overrides: dict, variants: list[str], seeds: list[int], log) -> dict:
     py = [str(REPO / ".venv" / "bin" / "python"), "-m", "pipeline"]
     sets = [f"{k}={v}" for k, v in overrides.items()]
     seconds = {}
-    run([*py, "profile", "default", *sets, "train.variants=[baseline]"], ws, log)
+    run([*py, "profile", "default", *sets, f"train.variants=[{','.join(variants)}]"], ws, log)
     if not (ws / "datasets" / "scenes").exists():
         seconds["scenes"] = run([*py, "generate"], ws, log)
     if not (ws / "datasets" / "rollouts" / "test").exists():
         seconds["rollouts"] = run([*py, "rollouts", "--overwrite"], ws, log)
-    if not (ws / "datasets" / "features" / "test" / "rgb").exists():
-        seconds["featurize_rgb"] = run([*py, "featurize", "--modality", "rgb"], ws, log)
-    out = {"seconds": seconds, "seeds": {}}
-    for seed in seeds:
-        name = run_name("baseline", seed)
-        model = ws / "datasets" / "models" / name
-        if not (model / "checkpoints" / "best.pt").exists():
-            seconds[f"train_{seed}"] = run(
-                [*py, "train", "--variant", "baseline", "--seed", str(seed)], ws, log
-            )
-        ev = ws / "datasets" / "eval" / name
-        if not (ev / "metrics.json").exists():
-            seconds[f"evaluate_{seed}"] = run(
-                [*py, "evaluate", "--agent", "policy", "--variant", "baseline", "--seed",
-                 str(seed), "--overwrite"], ws, log,
-            )  # fmt: skip
-        # The same protocol on the training scenes (as generated): the generalisation gap.
-        tr = ws / "datasets" / "eval_train" / name
-        if not (tr / "metrics.json").exists():
-            seconds[f"evaluate_train_{seed}"] = run(
-                [*py, "evaluate", "--agent", "policy", "--variant", "baseline", "--seed",
-                 str(seed), "--split", "train", "--overwrite", "--out", str(tr), "--timing",
-                 str(tr) + ".timing.json"], ws, log,
-            )  # fmt: skip
-        out["seeds"][seed] = {"model": str(model), "eval": str(ev), "eval_train": str(tr)}
+    for m in caches_of(ws, variants):
+        if not (ws / "datasets" / "features" / "test" / m).exists():
+            seconds[f"featurize_{m}"] = run([*py, "featurize", "--modality", m], ws, log)
+    out = {"seconds": seconds, "runs": {}}
+    for variant in variants:
+        for seed in seeds:
+            name = run_name(variant, seed)
+            model = ws / "datasets" / "models" / name
+            base = ["--variant", variant, "--seed", str(seed)]
+            if not (model / "checkpoints" / "best.pt").exists():
+                seconds[f"train_{name}"] = run([*py, "train", *base], ws, log)
+            ev = ws / "datasets" / "eval" / name
+            if not (ev / "metrics.json").exists():
+                seconds[f"evaluate_{name}"] = run(
+                    [*py, "evaluate", "--agent", "policy", *base, "--overwrite"], ws, log
+                )
+            # The same protocol on the training scenes (as generated): the generalisation gap.
+            tr = ws / "datasets" / "eval_train" / name
+            if not (tr / "metrics.json").exists():
+                seconds[f"evaluate_train_{name}"] = run(
+                    [*py, "evaluate", "--agent", "policy", *base, "--split", "train",
+                     "--overwrite", "--out", str(tr), "--timing", str(tr) + ".timing.json"],
+                    ws, log,
+                )  # fmt: skip
+            out["runs"].setdefault(variant, {})[seed] = {
+                "model": str(model), "eval": str(ev), "eval_train": str(tr)
+            }  # fmt: skip
     return out
 
 
@@ -113,56 +133,64 @@ def summarise(results: dict, work: Path) -> dict:
 
     per_arm, matrices = {}, {}
     for arm, res in results.items():
-        seeds = {int(s): v for s, v in res["seeds"].items()}
-        train_success = [
-            json.loads((Path(v["model"]) / "metrics.json").read_text())["final"]["train_success"]
-            for v in seeds.values()
-        ]
-        best_val = [
-            json.loads((Path(v["model"]) / "metrics.json").read_text())["best_val_success"]
-            for v in seeds.values()
-        ]
-        ids, x = aligned({s: episodes_of(Path(v["eval"])) for s, v in seeds.items()})
-        matrices[arm] = (ids, x)
-        test = row_interval(x, seed=0)
-        _, xt = aligned({s: episodes_of(Path(v["eval_train"])) for s, v in seeds.items()})
-        train_eval = row_interval(xt, seed=0)
         meta = json.loads((work / arm / "datasets" / "features" / "train" / "rgb" / "meta.json")
                           .read_text())  # fmt: skip
         per_arm[arm] = {
             "settings": ARMS[arm],
             "train_frames_featurized": int(meta["rows"]),
-            "seeds": sorted(seeds),
-            "train_success_final": train_success,
-            "best_val_success": best_val,
-            "train_scenes_success": train_eval.as_list(),
-            "test_success": test.as_list(),
-            "train_scenes_minus_test": train_eval.mean - test.mean,
             "seconds": res["seconds"],
+            "variants": {},
         }
-    first = next(iter(matrices))
-    for arm, (ids, x) in matrices.items():
-        if arm != first:
-            if ids != matrices[first][0]:
+        for variant, runs in res["runs"].items():
+            seeds = {int(s): v for s, v in runs.items()}
+            metrics = [json.loads((Path(v["model"]) / "metrics.json").read_text())
+                       for v in seeds.values()]  # fmt: skip
+            ids, x = aligned({s: episodes_of(Path(v["eval"])) for s, v in seeds.items()})
+            matrices[arm, variant] = (ids, x)
+            test = row_interval(x, seed=0)
+            _, xt = aligned({s: episodes_of(Path(v["eval_train"])) for s, v in seeds.items()})
+            train_eval = row_interval(xt, seed=0)
+            row = {
+                "seeds": sorted(seeds),
+                "train_success_final": [m["final"]["train_success"] for m in metrics],
+                "best_val_success": [m["best_val_success"] for m in metrics],
+                "train_scenes_success": train_eval.as_list(),
+                "test_success": test.as_list(),
+                "test_success_per_seed": x.mean(axis=1).tolist(),
+                "train_scenes_minus_test": train_eval.mean - test.mean,
+            }
+            base = matrices.get((arm, "baseline"))
+            if variant != "baseline" and base is not None:
+                if ids != base[0]:
+                    raise SystemExit(f"{arm}: {variant} played other test episodes than baseline")
+                row["test_success_minus_baseline"] = paired_difference(x, base[1], seed=0).as_list()
+            per_arm[arm]["variants"][variant] = row
+    first = next(iter(results))
+    for (arm, variant), (ids, x) in matrices.items():
+        if arm != first and (first, variant) in matrices:
+            if ids != matrices[first, variant][0]:
                 raise SystemExit(f"{arm} played other test episodes than {first}")
-            d = paired_difference(x, matrices[first][1], seed=0)
-            per_arm[arm][f"test_success_minus_{first}"] = d.as_list()
+            d = paired_difference(x, matrices[first, variant][1], seed=0)
+            per_arm[arm]["variants"][variant][f"test_success_minus_{first}"] = d.as_list()
     return per_arm
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--arms", nargs="+", default=list(ARMS), choices=list(ARMS))
+    ap.add_argument("--variants", nargs="+", default=["baseline"])
     ap.add_argument("--seeds", nargs="+", type=int, default=[0, 1])
     ap.add_argument("--work", type=Path, default=Path("/work/arms"))
     ap.add_argument("--out", type=Path, default=REPO / "docs" / "results" / "generalisation.json")
     args = ap.parse_args()
+    if args.variants[0] != "baseline":
+        ap.error("--variants: the first is baseline (the others are paired with it)")
     results = {}
     for arm in args.arms:
         ws = workspace(args.work, arm)
         with open(ws / "arm.log", "a") as log:
             print(f"[{arm}] {ws}", file=sys.stderr, flush=True)
-            results[arm] = arm_run(ws, ARMS[arm], args.seeds, log)
+            results[arm] = arm_run(ws, ARMS[arm], args.variants, args.seeds, log)
         summary = summarise(results, args.work)
         write_text(args.out, json.dumps(summary, indent=1) + "\n")
         print(json.dumps(summary[arm]), file=sys.stderr, flush=True)

@@ -98,8 +98,9 @@ def rates_in_turns(runs: dict, warm: int, rounds: int, device, before=None) -> d
 @benchmark("train")
 def bench_train(args) -> dict:
     """a3c and savn env steps/s under ``train.precision: bfloat16`` (the fast path: bfloat16
-    matrix products on AMX) and float32, at the paper's shapes; per learner, the two
-    precisions are timed in turns, one update each per round."""
+    matrix products, on AMX or AVX-512 BF16 where the CPU has them) and float32, at the
+    paper's shapes; per learner, the two precisions are timed in turns, one update each per
+    round."""
     from pipeline.config import load_config
 
     cfg = load_config(args.profile, args.params)
