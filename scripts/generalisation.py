@@ -37,8 +37,17 @@ ARMS = {
     "scenes2_app1": {"scenes.train_per_room_type": 2, "rollouts.appearances": 1},
     "scenes4_app1": {"scenes.train_per_room_type": 4, "rollouts.appearances": 1},
     "scenes2_app2": {"scenes.train_per_room_type": 2, "rollouts.appearances": 2},
-    "scenes8_app1": {"scenes.train_per_room_type": 8, "rollouts.appearances": 1},
-    "scenes12_app1": {"scenes.train_per_room_type": 12, "rollouts.appearances": 1},
+    # More small rooms need more layout draws (a successful draw is the same scene either way).
+    "scenes8_app1": {
+        "scenes.train_per_room_type": 8,
+        "rollouts.appearances": 1,
+        "scenes.max_attempts": 400,
+    },
+    "scenes12_app1": {
+        "scenes.train_per_room_type": 12,
+        "rollouts.appearances": 1,
+        "scenes.max_attempts": 400,
+    },
 }
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -104,6 +105,18 @@ def test_retries_are_recorded(monkeypatch, tiny_cfg):
     scene = generate_scene("FloorPlan402", tiny_cfg)
     assert scene.generation["attempts"] >= 2
     assert scene.generation["rejected"][0]["reason"] == "could not place the test fixture"
+
+
+def test_no_layout_says_which_settings_help(monkeypatch, tiny_cfg):
+    def never(room_type, rng, size_scale=1.0):
+        raise layout.PlacementError("could not place the bed")
+
+    monkeypatch.setattr("pipeline.sim.scene.build_room", never)
+    cfg = dataclasses.replace(tiny_cfg, scenes=dataclasses.replace(tiny_cfg.scenes, max_attempts=3))
+    with pytest.raises(
+        RuntimeError, match=r"3 attempts.*place the bed.*scenes\.max_attempts \(now 3\)"
+    ):
+        generate_scene("FloorPlan302", cfg)
 
 
 def test_bad_input_names_valid_choices(tiny_cfg, tiny_scene):

@@ -289,7 +289,10 @@ def generate_scene(scene_id: str, cfg: PipelineConfig) -> Scene:
             generation,
         )
     raise RuntimeError(
-        f"{scene_id}: no valid layout in {sc.max_attempts} attempts; last reasons: {[r['reason'] for r in rejected[-3:]]}"
+        f"{scene_id}: no valid layout in {sc.max_attempts} attempts; last reasons: "
+        f"{[r['reason'] for r in rejected[-3:]]}. Small rooms reject more draws: raise "
+        f"scenes.max_attempts (now {sc.max_attempts}) or scenes.size_scale "
+        f"(now {sc.size_scale})"
     )
 
 
