@@ -13,7 +13,7 @@ test episodes.
 
     python scripts/generalisation.py [--arms scenes2_app1 scenes4_app1 scenes2_app2]
         [--variants baseline depth] [--seeds 0 1] [--work /work/arms]
-        [--out docs/results/generalisation.json]
+        [--out docs/results/generalisation.json]   (and its picture, generalisation.png)
 
 Run on an otherwise idle machine: it takes about 20 minutes per arm and variant on 2 cores
 (a second arm of twice the scenes about 15 minutes more for its rollouts and caches).
@@ -29,6 +29,8 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+
+import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
@@ -51,7 +53,7 @@ ARMS = {
 }
 
 
-from pipeline.outputs import write_text  # noqa: E402 (after the repository is on the path)
+from pipeline.outputs import write_bytes, write_text  # noqa: E402 (after the repository is on the path)
 from pipeline.runs import run_name  # noqa: E402
 
 
@@ -137,6 +139,17 @@ def episodes_of(ev: Path) -> dict[str, float]:
     return {r["episode_id"]: float(r["success"]) for r in rows}
 
 
+def by_target(evals: list[Path]) -> dict[str, float]:
+    """Success per target class over the episodes of every seed's evaluation."""
+    hits: dict[str, list[float]] = {}
+    for ev in evals:
+        for x in (ev / "episodes.jsonl").read_text().splitlines():
+            if x:
+                r = json.loads(x)
+                hits.setdefault(r["target"], []).append(float(r["success"]))
+    return {t: sum(v) / len(v) for t, v in sorted(hits.items())}
+
+
 def summarise(results: dict, work: Path) -> dict:
     from evaluate.stats import aligned, paired_difference, row_interval
 
@@ -167,6 +180,10 @@ def summarise(results: dict, work: Path) -> dict:
                 "test_success": test.as_list(),
                 "test_success_per_seed": x.mean(axis=1).tolist(),
                 "train_scenes_minus_test": train_eval.mean - test.mean,
+                "test_success_by_target": by_target([Path(v["eval"]) for v in seeds.values()]),
+                "train_scenes_success_by_target": by_target(
+                    [Path(v["eval_train"]) for v in seeds.values()]
+                ),
             }
             base = matrices.get((arm, "baseline"))
             if variant != "baseline" and base is not None:
@@ -182,6 +199,35 @@ def summarise(results: dict, work: Path) -> dict:
             d = paired_difference(x, matrices[first, variant][1], seed=0)
             per_arm[arm]["variants"][variant][f"test_success_minus_{first}"] = d.as_list()
     return per_arm
+
+
+def plot(summary: dict, path: Path) -> None:
+    """Test and training-scene success (95 % intervals) of every arm and variant, as a PNG."""
+    import io
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    groups = [(a, v, r) for a, arm in summary.items() for v, r in arm["variants"].items()]
+    labels = [f"{a}\n{v}" if len(summary) > 1 else v for a, v, _ in groups]
+    fig, ax = plt.subplots(figsize=(max(5.0, 1.6 * len(groups) + 2), 4), dpi=110)
+    for off, key, name, color in ((-0.2, "test_success", "test scenes", "#ff7f0e"),
+                                  (0.2, "train_scenes_success", "training scenes", "#1f77b4")):  # fmt: skip
+        m, lo, hi = (100 * np.array([r[key][i] for _, _, r in groups]) for i in range(3))
+        x = np.arange(len(groups)) + off
+        ax.bar(x, m, 0.38, color=color, label=name)
+        ax.errorbar(x, m, yerr=[m - lo, hi - m], fmt="none", ecolor="k", capsize=3, lw=1)
+    ax.set_xticks(np.arange(len(groups)), labels, fontsize=8)
+    ax.set_ylabel("success (%), 95 % interval over seeds and episodes")
+    ax.set_ylim(0, 100)
+    ax.legend(loc="upper right", fontsize=8)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", metadata={"Software": None})
+    plt.close(fig)
+    write_bytes(path, buf.getvalue())
 
 
 def main() -> int:
@@ -202,6 +248,7 @@ def main() -> int:
             results[arm] = arm_run(ws, ARMS[arm], args.variants, args.seeds, log)
         summary = summarise(results, args.work)
         write_text(args.out, json.dumps(summary, indent=1) + "\n")
+        plot(summary, args.out.with_suffix(".png"))
         print(json.dumps(summary[arm]), file=sys.stderr, flush=True)
     print(json.dumps(summary, indent=1))
     return 0
