@@ -85,6 +85,8 @@ def run_of(cfg, tc, name: str, u: dict) -> dict:
     shapes = {c: u["featurize"][c]["shapes"] for c in vc.caches}
     with torch.device("meta"):
         model, loss = build_model(vc, tc, shapes, 50 if tc.target_embedding == "glove50" else 300)
+        reference = set(variant_config(cfg, COSTS["train"]["processors"]["reference"]).inputs)
+        extra = sum(f for i, f in processor_flops(model, shapes).items() if i not in reference)
     keep = set(adapted_names(model, tuple(tc.adapt)))
     adapted = sum(p.numel() for k, p in model.named_parameters() if k in keep)
     total = sum(p.numel() for p in [*model.parameters(), *loss.parameters()])
@@ -95,7 +97,24 @@ def run_of(cfg, tc, name: str, u: dict) -> dict:
     memory = sum(b for b in split if b <= preload) + copies + rollout
     memory += total * COSTS["train_state_bytes_per_param"]["value"]
     return {"variant": name, "learner": tc.learner, "weights": total, "adapted": adapted,
-            "memory": int(memory)}  # fmt: skip
+            "memory": int(memory), "extra_flops_per_state": extra}  # fmt: skip
+
+
+def processor_flops(model, shapes: dict) -> dict[str, float]:
+    """Forward FLOPs of each input's processor for one state (a meta-device model: counted,
+    not run)."""
+    import torch
+    from torch.utils.flop_counter import FlopCounterMode
+
+    out = {}
+    for name, proc in model.processors.items():
+        cache = model.input_cache[name]
+        arrays = {k: torch.empty(1, *s, dtype=torch.bool if k == "mask" else torch.float32)
+                  for k, s in shapes[cache].items()}  # fmt: skip
+        with FlopCounterMode(display=False) as counter:
+            proc(arrays if getattr(proc, "reads_arrays", False) else arrays["features"])
+        out[name] = float(counter.get_total_flops())
+    return out
 
 
 def units(cfg, rc, fc, tc) -> dict:
@@ -149,7 +168,16 @@ def train_s(cfg, tc, u: dict, run: dict, dev: str, ranks: int) -> float:
     rooms = cfg.scenes.room_types
     val = tc.val_per_room_type * len(rooms) * COSTS["evaluate"]["steps_per_episode"]
     evals = (math.ceil(tc.episodes / tc.eval_every) + 1) * COSTS["inference_fraction"]["value"]
-    return steps / ranks + clone + evals * (max(map(max_steps, rooms)) * c0 + val * c1)
+    # Inputs beyond the reference row's (the rate above) cost their processors' FLOPs: forward
+    # and backward (3x forward) per state trained, forward per state validated.
+    flop_s = (
+        3
+        * run["extra_flops_per_state"]
+        / (COSTS["train"]["processors"][f"{dev}_gflop_per_s"] * 1e9)
+    )
+    env_steps = tc.episodes * u["episode_length"]
+    extra = flop_s * (env_steps / ranks + tc.pretrain_updates * tc.pretrain_batch + evals * val)
+    return steps / ranks + clone + evals * (max(map(max_steps, rooms)) * c0 + val * c1) + extra
 
 
 def stages(cfg, rc, fc, tc, u: dict, cols: dict) -> list[dict]:

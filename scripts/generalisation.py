@@ -108,8 +108,8 @@ def arm_run(ws: Path, overrides: dict, variants: list[str], seeds: list[int], lo
         if not (ws / "datasets" / "features" / "test" / m).exists():
             seconds[f"featurize_{m}"] = run([*py, "featurize", "--modality", m], ws, log)
     out = {"seconds": seconds, "runs": {}}
-    for variant in variants:
-        for seed in seeds:
+    for seed in seeds:  # every variant's first seed before any second: a cut run covers every row
+        for variant in variants:
             name = run_name(variant, seed)
             model = ws / "datasets" / "models" / name
             base = ["--variant", variant, "--seed", str(seed)]

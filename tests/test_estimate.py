@@ -109,7 +109,8 @@ def test_default_reproduces_its_measured_stage_times():
     minutes = {s["stage"]: s["time_s"]["cpu"] / 60 for s in est["stages"]}
     assert minutes["rollouts"] == pytest.approx(2.5, rel=0.1)
     assert minutes["featurize@rgb"] == pytest.approx(2.5, rel=0.05)
-    assert minutes["train"] / len(est["units"]["runs"]) == pytest.approx(6.2, rel=0.05)
+    # The baseline's 6.2 minutes set the rate; the other rows add their processors' FLOPs.
+    assert 6.2 * 0.95 < minutes["train"] / len(est["units"]["runs"]) < 7.1 * 1.05
     assert "perception" not in minutes  # no row reads an estimated modality
     assert "speech_keywords" not in minutes
     assert est["total"]["time_s"]["cpu"] / 60 == pytest.approx(45, rel=0.15)
@@ -158,3 +159,26 @@ def test_bad_input_is_refused(capsys):
     assert "tiny scenes.train_per_room_type=40: " in err and "/tmp" not in err
     with pytest.raises(SystemExit):
         main(["estimate", "--params", str(PARAMS), "--gpus", "0"])
+
+
+def test_inputs_cost_their_processors_flops():
+    """A row's inputs beyond the baseline's cost their processors' counted FLOPs: the default's
+    depth row (``depth_native``: 3x3 convs 1->16->32->64->64 at 63, 31, 15, 7 pixels a side)
+    more than the baseline, Table I's stack over the 384x512 upsampled map more again."""
+    runs = {}
+    for name, extra in (("baseline", []), ("depth", []),
+                        ("table_i", ["variants.depth.inputs=[rgb,depth]"])):  # fmt: skip
+        variant = "baseline" if name == "baseline" else "depth"
+        est = estimate("--profile", "default", f"train.variants=[{variant}]", *extra)
+        runs[name] = (est["units"]["runs"][0], stage(est, "train")["time_s"]["cpu"])
+    macs = 63**2 * 16 * 9 + 31**2 * 32 * 16 * 9 + 15**2 * 64 * 32 * 9 + 7**2 * 64 * 64 * 9
+    assert runs["baseline"][0]["extra_flops_per_state"] == 0
+    assert runs["depth"][0]["extra_flops_per_state"] == pytest.approx(2 * macs)
+    assert (
+        runs["table_i"][0]["extra_flops_per_state"] > 3 * runs["depth"][0]["extra_flops_per_state"]
+    )
+    assert runs["baseline"][1] < runs["depth"][1] < runs["table_i"][1]
+    # The time added is linear in the FLOPs added.
+    added = {k: runs[k][1] - runs["baseline"][1] for k in ("depth", "table_i")}
+    flops = {k: runs[k][0]["extra_flops_per_state"] for k in added}
+    assert added["table_i"] / added["depth"] == pytest.approx(flops["table_i"] / flops["depth"])
