@@ -95,6 +95,21 @@ def caches_of(ws: Path, variants: list[str]) -> list[str]:
     return sorted(wanted, key=lambda m: (m != "rgb", m))
 
 
+def finished(ws: Path, variants: list[str], seeds: list[int]) -> dict:
+    """What :func:`arm_run` returns, for the runs of ``ws`` that are trained and evaluated on
+    both splits (a cut run's summary); no stage is run."""
+    runs = {}
+    for seed in seeds:
+        for variant in variants:
+            name = run_name(variant, seed)
+            paths = {"model": ws / "datasets" / "models" / name,
+                     "eval": ws / "datasets" / "eval" / name,
+                     "eval_train": ws / "datasets" / "eval_train" / name}  # fmt: skip
+            if all((p / "metrics.json").exists() for p in paths.values()):
+                runs.setdefault(variant, {})[seed] = {k: str(p) for k, p in paths.items()}
+    return {"seconds": {}, "runs": runs}
+
+
 def arm_run(ws: Path, overrides: dict, variants: list[str], seeds: list[int], log) -> dict:
     py = [str(REPO / ".venv" / "bin" / "python"), "-m", "pipeline"]
     sets = [f"{k}={v}" for k, v in overrides.items()]
@@ -237,15 +252,20 @@ def main() -> int:
     ap.add_argument("--seeds", nargs="+", type=int, default=[0, 1])
     ap.add_argument("--work", type=Path, default=Path("/work/arms"))
     ap.add_argument("--out", type=Path, default=REPO / "docs" / "results" / "generalisation.json")
+    ap.add_argument("--summary-only", action="store_true",
+                    help="summarise the finished runs of the arms' workspaces; run nothing")  # fmt: skip
     args = ap.parse_args()
     if args.variants[0] != "baseline":
         ap.error("--variants: the first is baseline (the others are paired with it)")
     results = {}
     for arm in args.arms:
-        ws = workspace(args.work, arm)
-        with open(ws / "arm.log", "a") as log:
-            print(f"[{arm}] {ws}", file=sys.stderr, flush=True)
-            results[arm] = arm_run(ws, ARMS[arm], args.variants, args.seeds, log)
+        if args.summary_only:
+            results[arm] = finished(args.work / arm, args.variants, args.seeds)
+        else:
+            ws = workspace(args.work, arm)
+            with open(ws / "arm.log", "a") as log:
+                print(f"[{arm}] {ws}", file=sys.stderr, flush=True)
+                results[arm] = arm_run(ws, ARMS[arm], args.variants, args.seeds, log)
         summary = summarise(results, args.work)
         write_text(args.out, json.dumps(summary, indent=1) + "\n")
         plot(summary, args.out.with_suffix(".png"))
