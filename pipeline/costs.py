@@ -291,6 +291,8 @@ def assumptions(u: dict) -> dict:
             out[f"gpu featurize {key}"] = f"{fps[key]['gpu']} frames/s: {fps[key]['gpu_note']}"
     for learner in dict.fromkeys(["a3c", *(r["learner"] for r in u["runs"])]):  # savn's uses a3c's
         out[f"gpu train {learner}"] = COSTS["train"][learner]["gpu_note"]
+    if any(r["extra_flops_per_state"] for r in u["runs"]):
+        out["gpu train processors"] = COSTS["train"]["processors"]["gpu_note"]
     out["gpu evaluate"] = COSTS["evaluate"]["gpu_note"]
     return {k: v.replace("ASSUMED: ", "") for k, v in out.items()}
 

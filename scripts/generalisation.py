@@ -8,8 +8,8 @@ trained with each seed, and its evaluation told the true target (no speech) on t
 episodes and, by the same protocol, on episodes of the training scenes. The summary gives per
 arm and variant the training frames featurized, training and test success with intervals over
 seeds and episodes and the gap between them; per arm each variant's paired difference to the
-arm's baseline, and each arm's baseline's paired difference to the first arm's, on the same
-test episodes.
+arm's baseline, and each variant's paired difference to the same variant in the first arm, on
+the same test episodes.
 
     python scripts/generalisation.py [--arms scenes2_app1 scenes4_app1 scenes2_app2]
         [--variants baseline depth] [--seeds 0 1] [--work /work/arms]
@@ -99,8 +99,8 @@ def finished(ws: Path, variants: list[str], seeds: list[int]) -> dict:
     """What :func:`arm_run` returns, for the runs of ``ws`` that are trained and evaluated on
     both splits (a cut run's summary); no stage is run."""
     runs = {}
-    for seed in seeds:
-        for variant in variants:
+    for variant in variants:  # the baseline first: the others are paired with it
+        for seed in seeds:
             name = run_name(variant, seed)
             paths = {"model": ws / "datasets" / "models" / name,
                      "eval": ws / "datasets" / "eval" / name,
@@ -210,7 +210,7 @@ def summarise(results: dict, work: Path) -> dict:
     for (arm, variant), (ids, x) in matrices.items():
         if arm != first and (first, variant) in matrices:
             if ids != matrices[first, variant][0]:
-                raise SystemExit(f"{arm} played other test episodes than {first}")
+                raise SystemExit(f"{arm} {variant} played other test episodes than {first}'s")
             d = paired_difference(x, matrices[first, variant][1], seed=0)
             per_arm[arm]["variants"][variant][f"test_success_minus_{first}"] = d.as_list()
     return per_arm
@@ -260,7 +260,13 @@ def main() -> int:
     results = {}
     for arm in args.arms:
         if args.summary_only:
-            results[arm] = finished(args.work / arm, args.variants, args.seeds)
+            done = finished(args.work / arm, args.variants, args.seeds)
+            if "baseline" not in done["runs"]:
+                print(
+                    f"[{arm}] no finished baseline in {args.work / arm}: left out", file=sys.stderr
+                )
+                continue
+            results[arm] = done
         else:
             ws = workspace(args.work, arm)
             with open(ws / "arm.log", "a") as log:
@@ -270,6 +276,8 @@ def main() -> int:
         write_text(args.out, json.dumps(summary, indent=1) + "\n")
         plot(summary, args.out.with_suffix(".png"))
         print(json.dumps(summary[arm]), file=sys.stderr, flush=True)
+    if not results:
+        raise SystemExit("no arm has a finished baseline run to summarise")
     print(json.dumps(summary, indent=1))
     return 0
 

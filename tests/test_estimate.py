@@ -109,7 +109,8 @@ def test_default_reproduces_its_measured_stage_times():
     minutes = {s["stage"]: s["time_s"]["cpu"] / 60 for s in est["stages"]}
     assert minutes["rollouts"] == pytest.approx(2.5, rel=0.1)
     assert minutes["featurize@rgb"] == pytest.approx(2.5, rel=0.05)
-    # The baseline's 6.2 minutes set the rate; the other rows add their processors' FLOPs.
+    # The baseline's 6.2 minutes set the rate; the other rows add their processors' FLOPs. The
+    # measured rows took 6.2-7.1 minutes (5 % either side for the fitted costs).
     assert 6.2 * 0.95 < minutes["train"] / len(est["units"]["runs"]) < 7.1 * 1.05
     assert "perception" not in minutes  # no row reads an estimated modality
     assert "speech_keywords" not in minutes

@@ -166,6 +166,7 @@ def test_native_depth_stack_keeps_the_map_size():
     y = torch.relu(proc.convs[1](torch.relu(proc.convs[0](x))))
     assert y.shape == (3, 64, 11, 15)
     torch.testing.assert_close(proc(x), torch.nn.functional.adaptive_avg_pool2d(y, 7))
+    assert native_stack((15, 15)) == 1  # 15 -> 7: the smallest map that takes one conv
     with pytest.raises(ValueError, match="too small"):
         native_stack((14, 64))
 

@@ -30,8 +30,8 @@ train: {variants: [baseline, segmentation, depth, region_feature, region_attenti
   imitation_episodes: 8000, imitation_lr: 0.002, normalize_features: true,
   adapt: [processors, target, action, fuse, actor, critic]}
 # The depth rows read the map at its stored size (`depth_native`: stride-2 convs to 7x7; not in
-# the paper) instead of upsampling it 9x to Table I's 384x512: a 128x128 map holds no more
-# depth that way, and the upsampled stack made a run about six times as long.
+# the paper) instead of upsampling it to Table I's 384x512 (12x the pixels): a 128x128 map
+# holds no more depth that way, and Table I's stack over it costs about 3.7x the compute.
 variants:
   depth: {inputs: [rgb, depth_native]}
   est_depth: {inputs: [rgb, est_depth_native]}

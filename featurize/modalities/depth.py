@@ -15,12 +15,11 @@ from torch import nn
 from featurize import registry
 from featurize.config import ModalityConfig, check_size
 from featurize.encoders import RANDOM_SEED, Encoder, imagenet_normalise, load_state, to_float_images
-from train.processors import Standardised, batched
+from train.processors import GRID, Standardised, batched
 
 DEPTH_STACK = ((3, 3), (2, 3), (2, 3), (2, 1), (2, 2))  # Table I strides of the 3x3 convs
 DEPTH_INPUT = (384, 512)  # the paper's MonoDepth map: unpadded convs above make it 7x7
 DEPTH_CHANNELS = (16, 32, 64, 64, 64)  # paper silent on the inner widths: chosen, last is 64
-GRID = 7  # every processor's output side
 
 
 @dataclass(frozen=True)
@@ -28,9 +27,9 @@ class DepthConfig(ModalityConfig):
     """``featurize.depth``."""
 
     map_size: tuple[int, ...] = (384, 512)
-    """(height, width) of a depth map output (paper: 384x512). The training side resizes any
-    map to 384x512 itself, so a smaller map (e.g. the render size) stores the same depth in
-    fewer bytes."""
+    """(height, width) of a depth map output (paper: 384x512). The ``depth`` input resizes any
+    map to 384x512 itself (``depth_native`` reads it at this size), so a smaller map (e.g. the
+    render size) stores the same depth in fewer bytes."""
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -178,10 +177,10 @@ def native_stack(size: tuple[int, int]) -> int:
 
 
 def native_depth_processor(size: tuple[int, int], channels: int = 1) -> DepthProcessor:
-    """Not in the paper: the depth map at its own size (no 9x upsampling of a 128x128 render
-    to 384x512), through :func:`native_stack`'s stride-2 convs of widths 16, 32, 64, 64, ...
+    """Not in the paper: the depth map at its own size (no upsampling of a 128x128 render to
+    384x512, 12x the pixels), through :func:`native_stack`'s stride-2 convs of widths 16, 32, 64, 64, ...
     (the last 64), then average pooling to 7x7 where a side is still larger. At 128x128 that
-    is 63, 31, 15, 7: about a fifth of Table I's stack's compute, forward and backward."""
+    is 63, 31, 15, 7: 21.9 MFLOP a state forward against Table I's 80.7."""
     n = native_stack(size)
     widths = (*(min(16 * 2**i, DEPTH_CHANNELS[-1]) for i in range(n - 1)), DEPTH_CHANNELS[-1])
     return DepthProcessor(channels, ((2, 2),) * n, widths, size)

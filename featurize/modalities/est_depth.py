@@ -1,6 +1,7 @@
 """The estimated depth modality: the perception stage's depth network's map (metres) of the
 RGB frame, at ``map_size``: the ``depth`` sensor's layout with the network's errors. Training
-input ``est_depth`` (Table I's depth row)."""
+inputs ``est_depth`` (Table I's depth row) and ``est_depth_native``, processed as their exact
+twins."""
 
 from __future__ import annotations
 
