@@ -95,16 +95,20 @@ def caches_of(ws: Path, variants: list[str]) -> list[str]:
     return sorted(wanted, key=lambda m: (m != "rgb", m))
 
 
+def run_paths(ws: Path, name: str) -> dict[str, Path]:
+    """A run's model folder, its test evaluation and its evaluation on the training scenes."""
+    data = ws / "datasets"
+    return {"model": data / "models" / name, "eval": data / "eval" / name,
+            "eval_train": data / "eval_train" / name}  # fmt: skip
+
+
 def finished(ws: Path, variants: list[str], seeds: list[int]) -> dict:
     """What :func:`arm_run` returns, for the runs of ``ws`` that are trained and evaluated on
     both splits (a cut run's summary); no stage is run."""
     runs = {}
-    for variant in variants:  # the baseline first: the others are paired with it
+    for variant in variants:
         for seed in seeds:
-            name = run_name(variant, seed)
-            paths = {"model": ws / "datasets" / "models" / name,
-                     "eval": ws / "datasets" / "eval" / name,
-                     "eval_train": ws / "datasets" / "eval_train" / name}  # fmt: skip
+            paths = run_paths(ws, run_name(variant, seed))
             if all((p / "metrics.json").exists() for p in paths.values()):
                 runs.setdefault(variant, {})[seed] = {k: str(p) for k, p in paths.items()}
     return {"seconds": {}, "runs": runs}
@@ -126,42 +130,41 @@ def arm_run(ws: Path, overrides: dict, variants: list[str], seeds: list[int], lo
     for seed in seeds:  # every variant's first seed before any second: a cut run covers every row
         for variant in variants:
             name = run_name(variant, seed)
-            model = ws / "datasets" / "models" / name
+            paths = run_paths(ws, name)
+            model, ev, tr = paths["model"], paths["eval"], paths["eval_train"]
             base = ["--variant", variant, "--seed", str(seed)]
             if not (model / "checkpoints" / "best.pt").exists():
                 seconds[f"train_{name}"] = run([*py, "train", *base], ws, log)
-            ev = ws / "datasets" / "eval" / name
             if not (ev / "metrics.json").exists():
                 seconds[f"evaluate_{name}"] = run(
                     [*py, "evaluate", "--agent", "policy", *base, "--overwrite"], ws, log
                 )
             # The same protocol on the training scenes (as generated): the generalisation gap.
-            tr = ws / "datasets" / "eval_train" / name
             if not (tr / "metrics.json").exists():
                 seconds[f"evaluate_train_{name}"] = run(
                     [*py, "evaluate", "--agent", "policy", *base, "--split", "train",
                      "--overwrite", "--out", str(tr), "--timing", str(tr) + ".timing.json"],
                     ws, log,
                 )  # fmt: skip
-            out["runs"].setdefault(variant, {})[seed] = {
-                "model": str(model), "eval": str(ev), "eval_train": str(tr)
-            }  # fmt: skip
+            out["runs"].setdefault(variant, {})[seed] = {k: str(p) for k, p in paths.items()}
     return out
 
 
-def episodes_of(ev: Path) -> dict[str, float]:
-    rows = [json.loads(x) for x in (ev / "episodes.jsonl").read_text().splitlines() if x]
-    return {r["episode_id"]: float(r["success"]) for r in rows}
+def episodes_of(ev: Path) -> list[dict]:
+    """The episodes an evaluation played (its ``episodes.jsonl``)."""
+    return [json.loads(x) for x in (ev / "episodes.jsonl").read_text().splitlines() if x]
 
 
-def by_target(evals: list[Path]) -> dict[str, float]:
+def success_of(episodes: list[dict]) -> dict[str, float]:
+    return {r["episode_id"]: float(r["success"]) for r in episodes}
+
+
+def by_target(evals: list[list[dict]]) -> dict[str, float]:
     """Success per target class over the episodes of every seed's evaluation."""
     hits: dict[str, list[float]] = {}
-    for ev in evals:
-        for x in (ev / "episodes.jsonl").read_text().splitlines():
-            if x:
-                r = json.loads(x)
-                hits.setdefault(r["target"], []).append(float(r["success"]))
+    for episodes in evals:
+        for r in episodes:
+            hits.setdefault(r["target"], []).append(float(r["success"]))
     return {t: sum(v) / len(v) for t, v in sorted(hits.items())}
 
 
@@ -182,10 +185,12 @@ def summarise(results: dict, work: Path) -> dict:
             seeds = {int(s): v for s, v in runs.items()}
             metrics = [json.loads((Path(v["model"]) / "metrics.json").read_text())
                        for v in seeds.values()]  # fmt: skip
-            ids, x = aligned({s: episodes_of(Path(v["eval"])) for s, v in seeds.items()})
+            played = {s: episodes_of(Path(v["eval"])) for s, v in seeds.items()}
+            played_train = {s: episodes_of(Path(v["eval_train"])) for s, v in seeds.items()}
+            ids, x = aligned({s: success_of(e) for s, e in played.items()})
             matrices[arm, variant] = (ids, x)
             test = row_interval(x, seed=0)
-            _, xt = aligned({s: episodes_of(Path(v["eval_train"])) for s, v in seeds.items()})
+            _, xt = aligned({s: success_of(e) for s, e in played_train.items()})
             train_eval = row_interval(xt, seed=0)
             row = {
                 "seeds": sorted(seeds),
@@ -195,19 +200,20 @@ def summarise(results: dict, work: Path) -> dict:
                 "test_success": test.as_list(),
                 "test_success_per_seed": x.mean(axis=1).tolist(),
                 "train_scenes_minus_test": train_eval.mean - test.mean,
-                "test_success_by_target": by_target([Path(v["eval"]) for v in seeds.values()]),
-                "train_scenes_success_by_target": by_target(
-                    [Path(v["eval_train"]) for v in seeds.values()]
-                ),
+                "test_success_by_target": by_target(list(played.values())),
+                "train_scenes_success_by_target": by_target(list(played_train.values())),
             }
-            base = matrices.get((arm, "baseline"))
-            if variant != "baseline" and base is not None:
-                if ids != base[0]:
-                    raise SystemExit(f"{arm}: {variant} played other test episodes than baseline")
-                row["test_success_minus_baseline"] = paired_difference(x, base[1], seed=0).as_list()
             per_arm[arm]["variants"][variant] = row
+    # Paired differences once every matrix is read, so they do not depend on which run came
+    # first: each variant against its arm's baseline, and against itself in the first arm.
     first = next(iter(results))
     for (arm, variant), (ids, x) in matrices.items():
+        base = matrices.get((arm, "baseline"))
+        if variant != "baseline" and base is not None:
+            if ids != base[0]:
+                raise SystemExit(f"{arm}: {variant} played other test episodes than baseline")
+            d = paired_difference(x, base[1], seed=0)
+            per_arm[arm]["variants"][variant]["test_success_minus_baseline"] = d.as_list()
         if arm != first and (first, variant) in matrices:
             if ids != matrices[first, variant][0]:
                 raise SystemExit(f"{arm} {variant} played other test episodes than {first}'s")

@@ -178,9 +178,9 @@ def native_stack(size: tuple[int, int]) -> int:
 
 def native_depth_processor(size: tuple[int, int], channels: int = 1) -> DepthProcessor:
     """Not in the paper: the depth map at its own size (no upsampling of a 128x128 render to
-    384x512, 12x the pixels), through :func:`native_stack`'s stride-2 convs of widths 16, 32, 64, 64, ...
-    (the last 64), then average pooling to 7x7 where a side is still larger. At 128x128 that
-    is 63, 31, 15, 7: 21.9 MFLOP a state forward against Table I's 80.7."""
+    384x512, 12x the pixels), through :func:`native_stack`'s stride-2 convs of widths 16, 32,
+    64, 64, ... (the last 64), then average pooling to 7x7 where a side is still larger. At
+    128x128 that is 63, 31, 15, 7: 21.9 MFLOP a state forward against Table I's 80.7."""
     n = native_stack(size)
     widths = (*(min(16 * 2**i, DEPTH_CHANNELS[-1]) for i in range(n - 1)), DEPTH_CHANNELS[-1])
     return DepthProcessor(channels, ((2, 2),) * n, widths, size)

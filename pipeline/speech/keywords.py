@@ -510,7 +510,6 @@ def predict(net, frames: list[np.ndarray]) -> np.ndarray:
 
 def train_classifier(cfg, train: KeywordTraining, out: Path, workers: int = 1) -> dict:
     """Synthesise, encode, train and write the classifier to ``out`` (atomically)."""
-
     from pipeline.outputs import write_torch
 
     items = plan(cfg, train)
