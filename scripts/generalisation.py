@@ -45,6 +45,14 @@ ARMS = {
         "rollouts.appearances": 1,
         "scenes.max_attempts": 400,
     },
+    # The default's scenes rendered at EfficientNet-Lite0's own input size (the default's
+    # 128x128 frames are upsampled to 224x224 before the encoder).
+    "scenes4_app1_r224": {
+        "scenes.train_per_room_type": 4,
+        "rollouts.appearances": 1,
+        "render.width": 224,
+        "render.height": 224,
+    },
     "scenes12_app1": {
         "scenes.train_per_room_type": 12,
         "rollouts.appearances": 1,

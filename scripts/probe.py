@@ -1,0 +1,124 @@
+"""Perception probe of one training input over one or more workspaces (``evaluate.probe``):
+per target class, how well a linear per-cell detector fitted on the training scenes' states
+(its epoch chosen on the validation scenes') tells whether Done would succeed, on those states
+and on the test scenes'.
+
+    python scripts/probe.py --ws LABEL=PATH [LABEL=PATH ...] [--input rgb] [--epochs 12]
+        [--out docs/results/probe/probe.json]
+
+Each PATH is a workspace with its params.yaml and datasets (this checkout, or an arm of
+``scripts/generalisation.py``); every state of its train and test splits is read under its
+first appearance sample (train, val and test). Writes the JSON and a PNG of test AUC per class beside it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import io
+import json
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from pipeline.outputs import write_bytes, write_text  # noqa: E402 (after the repository is on the path)
+
+
+def probe_workspace(ws: Path, input_name: str, epochs: int, seed: int) -> dict:
+    from tqdm import tqdm
+
+    from evaluate.probe import fit_probe, mean_auc, per_class_auc, probe_scores, split_data
+    from pipeline.config import load_config
+    from train.config import VariantConfig, train_config
+    from train.policy import load_split
+
+    here = Path.cwd()
+    os.chdir(ws)  # the workspace's params name its datasets relative to it
+    try:
+        cfg = load_config(None, "params.yaml")
+        tc = train_config(cfg)
+        vc = VariantConfig(inputs=(input_name,))
+        data = {s: split_data(load_split(cfg, tc, vc, s, "cpu", appearance=0))
+                for s in ("train", "val", "test")}  # fmt: skip
+    finally:
+        os.chdir(here)
+    x, y, m = data["train"]
+    with tqdm(total=epochs, desc=f"probe {ws.name}") as bar:
+        probe = fit_probe(x, y, m, epochs=epochs, seed=seed, val=data["val"], progress=bar)
+    out = {"render": [cfg.section("render")["width"], cfg.section("render")["height"]],
+           "feature_shape": list(x.shape[1:]), "best_val_mean_auc": probe.best_val_auc,
+           "states": {}, "classes": {}}  # fmt: skip
+    for split, (xs, ys, ms) in data.items():
+        scores = probe_scores(probe, xs)
+        out["states"][split] = len(xs)
+        for name, r in per_class_auc(scores, ys.numpy(), ms.numpy()).items():
+            out["classes"].setdefault(name, {})[split] = r
+    for split in data:
+        out[f"{split}_mean_auc"] = mean_auc({k: c[split] for k, c in out["classes"].items()})
+    return out
+
+
+def plot(summary: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    labels = list(summary["workspaces"])
+    classes = list(next(iter(summary["workspaces"].values()))["classes"])
+    fig, ax = plt.subplots(figsize=(11, 4.2))
+    width = 0.8 / len(labels)
+    xs = np.arange(len(classes))
+    for i, label in enumerate(labels):
+        c = summary["workspaces"][label]["classes"]
+        test = [c[k]["test"]["auc"] for k in classes]
+        train = [c[k]["train"]["auc"] for k in classes]
+        at = xs - 0.4 + width * (i + 0.5)
+        ax.bar(at, test, width, label=f"{label}: test scenes")
+        ax.scatter(at, train, marker="_", s=120, color="k", zorder=3,
+                   label="training scenes (fitted on)" if i == 0 else None)  # fmt: skip
+    ax.axhline(0.5, color="grey", lw=0.8, ls="--")
+    ax.set_xticks(xs, classes, rotation=45, ha="right")
+    ax.set_ylim(0.3, 1.0)
+    ax.set_ylabel("ROC AUC: Done would succeed")
+    ax.set_title(f"Linear per-cell probe of the {summary['input']} input, by target class")
+    ax.legend(fontsize=8, loc="lower right")
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110, metadata={"Software": None})
+    plt.close(fig)
+    write_bytes(path, buf.getvalue())
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--ws", nargs="+", required=True, metavar="LABEL=PATH")
+    ap.add_argument("--input", default="rgb", help="the training input probed (its cache)")
+    ap.add_argument("--epochs", type=int, default=12)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", type=Path, default=REPO / "docs" / "results" / "probe" / "probe.json")
+    args = ap.parse_args()
+    spaces = {}
+    for item in args.ws:
+        label, sep, path = item.partition("=")
+        if not sep or not Path(path, "params.yaml").exists():
+            ap.error(f"--ws {item!r}: expected LABEL=PATH of a workspace with a params.yaml")
+        spaces[label] = Path(path).resolve()
+    summary = {"input": args.input, "epochs": args.epochs, "seed": args.seed, "workspaces": {}}
+    for label, ws in spaces.items():
+        summary["workspaces"][label] = probe_workspace(ws, args.input, args.epochs, args.seed)
+        print(label, json.dumps({k: v for k, v in summary["workspaces"][label].items()
+                                 if k != "classes"}), file=sys.stderr)  # fmt: skip
+    write_text(args.out, json.dumps(summary, indent=1) + "\n")
+    plot(summary, args.out.with_suffix(".png"))
+    print(json.dumps({label: {k: r[k] for k in ("train_mean_auc", "test_mean_auc")}
+                      for label, r in summary["workspaces"].items()}))  # fmt: skip
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
