@@ -40,6 +40,23 @@ def auc(scores: np.ndarray, labels: np.ndarray) -> float:
     return float((ranks[labels].sum() - pos * (pos + 1) / 2) / (pos * neg))
 
 
+def average_precision(scores: np.ndarray, labels: np.ndarray) -> float:
+    """Average precision of ``scores`` for bool ``labels``: the mean, over the positives, of
+    the precision among the rows scored at least as high (tied rows all counted); NaN
+    without positives. Chance is the positives' share, which AUC ignores: for a target in
+    reach from a few states of a room, a high AUC can still mean a detector mostly wrong
+    where it fires."""
+    scores, labels = np.asarray(scores, np.float64), np.asarray(labels, bool)
+    if not labels.any():
+        return float("nan")
+    order = np.argsort(-scores, kind="stable")
+    s, y = scores[order], labels[order]
+    last = np.r_[np.flatnonzero(s[1:] != s[:-1]), len(s) - 1]  # the end of each tie group
+    tp, seen = np.cumsum(y)[last], last + 1
+    hits = np.diff(np.r_[0, tp])  # positives in each group
+    return float((hits * tp / seen).sum() / y.sum())
+
+
 class CellProbe(nn.Module):
     """Per class c: max over cells k of (w_c . x_k + b_c), on per-channel standardised
     features; (N, D, H, W) maps or (N, D) vectors -> (N, C) logits."""
@@ -94,7 +111,7 @@ def fit_probe(
     pos_weight = ((m.sum(0) - pos) / pos.clamp(min=1)).clamp(min=1.0)
     opt = torch.optim.Adam(probe.parameters(), lr=lr, weight_decay=weight_decay)
     best = None
-    for _ in range(epochs):
+    for epoch in range(epochs):
         order = torch.randperm(len(x), generator=gen)
         for i in range(0, len(x), batch):
             rows = order[i : i + batch]
@@ -112,12 +129,12 @@ def fit_probe(
             )
             probe.train()
             if best is None or score > best[0]:
-                best = (score, {k: v.clone() for k, v in probe.state_dict().items()})
+                best = (score, {k: v.clone() for k, v in probe.state_dict().items()}, epoch + 1)
         if progress is not None:
             progress.update(1)
     if best is not None:
         probe.load_state_dict(best[1])
-        probe.best_val_auc = best[0]
+        probe.best_val_auc, probe.best_epoch = best[0], best[2]
     return probe.eval()
 
 
@@ -133,12 +150,14 @@ def probe_scores(probe: CellProbe, x: torch.Tensor, batch: int = 1024) -> np.nda
 
 
 def per_class_auc(scores: np.ndarray, labels: np.ndarray, mask: np.ndarray) -> dict[str, dict]:
-    """Per target class: AUC over the rows whose scene holds it, with its positive count."""
+    """Per target class, over the rows whose scene holds it: AUC, average precision, and the
+    positive and row counts (their ratio is the average precision of chance)."""
     out = {}
     for c, name in enumerate(TARGET_CLASSES[: scores.shape[1]]):
         rows = mask[:, c]
-        out[name] = {"auc": auc(scores[rows, c], labels[rows, c]),
-                     "positives": int(labels[rows, c].sum()), "rows": int(rows.sum())}  # fmt: skip
+        sc, y = scores[rows, c], labels[rows, c]
+        out[name] = {"auc": auc(sc, y), "average_precision": average_precision(sc, y),
+                     "positives": int(y.sum()), "rows": int(rows.sum())}  # fmt: skip
     return out
 
 

@@ -4,11 +4,13 @@ per target class, how well a linear per-cell detector fitted on the training sce
 and on the test scenes'.
 
     python scripts/probe.py --ws LABEL=PATH [LABEL=PATH ...] [--input rgb] [--epochs 12]
-        [--out docs/results/probe/probe.json]
+        [--policy-seeds 0 1 [--variant baseline]] [--out docs/results/probe/probe.json]
 
 Each PATH is a workspace with its params.yaml and datasets (this checkout, or an arm of
 ``scripts/generalisation.py``); every state of its train and test splits is read under its
-first appearance sample (train, val and test). Writes the JSON and a PNG of test AUC per class beside it.
+first appearance sample (train, val and test). With ``--policy-seeds``, each class also gets
+the success by target of the workspace's ``--variant`` runs (test and training scenes) and the
+summary the rank correlation across classes of probe AUC and policy success. Writes the JSON and a PNG of test AUC per class beside it.
 """
 
 from __future__ import annotations
@@ -51,6 +53,7 @@ def probe_workspace(ws: Path, input_name: str, epochs: int, seed: int) -> dict:
         probe = fit_probe(x, y, m, epochs=epochs, seed=seed, val=data["val"], progress=bar)
     out = {"render": [cfg.section("render")["width"], cfg.section("render")["height"]],
            "feature_shape": list(x.shape[1:]), "best_val_mean_auc": probe.best_val_auc,
+           "best_epoch": probe.best_epoch,
            "states": {}, "classes": {}}  # fmt: skip
     for split, (xs, ys, ms) in data.items():
         scores = probe_scores(probe, xs)
@@ -58,8 +61,46 @@ def probe_workspace(ws: Path, input_name: str, epochs: int, seed: int) -> dict:
         for name, r in per_class_auc(scores, ys.numpy(), ms.numpy()).items():
             out["classes"].setdefault(name, {})[split] = r
     for split in data:
-        out[f"{split}_mean_auc"] = mean_auc({k: c[split] for k, c in out["classes"].items()})
+        per = [c[split] for c in out["classes"].values() if c[split]["positives"]]
+        out[f"{split}_mean_auc"] = mean_auc(dict(enumerate(per)))
+        out[f"{split}_mean_average_precision"] = float(
+            np.mean([r["average_precision"] for r in per])
+        )
+        out[f"{split}_mean_chance_precision"] = float(
+            np.mean([r["positives"] / r["rows"] for r in per])
+        )
     return out
+
+
+def policy_success(ws: Path, variant: str, seeds: list[int]) -> dict[str, dict[str, float]]:
+    """Per target class, the success of ``variant``'s runs of ``seeds`` in the workspace on the
+    test episodes and on its training scenes' (``generalisation.py``'s evaluations), pooled
+    over the seeds; a class none of them played is left out."""
+    from pipeline.runs import run_name
+
+    out: dict[str, dict[str, float]] = {}
+    for split, folder in (("test", "eval"), ("train", "eval_train")):
+        hits: dict[str, list[float]] = {}
+        for seed in seeds:
+            path = ws / "datasets" / folder / run_name(variant, seed) / "episodes.jsonl"
+            if not path.exists():
+                raise SystemExit(f"{path} not found: train and evaluate {variant} seed {seed}")
+            for line in path.read_text().splitlines():
+                r = json.loads(line)
+                hits.setdefault(r["target"], []).append(float(r["success"]))
+        for target, v in hits.items():
+            out.setdefault(target, {})[split] = float(np.mean(v))
+    return out
+
+
+def rank_correlation(a: list[float], b: list[float]) -> float:
+    """Spearman's rho: Pearson's correlation of the average ranks (ties share a rank)."""
+
+    def ranks(x):
+        x = np.asarray(x, np.float64)
+        return np.array([(x < v).sum() + ((x == v).sum() + 1) / 2 for v in x])
+
+    return float(np.corrcoef(ranks(a), ranks(b))[0, 1])
 
 
 def plot(summary: dict, path: Path) -> None:
@@ -100,6 +141,11 @@ def main() -> int:
     ap.add_argument("--input", default="rgb", help="the training input probed (its cache)")
     ap.add_argument("--epochs", type=int, default=12)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--variant", default="baseline",
+                    help="whose success by target to set beside the probe (each workspace's "
+                         "evaluations of it, as generalisation.py writes them)")  # fmt: skip
+    ap.add_argument("--policy-seeds", nargs="*", type=int, default=[],
+                    help="its seeds to pool (none: the probe alone)")  # fmt: skip
     ap.add_argument("--out", type=Path, default=REPO / "docs" / "results" / "probe" / "probe.json")
     args = ap.parse_args()
     spaces = {}
@@ -110,7 +156,17 @@ def main() -> int:
         spaces[label] = Path(path).resolve()
     summary = {"input": args.input, "epochs": args.epochs, "seed": args.seed, "workspaces": {}}
     for label, ws in spaces.items():
-        summary["workspaces"][label] = probe_workspace(ws, args.input, args.epochs, args.seed)
+        res = probe_workspace(ws, args.input, args.epochs, args.seed)
+        if args.policy_seeds:
+            success = policy_success(ws, args.variant, args.policy_seeds)
+            for name, c in res["classes"].items():
+                c["policy_success"] = success.get(name, {})
+            both = [(c["test"]["auc"], c["policy_success"]["test"]) for c in res["classes"].values()
+                    if "test" in c["policy_success"] and np.isfinite(c["test"]["auc"])]  # fmt: skip
+            res["policy"] = {"variant": args.variant, "seeds": args.policy_seeds,
+                             "test_auc_vs_test_success_spearman":
+                                 rank_correlation(*zip(*both, strict=True))}  # fmt: skip
+        summary["workspaces"][label] = res
         print(label, json.dumps({k: v for k, v in summary["workspaces"][label].items()
                                  if k != "classes"}), file=sys.stderr)  # fmt: skip
     write_text(args.out, json.dumps(summary, indent=1) + "\n")

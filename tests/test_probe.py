@@ -9,7 +9,15 @@ import numpy as np
 import pytest
 import torch
 
-from evaluate.probe import auc, fit_probe, mean_auc, per_class_auc, probe_scores, split_data
+from evaluate.probe import (
+    auc,
+    average_precision,
+    fit_probe,
+    mean_auc,
+    per_class_auc,
+    probe_scores,
+    split_data,
+)
 
 
 def brute_auc(scores, labels) -> float:
@@ -31,6 +39,21 @@ def test_auc_matches_pairwise_count_with_ties():
     assert np.isnan(auc([0.3, 0.4], [False, False]))
 
 
+def test_average_precision_by_hand():
+    # Ranked: P N P N -> precisions 1/1 and 2/3 at the positives.
+    assert average_precision([0.9, 0.8, 0.7, 0.1], [True, False, True, False]) == pytest.approx(
+        (1 + 2 / 3) / 2
+    )
+    # A tie of one positive and one negative on top counts both: precision 1/2, then 2/3.
+    assert average_precision([0.9, 0.9, 0.5], [True, False, True]) == pytest.approx(
+        (0.5 + 2 / 3) / 2
+    )
+    assert average_precision([0.1, 0.2], [True, True]) == 1.0
+    assert np.isnan(average_precision([0.1, 0.2], [False, False]))
+    # Chance: the positives' share, whatever the order, for constant scores.
+    assert average_precision(np.zeros(50), np.arange(50) < 5) == pytest.approx(0.1)
+
+
 def planted(n: int, seed: int, classes: int = 3, dim: int = 8):
     """(n, dim, 3, 3) noise maps; class c is in a frame iff channel c is raised in one cell."""
     g = torch.Generator().manual_seed(seed)
@@ -49,7 +72,7 @@ def test_probe_finds_a_planted_cell_in_frames_it_never_saw():
     res = per_class_auc(probe_scores(probe, xt), yt.numpy(), mt.numpy())
     assert set(res) == {"AlarmClock", "Book", "Bowl"}  # the first target classes
     assert min(r["auc"] for r in res.values()) > 0.97
-    assert probe.best_val_auc > 0.97
+    assert probe.best_val_auc > 0.97 and 1 <= probe.best_epoch <= 8
     # Channels that carry nothing give chance.
     noise = torch.randn(400, 8, 3, 3, generator=torch.Generator().manual_seed(3))
     shuffled = per_class_auc(probe_scores(probe, noise), yt.numpy(), mt.numpy())
