@@ -72,24 +72,39 @@ def probe_workspace(ws: Path, input_name: str, epochs: int, seed: int) -> dict:
     return out
 
 
-def policy_success(ws: Path, variant: str, seeds: list[int]) -> dict[str, dict[str, float]]:
-    """Per target class, the success of ``variant``'s runs of ``seeds`` in the workspace on the
-    test episodes and on its training scenes' (``generalisation.py``'s evaluations), pooled
-    over the seeds; a class none of them played is left out."""
+def policy_success(ws: Path, variant: str, seeds: list[int]) -> dict:
+    """``variant``'s runs of ``seeds`` in the workspace on the test episodes and on its
+    training scenes' (``generalisation.py``'s evaluations), pooled over the seeds: success by
+    target, and the share of each outcome (``evaluate.failures``) in all and by target."""
+    from evaluate.failures import outcome, outcome_shares
+    from pipeline.config import load_config
     from pipeline.runs import run_name
+    from pipeline.sim.store import get_scene
 
-    out: dict[str, dict[str, float]] = {}
-    for split, folder in (("test", "eval"), ("train", "eval_train")):
-        hits: dict[str, list[float]] = {}
-        for seed in seeds:
-            path = ws / "datasets" / folder / run_name(variant, seed) / "episodes.jsonl"
-            if not path.exists():
-                raise SystemExit(f"{path} not found: train and evaluate {variant} seed {seed}")
-            for line in path.read_text().splitlines():
-                r = json.loads(line)
-                hits.setdefault(r["target"], []).append(float(r["success"]))
-        for target, v in hits.items():
-            out.setdefault(target, {})[split] = float(np.mean(v))
+    here = Path.cwd()
+    os.chdir(ws)
+    try:
+        cfg = load_config(None, "params.yaml")
+        kinds: dict[str, dict[str, list[str]]] = {}
+        for split, folder in (("test", "eval"), ("train", "eval_train")):
+            for seed in seeds:
+                path = Path("datasets", folder, run_name(variant, seed), "episodes.jsonl")
+                if not path.exists():
+                    raise SystemExit(f"{ws / path} not found: train and evaluate {variant} "
+                                     f"seed {seed} (scripts/generalisation.py)")  # fmt: skip
+                for line in path.read_text().splitlines():
+                    r = json.loads(line)
+                    k = outcome(get_scene(r["scene"], cfg), r)
+                    kinds.setdefault(split, {}).setdefault(r["target"], []).append(k)
+    finally:
+        os.chdir(here)
+    out = {"outcomes": {}, "by_target": {}}
+    for split, per in kinds.items():
+        out["outcomes"][split] = outcome_shares(k for v in per.values() for k in v)
+        for target, v in per.items():
+            shares = outcome_shares(v)
+            out["by_target"].setdefault(target, {})[split] = {"success": shares["success"],
+                                                              "outcomes": shares}  # fmt: skip
     return out
 
 
@@ -158,12 +173,14 @@ def main() -> int:
     for label, ws in spaces.items():
         res = probe_workspace(ws, args.input, args.epochs, args.seed)
         if args.policy_seeds:
-            success = policy_success(ws, args.variant, args.policy_seeds)
+            pol = policy_success(ws, args.variant, args.policy_seeds)
             for name, c in res["classes"].items():
-                c["policy_success"] = success.get(name, {})
-            both = [(c["test"]["auc"], c["policy_success"]["test"]) for c in res["classes"].values()
-                    if "test" in c["policy_success"] and np.isfinite(c["test"]["auc"])]  # fmt: skip
+                c["policy"] = pol["by_target"].get(name, {})
+            both = [(c["test"]["auc"], c["policy"]["test"]["success"])
+                    for c in res["classes"].values()
+                    if "test" in c["policy"] and np.isfinite(c["test"]["auc"])]  # fmt: skip
             res["policy"] = {"variant": args.variant, "seeds": args.policy_seeds,
+                             "outcomes": pol["outcomes"],
                              "test_auc_vs_test_success_spearman":
                                  rank_correlation(*zip(*both, strict=True))}  # fmt: skip
         summary["workspaces"][label] = res
