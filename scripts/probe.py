@@ -4,7 +4,8 @@ per target class, how well a linear per-cell detector fitted on the training sce
 and on the test scenes'.
 
     python scripts/probe.py --ws LABEL=PATH [LABEL=PATH ...] [--input rgb] [--epochs 12]
-        [--policy-seeds 0 1 [--variant baseline]] [--out docs/results/probe/probe.json]
+        [--policy-seeds 0 1 [--variant baseline] [--outcomes-only]]
+        [--out docs/results/probe/probe.json]
 
 Each PATH is a workspace with its params.yaml and datasets (this checkout, or an arm of
 ``scripts/generalisation.py``); every state of its train and test splits is read under its
@@ -161,8 +162,21 @@ def main() -> int:
                          "evaluations of it, as generalisation.py writes them)")  # fmt: skip
     ap.add_argument("--policy-seeds", nargs="*", type=int, default=[],
                     help="its seeds to pool (none: the probe alone)")  # fmt: skip
+    ap.add_argument("--outcomes-only", action="store_true",
+                    help="no probe: the --variant runs' outcomes alone (needs --policy-seeds)")  # fmt: skip
     ap.add_argument("--out", type=Path, default=REPO / "docs" / "results" / "probe" / "probe.json")
     args = ap.parse_args()
+    if args.outcomes_only:
+        if not args.policy_seeds:
+            ap.error("--outcomes-only needs --policy-seeds")
+        out = {}
+        for item in args.ws:
+            label, _, path = item.partition("=")
+            pol = policy_success(Path(path).resolve(), args.variant, args.policy_seeds)
+            out[label] = {"variant": args.variant, "seeds": args.policy_seeds, **pol}
+        write_text(args.out, json.dumps(out, indent=1) + "\n")
+        print(json.dumps({k: v["outcomes"] for k, v in out.items()}))
+        return 0
     spaces = {}
     for item in args.ws:
         label, sep, path = item.partition("=")
