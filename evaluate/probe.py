@@ -132,6 +132,7 @@ def fit_probe(
                 best = (score, {k: v.clone() for k, v in probe.state_dict().items()}, epoch + 1)
         if progress is not None:
             progress.update(1)
+    probe.best_val_auc, probe.best_epoch = float("nan"), epochs
     if best is not None:
         probe.load_state_dict(best[1])
         probe.best_val_auc, probe.best_epoch = best[0], best[2]

@@ -85,6 +85,7 @@ def test_masked_rows_do_not_move_the_probe():
     flipped = y.clone()
     flipped[:100, 0] = ~flipped[:100, 0]
     a = fit_probe(x, y, m, epochs=2, batch=64, seed=0)
+    assert a.best_epoch == 2 and np.isnan(a.best_val_auc)  # no validation: the last epoch
     b = fit_probe(x, flipped, m, epochs=2, batch=64, seed=0)
     assert torch.equal(a.linear.weight, b.linear.weight)
     res = per_class_auc(np.zeros((300, 3)), y.numpy(), m.numpy())
