@@ -22,22 +22,33 @@ from torch import nn
 from pipeline.constants import TARGET_CLASSES
 
 
+def average_ranks(x) -> np.ndarray:
+    """1-based ranks of ``x``, tied values sharing the mean of their ranks."""
+    x = np.asarray(x, np.float64)
+    order = np.argsort(x, kind="stable")
+    s = x[order]
+    starts = np.flatnonzero(np.r_[True, s[1:] != s[:-1]])
+    ends = np.r_[starts[1:], len(s)]
+    ranks = np.empty(len(x))
+    for a, b in zip(starts, ends, strict=True):
+        ranks[order[a:b]] = (a + b + 1) / 2
+    return ranks
+
+
 def auc(scores: np.ndarray, labels: np.ndarray) -> float:
     """ROC AUC of ``scores`` for bool ``labels`` (Mann-Whitney, ties counted half); NaN when
     either class is missing."""
-    scores, labels = np.asarray(scores, np.float64), np.asarray(labels, bool)
+    labels = np.asarray(labels, bool)
     pos, neg = int(labels.sum()), int((~labels).sum())
     if pos == 0 or neg == 0:
         return float("nan")
-    order = np.argsort(scores, kind="stable")
-    ranks = np.empty(len(scores))
-    s = scores[order]
-    # Average ranks over ties (1-based).
-    starts = np.flatnonzero(np.r_[True, s[1:] != s[:-1]])
-    ends = np.r_[starts[1:], len(s)]
-    for a, b in zip(starts, ends, strict=True):
-        ranks[order[a:b]] = (a + b + 1) / 2
+    ranks = average_ranks(scores)
     return float((ranks[labels].sum() - pos * (pos + 1) / 2) / (pos * neg))
+
+
+def rank_correlation(a, b) -> float:
+    """Spearman's rho: Pearson's correlation of the average ranks."""
+    return float(np.corrcoef(average_ranks(a), average_ranks(b))[0, 1])
 
 
 def average_precision(scores: np.ndarray, labels: np.ndarray) -> float:
@@ -124,9 +135,8 @@ def fit_probe(
             opt.step()
         if val is not None:
             probe.eval()
-            score = mean_auc(
-                per_class_auc(probe_scores(probe, val[0]), *(v.numpy() for v in val[1:]))
-            )
+            scores = probe_scores(probe, val[0])
+            score = mean_auc(per_class_auc(scores, *(v.numpy() for v in val[1:])).values())
             probe.train()
             if best is None or score > best[0]:
                 best = (score, {k: v.clone() for k, v in probe.state_dict().items()}, epoch + 1)
@@ -139,9 +149,9 @@ def fit_probe(
     return probe.eval()
 
 
-def mean_auc(per_class: dict[str, dict]) -> float:
-    """Mean AUC over the classes ``per_class_auc`` could score (NaN-free)."""
-    aucs = [r["auc"] for r in per_class.values() if np.isfinite(r["auc"])]
+def mean_auc(results) -> float:
+    """Mean AUC over ``per_class_auc``'s results (its dict's values) that could be scored."""
+    aucs = [r["auc"] for r in results if np.isfinite(r["auc"])]
     return float(np.mean(aucs)) if aucs else float("nan")
 
 

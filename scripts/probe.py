@@ -21,6 +21,7 @@ import io
 import json
 import os
 import sys
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -28,27 +29,36 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from pipeline.errors import UserError  # noqa: E402 (after the repository is on the path)
 from pipeline.outputs import write_bytes, write_text  # noqa: E402 (after the repository is on the path)
+
+
+@contextmanager
+def inside(ws: Path):
+    """The workspace's config, with the working directory there while the block runs (its
+    params name its datasets relative to it)."""
+    from pipeline.config import load_config
+
+    here = Path.cwd()
+    os.chdir(ws)
+    try:
+        yield load_config(None, "params.yaml")
+    finally:
+        os.chdir(here)
 
 
 def probe_workspace(ws: Path, input_name: str, epochs: int, seed: int) -> dict:
     from tqdm import tqdm
 
     from evaluate.probe import fit_probe, mean_auc, per_class_auc, probe_scores, split_data
-    from pipeline.config import load_config
     from train.config import VariantConfig, train_config
     from train.policy import load_split
 
-    here = Path.cwd()
-    os.chdir(ws)  # the workspace's params name its datasets relative to it
-    try:
-        cfg = load_config(None, "params.yaml")
+    with inside(ws) as cfg:
         tc = train_config(cfg)
         vc = VariantConfig(inputs=(input_name,))
         data = {s: split_data(load_split(cfg, tc, vc, s, "cpu", appearance=0))
                 for s in ("train", "val", "test")}  # fmt: skip
-    finally:
-        os.chdir(here)
     x, y, m = data["train"]
     with tqdm(total=epochs, desc=f"probe {ws.name}") as bar:
         probe = fit_probe(x, y, m, epochs=epochs, seed=seed, val=data["val"], progress=bar)
@@ -63,7 +73,7 @@ def probe_workspace(ws: Path, input_name: str, epochs: int, seed: int) -> dict:
             out["classes"].setdefault(name, {})[split] = r
     for split in data:
         per = [c[split] for c in out["classes"].values() if c[split]["positives"]]
-        out[f"{split}_mean_auc"] = mean_auc(dict(enumerate(per)))
+        out[f"{split}_mean_auc"] = mean_auc(per)
         out[f"{split}_mean_average_precision"] = float(
             np.mean([r["average_precision"] for r in per])
         )
@@ -78,27 +88,24 @@ def policy_success(ws: Path, variant: str, seeds: list[int]) -> dict:
     training scenes' (``generalisation.py``'s evaluations), pooled over the seeds: success by
     target, and the share of each outcome (``evaluate.failures``) in all and by target."""
     from evaluate.failures import outcome, outcome_shares
-    from pipeline.config import load_config
+    from pipeline.jsonl import read_jsonl
     from pipeline.runs import run_name
     from pipeline.sim.store import get_scene
 
-    here = Path.cwd()
-    os.chdir(ws)
-    try:
-        cfg = load_config(None, "params.yaml")
-        kinds: dict[str, dict[str, list[str]]] = {}
+    kinds: dict[str, dict[str, list[str]]] = {}
+    with inside(ws) as cfg:
+        scenes = {}
         for split, folder in (("test", "eval"), ("train", "eval_train")):
             for seed in seeds:
                 path = Path("datasets", folder, run_name(variant, seed), "episodes.jsonl")
-                if not path.exists():
-                    raise SystemExit(f"{ws / path} not found: train and evaluate {variant} "
-                                     f"seed {seed} (scripts/generalisation.py)")  # fmt: skip
-                for line in path.read_text().splitlines():
-                    r = json.loads(line)
-                    k = outcome(get_scene(r["scene"], cfg), r)
+                mend = (
+                    f"train and evaluate {variant} seed {seed} in {ws} (scripts/generalisation.py)"
+                )
+                for r in read_jsonl(path, mend):
+                    if r["scene"] not in scenes:
+                        scenes[r["scene"]] = get_scene(r["scene"], cfg)
+                    k = outcome(scenes[r["scene"]], r)
                     kinds.setdefault(split, {}).setdefault(r["target"], []).append(k)
-    finally:
-        os.chdir(here)
     out = {"outcomes": {}, "by_target": {}}
     for split, per in kinds.items():
         out["outcomes"][split] = outcome_shares(k for v in per.values() for k in v)
@@ -107,16 +114,6 @@ def policy_success(ws: Path, variant: str, seeds: list[int]) -> dict:
             out["by_target"].setdefault(target, {})[split] = {"success": shares["success"],
                                                               "outcomes": shares}  # fmt: skip
     return out
-
-
-def rank_correlation(a: list[float], b: list[float]) -> float:
-    """Spearman's rho: Pearson's correlation of the average ranks (ties share a rank)."""
-
-    def ranks(x):
-        x = np.asarray(x, np.float64)
-        return np.array([(x < v).sum() + ((x == v).sum() + 1) / 2 for v in x])
-
-    return float(np.corrcoef(ranks(a), ranks(b))[0, 1])
 
 
 def plot(summary: dict, path: Path) -> None:
@@ -166,27 +163,35 @@ def main() -> int:
                     help="no probe: the --variant runs' outcomes alone (needs --policy-seeds)")  # fmt: skip
     ap.add_argument("--out", type=Path, default=REPO / "docs" / "results" / "probe" / "probe.json")
     args = ap.parse_args()
-    if args.outcomes_only:
-        if not args.policy_seeds:
-            ap.error("--outcomes-only needs --policy-seeds")
-        out = {}
-        for item in args.ws:
-            label, _, path = item.partition("=")
-            pol = policy_success(Path(path).resolve(), args.variant, args.policy_seeds)
-            out[label] = {"variant": args.variant, "seeds": args.policy_seeds, **pol}
-        write_text(args.out, json.dumps(out, indent=1) + "\n")
-        print(json.dumps({k: v["outcomes"] for k, v in out.items()}))
-        return 0
+    if args.outcomes_only and not args.policy_seeds:
+        ap.error("--outcomes-only needs --policy-seeds")
     spaces = {}
     for item in args.ws:
         label, sep, path = item.partition("=")
         if not sep or not Path(path, "params.yaml").exists():
             ap.error(f"--ws {item!r}: expected LABEL=PATH of a workspace with a params.yaml")
         spaces[label] = Path(path).resolve()
+    try:
+        return run(args, spaces)
+    except UserError as e:
+        raise SystemExit(f"error: {e}") from None
+
+
+def run(args, spaces: dict[str, Path]) -> int:
+    if args.outcomes_only:
+        out = {}
+        for label, ws in spaces.items():
+            pol = policy_success(ws, args.variant, args.policy_seeds)
+            out[label] = {"variant": args.variant, "seeds": args.policy_seeds, **pol}
+        write_text(args.out, json.dumps(out, indent=1) + "\n")
+        print(json.dumps({k: v["outcomes"] for k, v in out.items()}))
+        return 0
     summary = {"input": args.input, "epochs": args.epochs, "seed": args.seed, "workspaces": {}}
     for label, ws in spaces.items():
         res = probe_workspace(ws, args.input, args.epochs, args.seed)
         if args.policy_seeds:
+            from evaluate.probe import rank_correlation
+
             pol = policy_success(ws, args.variant, args.policy_seeds)
             for name, c in res["classes"].items():
                 c["policy"] = pol["by_target"].get(name, {})

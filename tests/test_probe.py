@@ -16,6 +16,7 @@ from evaluate.probe import (
     mean_auc,
     per_class_auc,
     probe_scores,
+    rank_correlation,
     split_data,
 )
 
@@ -37,6 +38,13 @@ def test_auc_matches_pairwise_count_with_ties():
     assert auc([0.9, 0.2, 0.1], [False, False, True]) == 0.0
     assert auc([1.0, 1.0], [True, False]) == 0.5
     assert np.isnan(auc([0.3, 0.4], [False, False]))
+
+
+def test_rank_correlation_with_ties():
+    assert rank_correlation([1, 2, 3, 4], [10, 20, 30, 40]) == pytest.approx(1.0)
+    assert rank_correlation([1, 2, 3, 4], [4, 3, 2, 1]) == pytest.approx(-1.0)
+    # Ranks 1.5, 1.5, 3, 4 against 1, 2, 3, 4.
+    assert rank_correlation([1, 1, 2, 3], [1, 2, 3, 4]) == pytest.approx(0.9486832980505139)
 
 
 def test_average_precision_by_hand():
@@ -76,7 +84,7 @@ def test_probe_finds_a_planted_cell_in_frames_it_never_saw():
     # Channels that carry nothing give chance.
     noise = torch.randn(400, 8, 3, 3, generator=torch.Generator().manual_seed(3))
     shuffled = per_class_auc(probe_scores(probe, noise), yt.numpy(), mt.numpy())
-    assert mean_auc(shuffled) == pytest.approx(0.5, abs=0.1)
+    assert mean_auc(shuffled.values()) == pytest.approx(0.5, abs=0.1)
 
 
 def test_masked_rows_do_not_move_the_probe():
