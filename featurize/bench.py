@@ -11,7 +11,10 @@ per-frame decoding (the stage as it was), float32 with batched decoding, the fas
 profile's ``precision``, ``openvino_bfloat16`` if that is float32) and torch's bfloat16
 autocast when the fast path is another one, each end to end and bare, and their features
 against float32's. The last JSON object holds ``fp32_frames_per_s``,
-``frames_per_s``, ``speedup_vs_fp32``, ``end_to_end_over_bare`` and ``cosine_vs_fp32``.
+``frames_per_s``, ``speedup_vs_fp32``, ``end_to_end_over_bare`` and ``cosine_vs_fp32``, and
+``end_to_end_ceiling_over_bare``: what end to end could reach at best with decoding and the
+encoder sharing the machine's cores (``ceiling_over_bare``), from the measured decoding and
+forward rates.
 
 Frames come from ``datasets/rollouts/val`` when it is there (the validation split), else from
 a random-policy split recorded here at the profile's render size.
@@ -20,6 +23,7 @@ a random-policy split recorded here at the profile's render size.
 from __future__ import annotations
 
 import dataclasses
+import os
 import shutil
 import tempfile
 import time
@@ -144,6 +148,17 @@ def fidelity(a: np.ndarray, ref: np.ndarray) -> dict:
     }
 
 
+def ceiling_over_bare(forward_fps: float, decode_fps: float, threads: int, cpus: int) -> float:
+    """The most end to end can reach of the bare forward when decoding (one thread, at
+    ``decode_fps``) and the encoder (``threads`` threads, at ``forward_fps``) share ``cpus``
+    cores: the encoder's pass and the decoding need ``threads / forward_fps + 1 / decode_fps``
+    core-seconds a frame, done at best on ``min(cpus, threads + 1)`` cores at once, and never
+    faster than the forward alone or the one decoding thread."""
+    work = threads / forward_fps + 1 / decode_fps
+    fps = min(forward_fps, decode_fps, min(cpus, threads + 1) / work)
+    return fps / forward_fps
+
+
 def bench_rgb_paths(frames_root: Path, spec, fcfg, out: Path, limit: int, repeats: int) -> dict:
     """The rgb encoder's float32 path as it was (per-frame decoding) against the fast path
     (``spec``'s precision, a batch's frames decoded in one pass), side by side: end to end
@@ -176,8 +191,13 @@ def bench_rgb_paths(frames_root: Path, spec, fcfg, out: Path, limit: int, repeat
         for k in paths:
             path = out / k / "train" / "rgb"
             e2e[k] = max(e2e[k], _end_to_end(frames[k], encs[k], fcfg, path))
-    loader = torch.utils.data.DataLoader(frames["fp32"], batch_size=fcfg.batch_size)
-    batches = [{k: v for k, v in b.items() if k != "row"} for b in loader]
+    # Decoding alone, as the fast path decodes (a batch's frames in one pass per video file).
+    loader = torch.utils.data.DataLoader(frames["fast"], batch_size=fcfg.batch_size)
+    decode_fps = 0.0
+    for _ in range(repeats):
+        t = time.perf_counter()
+        batches = [{k: v for k, v in b.items() if k != "row"} for b in loader]
+        decode_fps = max(decode_fps, n / (time.perf_counter() - t))
     bare = {k: 0.0 for k in ("fp32", "fast", "torch_bf16") if k in paths}
     for _ in range(repeats):
         for k in bare:
@@ -210,6 +230,13 @@ def bench_rgb_paths(frames_root: Path, spec, fcfg, out: Path, limit: int, repeat
         "forward_speedup_vs_fp32": round(bare["fast"] / bare["fp32"], 3),
         "fp32_end_to_end_over_bare": round(e2e["fp32"] / bare["fp32"], 3),
         "end_to_end_over_bare": round(e2e["fast"] / bare["fast"], 3),
+        "decode_fps": round(decode_fps, 2),
+        "end_to_end_ceiling_over_bare": round(
+            ceiling_over_bare(
+                bare["fast"], decode_fps, torch.get_num_threads(), len(os.sched_getaffinity(0))
+            ),
+            3,
+        ),
         "cosine_vs_fp32": fid["cosine_mean"],
         "cosine_min_vs_fp32": fid["cosine_min"],
         "relative_error_vs_fp32": fid["relative_error"],

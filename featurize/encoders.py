@@ -191,3 +191,13 @@ class Encoder:
 def storage_dtype(declared: str, float_dtype: str) -> np.dtype:
     """``float`` outputs are stored at the configured precision; others as declared."""
     return np.dtype(float_dtype if declared == "float" else declared)
+
+
+def to_storage(x: torch.Tensor, dtype: np.dtype) -> np.ndarray:
+    """``x`` as a NumPy array of ``dtype``. Floats are cast by torch, which rounds to nearest
+    even as NumPy does (the same bits, infinities and subnormals included) but in vector
+    instructions: NumPy's float32 to float16 cast costs about 0.7 ms per 1280x7x7 map on these
+    CPUs, as much as a tenth of the encoder's pass."""
+    if x.dtype.is_floating_point and np.issubdtype(dtype, np.floating):
+        return x.to(getattr(torch, np.dtype(dtype).name)).numpy()
+    return x.numpy().astype(dtype)

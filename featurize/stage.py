@@ -35,7 +35,7 @@ from featurize import registry
 from featurize.cache import CacheError, write_cache
 from featurize.compute import float32_compute, prefetched
 from featurize.config import FeaturizeConfig, settings_record
-from featurize.encoders import Encoder, storage_dtype
+from featurize.encoders import Encoder, storage_dtype, to_storage
 from featurize.expected import (
     DEFAULT_OUT,
     DEFAULT_ROLLOUTS,
@@ -54,9 +54,9 @@ def _worker_init(_):
     torch.set_num_threads(1)  # decoding workers must not compete with the encoder's threads
 
 
-def _check_finite(name: str, a: np.ndarray, rows: np.ndarray, frames: FrameSource, modality: str):
-    if np.issubdtype(a.dtype, np.floating):
-        bad = ~np.isfinite(a.reshape(len(a), -1)).all(1)
+def _check_finite(name: str, a: torch.Tensor, rows: np.ndarray, frames: FrameSource, modality: str):
+    if a.dtype.is_floating_point:
+        bad = (~torch.isfinite(a.reshape(len(a), -1)).all(1)).numpy()
         if bad.any():
             where = [frames.items[int(r)] for r in rows[bad][:5]]
             raise CacheError(f"{modality}: NaN or Inf in {name!r} at (scene, state) {where}")
@@ -194,13 +194,14 @@ def _featurize_locked(
             with float32_compute():
                 result = encoder(batch)
             for name, (shape, _) in encoder.outputs.items():
-                a = result[name].numpy()
+                a = result[name]
                 if a.shape[1:] != tuple(shape):
                     raise RuntimeError(
-                        f"{encoder.name} gave {name} of shape {a.shape[1:]}, declared {shape}"
+                        f"{encoder.name} gave {name} of shape {tuple(a.shape[1:])}, declared "
+                        f"{shape}"
                     )
                 _check_finite(name, a, row, frames, encoder.modality)
-                pending[name].append(a.astype(dtypes[name]))
+                pending[name].append(to_storage(a, dtypes[name]))
             filled += len(row)
             bar.update(len(row))
             if filled == span[shard][1] - span[shard][0]:

@@ -19,7 +19,7 @@ import yaml
 from featurize import registry
 from featurize.cache import CacheError, open_cache, write_cache
 from featurize.config import FeaturizeConfig, ModalityConfig, featurize_config
-from featurize.encoders import WeightsMissingError, build_encoder, storage_dtype
+from featurize.encoders import WeightsMissingError, build_encoder, storage_dtype, to_storage
 from featurize.expected import expected_for
 from featurize.frames import SimFrames
 from featurize.stage import featurize_split
@@ -94,6 +94,23 @@ def test_declared_outputs_match(key):
         assert out[k].dtype == want, k
         assert storage_dtype(dtype, "float16") == (np.float16 if dtype == "float" else dtype)
     assert torch.isfinite(out["features"].float()).all()
+
+
+def test_storage_cast_is_numpys_bit_for_bit():
+    """The stage casts by torch; a cache must hold NumPy's bits (round to nearest even)."""
+    rng = np.random.default_rng(0)
+    x = rng.standard_normal(20_000) * np.exp(rng.uniform(-30, 13, 20_000))
+    # Ties at float16's resolution, its largest finite value and what rounds past it, the
+    # smallest subnormal and half of it, signed zero and infinities.
+    edge = [1 + 2**-11, 1 + 3 * 2**-11, 65504, 65519.9, 65520, 2**-24, 2**-25, -0.0, np.inf]
+    x = np.concatenate([x, edge, np.negative(edge)]).astype(np.float32)
+    with np.errstate(over="ignore"):
+        want = x.astype(np.float16)
+    got = to_storage(torch.from_numpy(x), np.dtype(np.float16))
+    assert got.dtype == np.float16 and np.array_equal(got.view(np.uint16), want.view(np.uint16))
+    assert to_storage(torch.from_numpy(x), np.dtype(np.float32)).tobytes() == x.tobytes()
+    flags = torch.tensor([True, False])
+    assert to_storage(flags, np.dtype(bool)).tolist() == [True, False]
 
 
 def test_paper_shapes_declared():
@@ -731,3 +748,15 @@ def test_dvc_region_stage_runs_after_rgb():
     assert "featurize/modalities/rgb.py" in region
     assert "featurize/modalities/region.py" not in rgb
     assert not any(d.startswith("datasets/features/") for d in rgb)
+
+
+def test_end_to_end_ceiling_by_hand():
+    from featurize.bench import ceiling_over_bare
+
+    # 2 encoder threads at 100 frames/s and decoding at 100: 0.03 core-s a frame on 2 cores.
+    assert ceiling_over_bare(100, 100, threads=2, cpus=2) == pytest.approx(2 / 3)
+    # A third core takes the decoding: the forward alone sets the pace.
+    assert ceiling_over_bare(100, 100, threads=2, cpus=4) == pytest.approx(1.0)
+    # One encoder thread beside one decoding thread on 2 cores: the slower of the two.
+    assert ceiling_over_bare(100, 50, threads=1, cpus=2) == pytest.approx(0.5)
+    assert ceiling_over_bare(100, 400, threads=1, cpus=2) == pytest.approx(1.0)
