@@ -53,6 +53,18 @@ ARMS = {
         "render.width": 224,
         "render.height": 224,
     },
+    # The default's scenes with a Done out of view costing 1 or 5 in training (SAVN: the step
+    # penalty, 0.01), which makes a last-step guess no longer free.
+    "scenes4_app1_faildone1": {
+        "scenes.train_per_room_type": 4,
+        "rollouts.appearances": 1,
+        "+train.failed_done_reward": -1.0,
+    },
+    "scenes4_app1_faildone5": {
+        "scenes.train_per_room_type": 4,
+        "rollouts.appearances": 1,
+        "+train.failed_done_reward": -5.0,
+    },
     "scenes12_app1": {
         "scenes.train_per_room_type": 12,
         "rollouts.appearances": 1,

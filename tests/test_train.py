@@ -70,6 +70,20 @@ def test_env_golden_episodes():
     assert env.done.tolist() == [True] and env.success.tolist() == [False]
 
 
+def test_failed_done_reward_costs_only_a_wrong_done():
+    env = NavEnv(line_world(), failed_done_reward=-1.0)
+    env.reset([0, 0, 0, 0], [SINK] * 4, [0, 1, 2, 0], 30)
+    r, done = env.step(torch.tensor([DONE, MOVE_AHEAD, DONE, LOOK_DOWN]))
+    # A Done out of view pays -1; a move, a look and a Done in view keep SAVN's rewards.
+    assert r.tolist() == pytest.approx([-1.0, STEP_PENALTY, SUCCESS_REWARD, STEP_PENALTY])
+    assert done.tolist() == [True, False, True, False]
+    # A finished episode earns nothing, whatever it is sent.
+    r, _ = env.step(torch.tensor([DONE, DONE, DONE, DONE]))
+    assert r.tolist() == pytest.approx([0.0, SUCCESS_REWARD, 0.0, -1.0])
+    with pytest.raises(Exception, match="failed_done_reward"):
+        TrainConfig(failed_done_reward=0.5)
+
+
 def test_env_steps_many_episodes_at_once():
     env = NavEnv(line_world())
     env.reset([0, 0, 0], [SINK] * 3, [0, 1, 2], 30)

@@ -128,6 +128,11 @@ class TrainConfig:
     single states are large matrix products, where bfloat16 pays, while the episodes' small
     per-step batches may run faster in float32); with ``precision: bfloat16`` they are
     bfloat16 whatever this says."""
+    failed_done_reward: float = -0.01
+    """Reward of a training episode's Done taken without the target in view (SAVN: -0.01, the
+    step penalty, so that a Done is a free guess at the end of a 30-step episode). A lower one
+    is not in the paper: it makes a wrong Done cost something. Validation and evaluation keep
+    SAVN's rewards whatever this says."""
     normalize_features: bool = False
     """Standardise every cached feature per channel with the training caches' mean and std (kept
     in the checkpoint). Not in the paper (off at its scale); it speeds learning up at small ones."""
@@ -165,6 +170,10 @@ class TrainConfig:
             self.lr > 0 and self.adam_eps > 0 and self.inner_lr >= 0 and self.imitation_lr >= 0
         ):
             raise ConfigError("train.lr and adam_eps must be > 0, inner_lr >= 0")
+        if not self.failed_done_reward <= 0:
+            raise ConfigError(
+                f"train.failed_done_reward must be <= 0, got {self.failed_done_reward}"
+            )
         if not (0 < self.gamma <= 1 and 0 <= self.gae_tau <= 1 and 0 <= self.dropout < 1):
             raise ConfigError("train.gamma, gae_tau or dropout out of range")
         if not self.seeds or len(set(self.seeds)) != len(self.seeds) or min(self.seeds) < 0:

@@ -265,6 +265,7 @@ def start_run(cfg, tc, vc, variant, out, fresh, scenes) -> Run:
         torch.set_num_threads(tc.threads)
     (out / "checkpoints").mkdir(parents=True, exist_ok=True)
     train_split = load_split(cfg, tc, vc, "train", device, (scenes or {}).get("train"))
+    train_split.env.failed_done_reward = tc.failed_done_reward
     val_split = load_split(cfg, tc, vc, "val", device, (scenes or {}).get("val"), appearance=0)
     targets = target_table(device, tc.target_embedding)
     train_split.targets = val_split.targets = targets

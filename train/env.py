@@ -4,7 +4,8 @@ SAVN's rules (``shared/notes/savn-reference.md``): reward +5 when Done is taken 
 instance of the target class visible, -0.01 for every other step (a failed Done included);
 Done always ends the episode; an episode also ends at its step cap (30 in training, 100 in
 evaluation, 200 in living rooms). A failed move leaves the state unchanged (the graph's
-next-state table already maps it to itself).
+next-state table already maps it to itself). ``failed_done_reward`` may make a Done out of
+view cost more than a step in training (not in the paper; ``TrainConfig.failed_done_reward``).
 """
 
 from __future__ import annotations
@@ -124,9 +125,10 @@ class GraphTables:
 class NavEnv:
     """A batch of N episodes on ``GraphTables``; all state is (N,) tensors on one device."""
 
-    def __init__(self, tables: GraphTables):
+    def __init__(self, tables: GraphTables, failed_done_reward: float = STEP_PENALTY):
         self.tables = tables
         self.device = tables.next_state.device
+        self.failed_done_reward = failed_done_reward  # a Done out of view (SAVN: a step's)
 
     def reset(self, scene, target, start, max_steps) -> None:
         """Start N episodes: scene index (K), target class index (C), global start state, cap."""
@@ -158,7 +160,9 @@ class NavEnv:
         active = ~self.done
         is_done = action == DONE
         hit = is_done & t.visible[self.state, self.target] & active
-        reward = torch.where(hit, SUCCESS_REWARD, STEP_PENALTY) * active
+        missed = is_done & ~hit
+        reward = torch.where(hit, SUCCESS_REWARD, STEP_PENALTY)
+        reward = torch.where(missed, self.failed_done_reward, reward) * active
         self.state = torch.where(active, t.next_state[self.state, action], self.state)
         self.steps += active
         self.success |= hit
