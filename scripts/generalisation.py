@@ -35,9 +35,12 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+DEFAULT_SCENES = {"scenes.train_per_room_type": 4, "rollouts.appearances": 1}
+"""The ``default`` profile's training scenes, which the arms below it vary one setting of."""
+
 ARMS = {
     "scenes2_app1": {"scenes.train_per_room_type": 2, "rollouts.appearances": 1},
-    "scenes4_app1": {"scenes.train_per_room_type": 4, "rollouts.appearances": 1},
+    "scenes4_app1": DEFAULT_SCENES,
     "scenes2_app2": {"scenes.train_per_room_type": 2, "rollouts.appearances": 2},
     # More small rooms need more layout draws (a successful draw is the same scene either way).
     "scenes8_app1": {
@@ -47,24 +50,12 @@ ARMS = {
     },
     # The default's scenes rendered at EfficientNet-Lite0's own input size (the default's
     # 128x128 frames are upsampled to 224x224 before the encoder).
-    "scenes4_app1_r224": {
-        "scenes.train_per_room_type": 4,
-        "rollouts.appearances": 1,
-        "render.width": 224,
-        "render.height": 224,
-    },
+    "scenes4_app1_r224": {**DEFAULT_SCENES, "render.width": 224, "render.height": 224},
     # The default's scenes with a Done out of view costing 1 or 5 in training (SAVN: the step
-    # penalty, 0.01), which makes a last-step guess no longer free.
-    "scenes4_app1_faildone1": {
-        "scenes.train_per_room_type": 4,
-        "rollouts.appearances": 1,
-        "+train.failed_done_reward": -1.0,
-    },
-    "scenes4_app1_faildone5": {
-        "scenes.train_per_room_type": 4,
-        "rollouts.appearances": 1,
-        "+train.failed_done_reward": -5.0,
-    },
+    # penalty, 0.01), which makes a last-step guess no longer free. The key is not in conf/
+    # (no profile sets it), so Hydra's override adds it: ``+``.
+    "scenes4_app1_faildone1": {**DEFAULT_SCENES, "+train.failed_done_reward": -1.0},
+    "scenes4_app1_faildone5": {**DEFAULT_SCENES, "+train.failed_done_reward": -5.0},
     "scenes12_app1": {
         "scenes.train_per_room_type": 12,
         "rollouts.appearances": 1,

@@ -160,9 +160,8 @@ class NavEnv:
         active = ~self.done
         is_done = action == DONE
         hit = is_done & t.visible[self.state, self.target] & active
-        missed = is_done & ~hit
-        reward = torch.where(hit, SUCCESS_REWARD, STEP_PENALTY)
-        reward = torch.where(missed, self.failed_done_reward, reward) * active
+        cost = torch.where(is_done, self.failed_done_reward, STEP_PENALTY)
+        reward = torch.where(hit, SUCCESS_REWARD, cost) * active
         self.state = torch.where(active, t.next_state[self.state, action], self.state)
         self.steps += active
         self.success |= hit
