@@ -114,7 +114,9 @@ def test_split_data_reads_every_state_with_its_scene_targets(tiny_cfg, tmp_path)
     from train.synthetic import synthetic_config, write_synthetic_caches
 
     cfg = synthetic_config(tiny_cfg)
-    scenes = [get_scene(i.id, cfg) for i in scene_ids(cfg.scenes) if i.split == "train"][:2]
+    scenes = [
+        get_scene(i.id, cfg, store=None) for i in scene_ids(cfg.scenes) if i.split == "train"
+    ][:2]
     write_synthetic_caches(tmp_path, "train", scenes, ("rgb",))
     tc = TrainConfig(features=str(tmp_path))
     split = load_split(cfg, tc, VariantConfig(inputs=("rgb",)), "train", "cpu", scenes)
