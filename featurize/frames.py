@@ -15,7 +15,9 @@ encoder runs here.
   A loader's batch (``__getitems__``) decodes its rgb frames in one pass per video file: the
   container opened once, frames close ahead of the last one decoded reached by decoding on,
   others by a seek to their keyframe (the same pixels as LeRobot's per-frame decode, which
-  opens the file and seeks for every frame: about six times the cost).
+  opens the file and seeks for every frame: about six times the cost), and its parquet columns
+  (depth, masks, objects) in one Arrow read (``RolloutDataset.read_columns``: the same values and
+  dtypes as LeRobot's row formatting, which builds Python lists of every mask).
 - :class:`SimFrames` renders the states with the simulator (tests, benchmarks, no dataset).
 
 Either may be given the rgb modality's feature cache (:meth:`FrameSource.use_rgb_cache`), which
@@ -214,13 +216,15 @@ class RolloutFrames(FrameSource):
 
     def __getitems__(self, rows):
         rows = [int(r) for r in rows]
+        columns = [f for f in self._features if f != OBS_RGB]
+        read = self.dataset.read_columns([self.frames[r] for r in rows], columns)
         if self._rgb_at is None or not self.batch_decode:
-            return super().__getitems__(rows)
+            return [self._item(r, self.load(r, columns=read[i])) for i, r in enumerate(rows)]
         try:
             rgb = decode_frames([self._rgb_at[r] for r in rows], self.dataset.lerobot.tolerance_s)
         except Exception:  # LeRobot's per-frame path names the damaged file
             return super().__getitems__(rows)
-        return [self._item(r, self.load(r, rgb[i])) for i, r in enumerate(rows)]
+        return [self._item(r, self.load(r, rgb[i], read[i])) for i, r in enumerate(rows)]
 
     def row_meta(self):
         return {
@@ -237,11 +241,16 @@ class RolloutFrames(FrameSource):
 
         return dataset_fingerprint(file_fingerprint(self.root / ROLLOUTS_META), self.max_frames)
 
-    def load(self, row, rgb: np.ndarray | None = None):
+    def load(self, row, rgb: np.ndarray | None = None, columns: dict | None = None):
         # Only the features the keys need: no video stream is decoded unless rgb is asked for
-        # and not given (decoded already, for a whole batch), and then only that one.
-        features = [f for f in self._features if rgb is None or f != OBS_RGB]
-        x = self.dataset.read(self.frames[row], features) if features else {}
+        # and not given (decoded already, for a whole batch), and then only that one; no parquet
+        # column is read when ``columns`` holds them (read for a whole batch).
+        features = [f for f in self._features if (rgb is None or f != OBS_RGB)]
+        if columns is not None:
+            features = [f for f in features if f not in columns]
+        x = dict(columns or {})
+        if features:
+            x.update(self.dataset.read(self.frames[row], features))
         out = {}
         if rgb is not None:
             out["rgb"] = rgb

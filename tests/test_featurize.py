@@ -354,6 +354,31 @@ def test_semantic_grid_and_depth_map_values():
     np.testing.assert_array_equal(depth(b)["features"][:, 0], b["depth"])
 
 
+@pytest.mark.parametrize(
+    "h,w,grid", [(128, 128, 7), (64, 64, 7), (48, 64, 4), (37, 100, 7), (5, 9, 3)]
+)
+def test_class_occupancy_is_the_pooled_one_hot_masks(h, w, grid):
+    """The pixel counts per cell give the one-hot masks' adaptive average pooling (overlapping
+    cells where the grid does not divide the size): within 1 ulp in float32, and the same
+    float16 values that the cache stores; a label outside the classes is refused."""
+    import torch.nn.functional as F
+
+    from featurize.modalities.segmentation import class_occupancy
+
+    g = torch.Generator().manual_seed(h * w + grid)
+    labels = torch.randint(0, len(CLASSES), (6, h, w), generator=g, dtype=torch.uint8)
+    labels[1] = 3  # one class over the whole frame
+    labels[2, : h // 2] = len(CLASSES) - 1  # the last class (PyTorch's scalar tail)
+    onehot = F.one_hot(labels.long(), len(CLASSES)).permute(0, 3, 1, 2).float()
+    want = F.adaptive_avg_pool2d(onehot, grid)
+    got = class_occupancy(labels, len(CLASSES), grid)
+    assert got.dtype == torch.float32 and got.shape == want.shape
+    torch.testing.assert_close(got, want, rtol=2**-23, atol=0)
+    assert torch.equal(got.half(), want.half())
+    with pytest.raises(ValueError, match="semantic labels"):
+        class_occupancy(torch.full((1, h, w), len(CLASSES)), len(CLASSES), grid)
+
+
 @pytest.mark.parametrize("profile", ["tiny", "default"])
 def test_profiles_store_depth_at_the_render_size(profile):
     """No upsampled copy on disk (training resizes any map to 384x512 itself)."""

@@ -202,6 +202,30 @@ def test_reader_maps_state_keys_to_frames(rollout_env):
     assert meta["splits"]["train"]["frames"] == STEPS
 
 
+def test_read_columns_equals_read_row_by_row(rollout_env):
+    """The batched Arrow read gives every numeric column's values, shapes and dtypes as
+    LeRobot's per-row formatting does, for frames in any order and repeated; a text column is
+    refused with the method to use."""
+    import torch
+
+    from pipeline.rollouts.reader import RolloutDataset
+
+    ds = RolloutDataset(rollout_env["out"] / "train")
+    features = ds.lerobot.meta.features
+    columns = [k for k, f in features.items() if f["dtype"] not in ("video", "string")]
+    assert {OBS_DEPTH, OBS_SEMANTIC, f"{OBS_OBJECTS}.box", OBS_STATE} <= set(columns)
+    frames = [STEPS - 1, 0, 3, 3, 1]
+    got = ds.read_columns(frames, columns)
+    for i, row in zip(frames, got, strict=True):
+        want = ds.read(i, columns)
+        assert row.keys() == want.keys()
+        for k in columns:
+            assert row[k].dtype == want[k].dtype and row[k].shape == want[k].shape, k
+            assert torch.equal(row[k], want[k]), k
+    with pytest.raises(TypeError, match="read\\(\\)"):
+        ds.read_columns([0], [STATE_KEY])
+
+
 def _decoded(root: Path) -> list[dict]:
     from pipeline.rollouts.reader import RolloutDataset
 

@@ -8,7 +8,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
-import torch.nn.functional as F
 
 from featurize import registry
 from featurize.config import ModalityConfig
@@ -74,8 +73,34 @@ class SemanticGrid(Encoder):
         return [spec.grid, spec.grid]
 
     def encode(self, batch):
-        onehot = F.one_hot(batch["semantic"].long(), len(CLASSES)).permute(0, 3, 1, 2).float()
-        return {"features": F.adaptive_avg_pool2d(onehot, self.spec.grid)}
+        return {"features": class_occupancy(batch["semantic"], len(CLASSES), self.spec.grid)}
+
+
+def class_occupancy(labels: torch.Tensor, classes: int, grid: int) -> torch.Tensor:
+    """(B, classes, grid, grid) float32: the fraction of each cell's pixels of each class, over
+    the cells of adaptive average pooling (cell i spans floor(i H / g) to ceil((i + 1) H / g), so
+    cells overlap where g does not divide H): the one-hot masks' ``adaptive_avg_pool2d`` without
+    building them (a pixel count per class and cell; about thirty times faster at 128x128 and 55
+    classes). The count is divided by the cell's area once. PyTorch's kernel divides the channels
+    it vectorises that way and the rest by height then width, 1 ulp apart in float32 at most;
+    float16 storage gives the same values either way for cells up to 64 x 64 (checked for every
+    count)."""
+    b, h, w = labels.shape
+    if labels.numel() and not 0 <= int(labels.min()) <= int(labels.max()) < classes:
+        raise ValueError(
+            f"semantic labels must be in 0..{classes - 1}: re-run `dvc repro rollouts`"
+        )
+    out = torch.empty(b, classes, grid, grid)
+    offset = (torch.arange(b) * classes)[:, None]
+    labels = labels.long()
+    for i in range(grid):
+        y0, y1 = i * h // grid, -(-(i + 1) * h // grid)
+        for j in range(grid):
+            x0, x1 = j * w // grid, -(-(j + 1) * w // grid)
+            cell = labels[:, y0:y1, x0:x1].reshape(b, -1) + offset
+            counts = torch.bincount(cell.reshape(-1), minlength=b * classes).view(b, classes)
+            out[:, :, i, j] = counts.float() / float((y1 - y0) * (x1 - x0))
+    return out
 
 
 @SEGMENTATION.processor("segmentation")

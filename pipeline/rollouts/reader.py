@@ -164,6 +164,28 @@ class RolloutDataset:
                     ) from None
         return _as_depth_map(out)
 
+    def read_columns(self, indices, columns) -> list[dict]:
+        """``read(i, columns)`` of every frame in ``indices`` for numeric parquet ``columns``, in
+        one read: the same values, shapes and dtypes (LeRobot's per-row formatting makes Python
+        lists of every mask and then tensors of them, int64 for integers and float32 for
+        floats; here the Arrow columns become arrays directly, about twenty times faster)."""
+        import torch
+
+        indices, columns = [int(i) for i in indices], list(columns)
+        if not columns:
+            return [{} for _ in indices]
+        view = self.__dict__.setdefault("_arrow_views", {})
+        key = tuple(columns)
+        if key not in view:
+            view[key] = self.lerobot.hf_dataset.select_columns(columns).with_format("arrow")
+        table = view[key][indices]
+        arrays = {c: _as_row_dtype(_arrow_numpy(table.column(c), c)) for c in columns}
+        out = [{} for _ in indices]
+        for c, a in arrays.items():
+            for k, row in enumerate(torch.from_numpy(a).unbind(0)):
+                out[k][c] = row
+        return [_as_depth_map(x) for x in out]
+
     def _columns(self, columns: tuple[str, ...]):
         """The parquet rows restricted to ``columns`` (LeRobot's torch formatting kept)."""
         cache = self.__dict__.setdefault("_column_views", {})
@@ -263,6 +285,32 @@ class RolloutDataset:
     def _known(self, scene_id: str) -> None:
         if scene_id not in self.meta["scenes"]:
             raise KeyError(f"{scene_id} is not in {self.root}; it holds {self.scene_ids}")
+
+
+def _arrow_numpy(column, name: str) -> np.ndarray:
+    """A numeric Arrow column (plain, fixed-size list or Hugging Face ``ArrayND``) as one array
+    (rows, *shape)."""
+    import pyarrow as pa
+
+    array = column.combine_chunks()
+    if isinstance(array.type, pa.ExtensionType):  # datasets' Array2D..Array5D
+        return np.asarray(array.to_numpy())
+    if pa.types.is_fixed_size_list(array.type):
+        return array.flatten().to_numpy().reshape(len(array), array.type.list_size)
+    if pa.types.is_integer(array.type) or pa.types.is_floating(array.type):
+        return array.to_numpy()
+    raise TypeError(f"column {name!r} ({array.type}) is not numeric: read it with read()")
+
+
+def _as_row_dtype(a: np.ndarray) -> np.ndarray:
+    """The dtype ``torch.tensor`` gives the Python values of LeRobot's row formatting."""
+    if a.dtype.kind == "b":
+        return a
+    if a.dtype.kind in "iu":
+        return a.astype(np.int64)
+    if a.dtype.kind == "f":
+        return a.astype(np.float32)
+    raise TypeError(f"unexpected column dtype {a.dtype}")
 
 
 def _as_depth_map(item: dict) -> dict:
