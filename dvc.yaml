@@ -914,7 +914,7 @@ stages:
           cache: false
   report:
     cmd: python -m pipeline report --evals datasets/eval --out reports/eval --metrics reports/metrics.json
-      --timing reports/timing --models datasets/models
+      --timing reports/timing --timing-out reports/timing --models datasets/models
     deps:
     - datasets/scenes
     - datasets/eval/baseline
@@ -1038,6 +1038,11 @@ stages:
     - variants.region_attention
     outs:
     - reports/eval
+    - reports/timing/report.md:
+        cache: false
     metrics:
     - reports/metrics.json:
+        cache: false
+    plots:
+    - reports/timing/inference_time.png:
         cache: false

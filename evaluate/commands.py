@@ -18,6 +18,7 @@ from pipeline.provenance import provenance
 from pipeline.sim.store import DEFAULT_STORE
 
 EVAL_ROOT = Path("datasets/eval")
+REPORT_ROOT = Path("reports/eval")
 TIMING_ROOT = Path("reports/timing")
 """Wall-clock measurements of each evaluation, kept apart from the evaluation folder, which
 holds only what the same inputs reproduce byte for byte, so DVC sees an unchanged evaluation
@@ -81,7 +82,7 @@ def register(sub) -> None:
     p = sub.add_parser("report", help="the Markdown report, plots and DVC metrics of evaluations")
     add_profile_args(p)
     p.add_argument("--evals", type=Path, default=EVAL_ROOT)
-    p.add_argument("--out", type=Path, default=Path("reports/eval"))
+    p.add_argument("--out", type=Path, default=REPORT_ROOT)
     p.add_argument("--metrics", type=Path, default=Path("reports/metrics.json"))
     p.add_argument(
         "--models",
@@ -94,6 +95,13 @@ def register(sub) -> None:
         type=Path,
         help="folder of the evaluations' NAME.json and NAME.steps.json timing files "
         "(default: EVALS/NAME.timing.json where it exists, else reports/timing)",
+    )
+    p.add_argument(
+        "--timing-out",
+        type=Path,
+        help="folder for the wall-clock figures (report.md: ms per step, speech seconds; "
+        "inference_time.png: Fig. 7), kept out of --out, which the same evaluations reproduce "
+        "byte for byte (default: reports/timing for the default --out, else OUT.timing)",
     )
     p.add_argument(
         "--perception",
@@ -316,6 +324,12 @@ def _attention_figure(agent, scenes, records, split, cfg) -> list[Path]:
     return []
 
 
+def _timing_out(out: Path) -> Path:
+    """Where the report's wall-clock figures go by default: ``reports/timing`` for the default
+    report folder, else ``OUT.timing`` beside the ``--out`` given."""
+    return TIMING_ROOT if Path(out) == REPORT_ROOT else out.with_name(f"{out.name}.timing")
+
+
 def timing_path(args, out: Path) -> Path:
     """The timing summary: ``--timing``, else ``reports/timing/NAME.json`` for the default
     output folder, else ``OUT.timing.json`` beside an output folder given with ``--out``; the
@@ -394,6 +408,7 @@ def cmd_report(args) -> int:
             args.timing,
             args.models,
             args.perception,
+            args.timing_out or _timing_out(args.out),
         )
     print(path)
     return 0

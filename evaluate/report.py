@@ -128,7 +128,12 @@ def write_report(
     timing_root: Path | None = None,
     models_root: Path | None = None,
     perception_root: Path | None = None,
+    timing_out: Path | None = None,
 ) -> Path:
+    """The report folder ``out`` (what the same evaluations reproduce byte for byte) and, when
+    ``timing_out`` is given, the wall-clock figures in that folder: ``report.md`` (ms per policy
+    step, speech seconds per command) and ``inference_time.png`` (Fig. 7). They are measured on
+    each run, so they stay out of ``out``, which DVC hashes."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -146,7 +151,65 @@ def write_report(
             md.write_text(md.read_text() + perception_markdown(perception, perception_root))
     if metrics_path is not None:  # DVC's metrics file, outside the report folder (an output)
         write_text(metrics_path, flat)
+    if timing_out is not None:
+        write_timing_report(cfg, evals, Path(timing_out))
     return out / "report.md"
+
+
+TIMING_REPORT = "report.md"
+TIMING_FIGURE = "inference_time.png"
+
+
+def write_timing_report(cfg, evals: dict, out: Path) -> Path:
+    """``out/report.md`` and ``out/inference_time.png``: the evaluations' wall-clock figures
+    (each file written atomically; other files in ``out``, such as the timing summaries the
+    figures are read from, are left alone)."""
+    import io
+
+    from pipeline.outputs import write_bytes
+
+    png = io.BytesIO()
+    plot_inference_time(evals, png)  # matplotlib's default format: PNG
+    write_bytes(out / TIMING_FIGURE, png.getvalue())
+    write_text(out / TIMING_REPORT, timing_markdown(cfg, evals))
+    return out / TIMING_REPORT
+
+
+def timing_markdown(cfg, evals: dict[str, dict]) -> str:
+    lines = [
+        "# MVV-IN evaluation report: wall-clock figures",
+        "",
+        f"Profile `{cfg.profile}`; split `{next(iter(evals.values()))['metrics']['split']}`. "
+        "Measured on the machine that ran the evaluations, so they change from run to run; the "
+        "navigation figures are in the report itself.",
+        "",
+        "## Inference speed",
+        "",
+        "| agent | ms per step (mean) | p95 | steps |",
+        "|---|---|---|---|",
+    ]
+    for name in ordered(evals):
+        lat = evals[name]["latency"]
+        if lat.get("mean_ms") is not None:
+            lines.append(
+                f"| {name} | {lat['mean_ms']:.3f} | {lat['p95_ms']:.3f} | {lat['steps']} |"
+            )
+    seconds = {n: evals[n].get("speech_seconds") for n in ordered(evals)}
+    if any(v is not None for v in seconds.values()):
+        lines += [
+            "",
+            "## Speech",
+            "",
+            "| agent | speech seconds per command |",
+            "|---|---|",
+            *(f"| {n} | {v:.3f} |" for n, v in seconds.items() if v is not None),
+        ]
+    lines += [
+        "",
+        f"![cumulative inference time (the paper's Fig. 7)]({TIMING_FIGURE})",
+        "",
+    ]
+    return "\n".join(lines)
 
 
 def _write_report_files(
@@ -154,7 +217,6 @@ def _write_report_files(
 ) -> None:
     plot_bars(evals, tmp / "bars.png")
     plot_success_by_length(evals, tmp / "success_by_length.png")
-    plot_inference_time(evals, tmp / "inference_time.png")
     samples = plot_trajectories(cfg, evals, tmp / "trajectories.png", scenes_store)
     extra = []
     for name in ordered(evals):
@@ -225,35 +287,26 @@ def render_markdown(
             "Success by voice minus success told the true target, on the same episodes, in "
             "points: what mishearing costs navigation.",
             "",
-            "| agent | speech target accuracy | success by voice - true target (points) "
-            "| speech seconds per command |",
-            "|---|---|---|---|",
+            "| agent | speech target accuracy | success by voice - true target (points) |",
+            "|---|---|---|",
         ]
         for name in ordered(evals):
             m = evals[name]["metrics"]
             s = m.get("speech")
             if s:
-                sec = evals[name].get("speech_seconds")
                 gap = voice_gap(m)
                 lines.append(
                     f"| {name} | {100 * s['target_accuracy']:.1f} | "
-                    f"{'-' if gap is None else f'{gap:+.1f}'} | "
-                    f"{'-' if sec is None else f'{sec:.3f}'} |"
+                    f"{'-' if gap is None else f'{gap:+.1f}'} |"
                 )
         lines.append("")
     lines += [
-        "## Inference speed",
+        "## Wall-clock figures",
         "",
-        "| agent | ms per step (mean) | p95 | steps |",
-        "|---|---|---|---|",
-    ]
-    for name in ordered(evals):
-        lat = evals[name]["latency"]
-        if lat.get("mean_ms") is not None:
-            lines.append(
-                f"| {name} | {lat['mean_ms']:.3f} | {lat['p95_ms']:.3f} | {lat['steps']} |"
-            )
-    lines += [
+        "Inference speed (ms per policy step), the cumulative inference time (the paper's "
+        "Fig. 7) and the speech seconds per command change from run to run, so they are not "
+        "in this report, which the same evaluations reproduce byte for byte: the `report` "
+        f"stage writes them to `reports/timing/{TIMING_REPORT}`.",
         "",
         "## Reference figures from the papers (AI2-THOR, not directly comparable)",
         "",
@@ -274,8 +327,6 @@ def render_markdown(
         "![SPL and success per agent](bars.png)",
         "",
         "![success against optimal length](success_by_length.png)",
-        "",
-        "![cumulative inference time (the paper's Fig. 7)](inference_time.png)",
         "",
         "![sample trajectories](trajectories.png)",
         "",

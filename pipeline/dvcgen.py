@@ -374,8 +374,8 @@ def stages(params: Mapping[str, Any]) -> dict[str, Any]:
     evals = [*(name for name, _, _ in runs), *REFERENCE_AGENTS]
     out["report"] = {
         "cmd": "python -m pipeline report --evals datasets/eval --out reports/eval --metrics "
-        "reports/metrics.json --timing reports/timing --models datasets/models"
-        + (" --perception reports/perception" if perceived else ""),
+        "reports/metrics.json --timing reports/timing --timing-out reports/timing "
+        "--models datasets/models" + (" --perception reports/perception" if perceived else ""),
         "deps": [
             "datasets/scenes",  # the sample trajectories' floor plans
             *(["reports/perception/metrics.json", *perception_plots(params)] if perceived else []),
@@ -386,8 +386,11 @@ def stages(params: Mapping[str, Any]) -> dict[str, Any]:
             *code_deps("evaluate.commands"),
         ],
         "params": _params("report", params),
-        "outs": ["reports/eval"],
+        # The wall-clock figures (ms per step, speech seconds, Fig. 7) beside the timing
+        # summaries they are read from, out of the report folder the evaluations reproduce.
+        "outs": ["reports/eval", {"reports/timing/report.md": {"cache": False}}],
         "metrics": [{"reports/metrics.json": {"cache": False}}],
+        "plots": [{"reports/timing/inference_time.png": {"cache": False}}],
     }
     return {k: v for k, v in out.items() if v is not None}
 

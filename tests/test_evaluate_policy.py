@@ -217,12 +217,44 @@ def test_report_of_every_trained_row(trained, tmp_path):
         "Segmentation + Region (Feature) | 17.27 | 48.70" in md and "not directly comparable" in md
     )
     out = tmp_path / "report"
-    for png in ("bars.png", "success_by_length.png", "inference_time.png", "trajectories.png",
+    for png in ("bars.png", "success_by_length.png", "trajectories.png",
                 "attention_region_attention.png"):  # fmt: skip
         assert (out / png).stat().st_size > 1000, png
+    # The wall-clock figures go beside the report folder, not into it.
+    assert "ms per step" not in md and "inference_time" not in md and "Wall-clock" in md
+    timing = tmp_path / "report.timing"
+    assert (timing / "inference_time.png").stat().st_size > 1000
+    assert not (out / "inference_time.png").exists()
+    timed = (timing / "report.md").read_text()
+    assert "| baseline |" in timed and "ms per step" in timed and "inference_time.png" in timed
     flat = json.loads((out / "metrics.json").read_text())
     assert flat["oracle"]["spl_all"] == 100.0 and flat["random"]["spl_all"] < 50
     assert json.loads((tmp_path / "report_metrics.json").read_text()) == flat
+
+
+def test_report_folder_does_not_change_with_the_wall_clock(trained, tmp_path):
+    """Evaluations timed anew (every step and command slower) give a report folder of the same
+    bytes; only the wall-clock report beside it changes."""
+    root, cfg, store, *_ = trained
+    evals = copy_evaluations(root, tmp_path)
+    assert run_report(root, store, evals, tmp_path / "first") == 0
+    for f in (tmp_path / "timing").glob("*.json"):
+        data = json.loads(f.read_text())
+        if f.name.endswith(".steps.json"):
+            data["episode_step_seconds"] = [
+                [3 * t for t in ep] for ep in data["episode_step_seconds"]
+            ]
+        elif "latency" in data:
+            data["latency"] = {k: v if k == "steps" else 3 * v for k, v in data["latency"].items()}
+        f.write_text(json.dumps(data))
+    assert run_report(root, store, evals, tmp_path / "second") == 0
+    first, second = tmp_path / "first", tmp_path / "second"
+    names = sorted(p.name for p in first.iterdir())
+    assert names == sorted(p.name for p in second.iterdir())
+    for name in names:
+        assert (first / name).read_bytes() == (second / name).read_bytes(), name
+    timed = [(tmp_path / f"{r}.timing/report.md").read_text() for r in ("first", "second")]
+    assert timed[0] != timed[1]
 
 
 def test_report_messages(trained, tmp_path, capsys):
