@@ -245,7 +245,7 @@ class RolloutFrames(FrameSource):
         # Only the features the keys need: no video stream is decoded unless rgb is asked for
         # and not given (decoded already, for a whole batch), and then only that one; no parquet
         # column is read when ``columns`` holds them (read for a whole batch).
-        features = [f for f in self._features if (rgb is None or f != OBS_RGB)]
+        features = [f for f in self._features if rgb is None or f != OBS_RGB]
         if columns is not None:
             features = [f for f in features if f not in columns]
         x = dict(columns or {})

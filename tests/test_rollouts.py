@@ -202,10 +202,10 @@ def test_reader_maps_state_keys_to_frames(rollout_env):
     assert meta["splits"]["train"]["frames"] == STEPS
 
 
-def test_read_columns_equals_read_row_by_row(rollout_env):
-    """The batched Arrow read gives every numeric column's values, shapes and dtypes as
-    LeRobot's per-row formatting does, for frames in any order and repeated; a text column is
-    refused with the method to use."""
+def test_read_columns_equals_lerobots_rows(rollout_env):
+    """The batched Arrow read (which ``read`` uses for numeric columns too) gives every numeric
+    column's values, shapes and dtypes as LeRobot's own item does, for frames in any order and
+    repeated; a text column is refused with the method to use, and ``read`` still gives it."""
     import torch
 
     from pipeline.rollouts.reader import RolloutDataset
@@ -217,13 +217,15 @@ def test_read_columns_equals_read_row_by_row(rollout_env):
     frames = [STEPS - 1, 0, 3, 3, 1]
     got = ds.read_columns(frames, columns)
     for i, row in zip(frames, got, strict=True):
-        want = ds.read(i, columns)
-        assert row.keys() == want.keys()
+        want = ds[i]  # LeRobot's whole item, formatted row by row
+        one = ds.read(i, columns)
+        assert row.keys() == one.keys() == set(columns)
         for k in columns:
             assert row[k].dtype == want[k].dtype and row[k].shape == want[k].shape, k
-            assert torch.equal(row[k], want[k]), k
+            assert torch.equal(row[k], want[k]) and torch.equal(one[k], want[k]), k
     with pytest.raises(TypeError, match="read\\(\\)"):
         ds.read_columns([0], [STATE_KEY])
+    assert ds.read(3, [STATE_KEY, OBS_DEPTH])[STATE_KEY] == ds[3][STATE_KEY]
 
 
 def _decoded(root: Path) -> list[dict]:

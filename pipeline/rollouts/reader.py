@@ -139,15 +139,17 @@ class RolloutDataset:
     def read(self, index: int, keys) -> dict:
         """Frame ``index`` with only the LeRobot features ``keys``: the video streams among them
         are decoded (through LeRobot's own per-key decoding, depth dequantised as in
-        ``self[index]``), the other columns read from the parquet rows; nothing else is touched.
-        The values equal those of ``self[index]`` for the same keys."""
+        ``self[index]``), the numeric columns read through :meth:`read_columns`, any other from
+        the parquet rows as LeRobot formats them; nothing else is touched. The values equal
+        those of ``self[index]`` for the same keys."""
         index, keys = int(index), tuple(keys)
         lerobot = self.lerobot
         videos = [k for k in keys if k in lerobot.meta.video_keys]
-        columns = tuple(k for k in keys if k not in videos)
-        out = {}
-        if columns:
-            out.update(self._columns(columns)[index])
+        numeric = [k for k in keys if k not in videos and self._numeric(k)]
+        others = tuple(k for k in keys if k not in videos and k not in numeric)
+        out = self.read_columns([index], numeric)[0]
+        if others:
+            out.update(self._columns(others)[index])
         if videos:
             ts, ep = float(self._timing["timestamp"][index]), int(self._timing["episode"][index])
             # DatasetReader._query_videos is what LeRobotDataset.__getitem__ runs for every video
@@ -185,6 +187,10 @@ class RolloutDataset:
             for k, row in enumerate(torch.from_numpy(a).unbind(0)):
                 out[k][c] = row
         return [_as_depth_map(x) for x in out]
+
+    def _numeric(self, key: str) -> bool:
+        """Whether ``key`` is a numeric column (what :meth:`read_columns` reads)."""
+        return self.lerobot.meta.features.get(key, {}).get("dtype") not in (None, "string", "video")
 
     def _columns(self, columns: tuple[str, ...]):
         """The parquet rows restricted to ``columns`` (LeRobot's torch formatting kept)."""
