@@ -114,7 +114,21 @@ stages:
     - scenes
     - render
     - visibility
-    - rollouts
+    - rollouts.policy
+    - rollouts.random_steps
+    - rollouts.episodes_per_scene
+    - rollouts.seed
+    - rollouts.fps
+    - rollouts.max_objects
+    - rollouts.rgb_codec
+    - rollouts.rgb_crf
+    - rollouts.rgb_preset
+    - rollouts.video_gop
+    - rollouts.encoder_threads
+    - rollouts.chunk_frames
+    - rollouts.splits
+    - rollouts.scenes
+    - rollouts.appearances
     outs:
     - datasets/rollouts
   featurize:
@@ -235,7 +249,6 @@ stages:
       params:
       - featurize.splits
       - featurize.batch_size
-      - featurize.workers
       - featurize.device
       - featurize.threads
       - featurize.shard_size

@@ -139,7 +139,7 @@ rollouts:
   random_steps: 200
   episodes_per_scene: 1
   seed: 0
-  workers: 1
+  workers: 2
   fps: 10
   max_objects: 64
   rgb_codec: h264

@@ -69,6 +69,12 @@ def register(sub) -> None:
         help="wall-clock seconds per command (default: reports/timing/commands.json, where the "
         "report looks, or OUT.timing.json beside an --out file)",
     )
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=2,
+        help="processes that speak and recognise the commands (the same records for any number)",
+    )
     p.set_defaults(func=cmd_commands)
 
     p = sub.add_parser("export-eval-mcap", help="an evaluation episode as MCAP for Foxglove")
@@ -194,11 +200,12 @@ def _episodes(cfg, split: str, store: Path):
     return scenes, sample_episodes(scenes, cfg.episodes.per_room_type, cfg.episodes.seed)
 
 
-def _hear(cfg, episodes) -> tuple[list[dict], list[float]]:
+def _hear(cfg, episodes, workers: int = 1) -> tuple[list[dict], list[float]]:
     from evaluate.voice import VoiceCommander, hear_episodes
     from pipeline.speech.config import speech_config
 
-    return hear_episodes(VoiceCommander(speech_config(cfg), seed=cfg.episodes.seed), episodes)
+    commander = VoiceCommander(speech_config(cfg), seed=cfg.episodes.seed)
+    return hear_episodes(commander, episodes, workers=workers)
 
 
 def _latency(timings: list[list[float]]) -> dict:
@@ -279,9 +286,11 @@ def _evaluate(args, cfg, out: Path) -> int:
 def cmd_commands(args) -> int:
     from evaluate.evaluations import COMMANDS_TIMING
 
+    if args.workers < 1:
+        raise UserError(f"commands: --workers must be >= 1, got {args.workers}")
     cfg = load_config(args.profile, args.params)
     _, episodes = _episodes(cfg, args.split or cfg.episodes.split, args.scenes)
-    heard, seconds = _hear(cfg, episodes)
+    heard, seconds = _hear(cfg, episodes, args.workers)
     out = args.out or COMMANDS_FILE
     with output_lock(out, "commands"):
         write_text(out, "".join(json.dumps(h) + "\n" for h in heard))

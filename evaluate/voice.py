@@ -79,21 +79,35 @@ class VoiceCommander:
 
 
 def hear_episodes(
-    commander: VoiceCommander, episodes, progress: bool = True
+    commander: VoiceCommander, episodes, progress: bool = True, workers: int = 1
 ) -> tuple[list[dict], list[float]]:
     """Speak and recognise every episode's command once (variants then share the results).
     Returns one record per episode and, apart, each command's wall-clock seconds: the records
-    are an output DVC hashes, so they hold nothing that changes from run to run."""
+    are an output DVC hashes, so they hold nothing that changes from run to run.
+
+    With ``workers`` > 1 the commands are heard by that many processes, each with its own
+    recogniser (``speech.threads`` threads each) and cache: every command is drawn and heard as
+    in one process, so the records are the same, in episode order."""
     import sys
 
     from tqdm import tqdm
 
+    jobs = [(k, ep.target, ep.room_type) for k, ep in enumerate(episodes)]
+    bar = dict(total=len(jobs), desc="spoken commands", file=sys.stderr, disable=not progress)
+    if workers <= 1 or len(jobs) < 2:
+        results = [_heard_job(commander, job) for job in tqdm(jobs, **bar)]
+    else:
+        import multiprocessing as mp
+
+        ctx = mp.get_context("spawn")
+        init = (commander.cfg, commander.seed)
+        with ctx.Pool(min(workers, len(jobs)), _init_hearer, init) as pool:
+            # Contiguous chunks: an episode's repeats of a command (same target and room
+            # type, nearby episodes) mostly fall to one process's cache.
+            chunk = max(1, len(jobs) // (4 * workers))
+            results = list(tqdm(pool.imap(_hear_in_worker, jobs, chunksize=chunk), **bar))
     out, seconds = [], []
-    for k, ep in enumerate(
-        tqdm(episodes, desc="spoken commands", file=sys.stderr, disable=not progress)
-    ):
-        command = commander.command_for(k, ep.target)
-        heard = commander.hear(command, ep.room_type)
+    for ep, (command, heard) in zip(episodes, results, strict=True):
         out.append(
             {
                 "episode_id": ep.episode_id,
@@ -110,3 +124,20 @@ def hear_episodes(
         )
         seconds.append(heard.seconds)
     return out, seconds
+
+
+def _heard_job(commander: VoiceCommander, job: tuple[int, str, str]):
+    k, target, room_type = job
+    command = commander.command_for(k, target)
+    return command, commander.hear(command, room_type)
+
+
+_HEARER: dict[str, VoiceCommander] = {}
+
+
+def _init_hearer(cfg: SpeechConfig, seed: int) -> None:
+    _HEARER["commander"] = VoiceCommander(cfg, seed)
+
+
+def _hear_in_worker(job: tuple[int, str, str]):
+    return _heard_job(_HEARER["commander"], job)

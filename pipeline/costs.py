@@ -95,6 +95,8 @@ def run_of(cfg, tc, name: str, u: dict) -> dict:
     copies = adapted * tc.num_envs * 4 * tc.inner_max if tc.learner == "savn" else 0
     rollout = tc.num_envs * tc.max_steps * sum(f["floats_per_row"] for f in feats) * 8
     memory = sum(b for b in split if b <= preload) + copies + rollout
+    if "bfloat16" in (tc.precision, tc.pretrain_precision) and 2 * split[0] <= preload:
+        memory += split[0]  # the training split's bfloat16 copy (FeatureStore's converted)
     memory += total * COSTS["train_state_bytes_per_param"]["value"]
     return {"variant": name, "learner": tc.learner, "weights": total, "adapted": adapted,
             "memory": int(memory), "extra_flops_per_state": extra}  # fmt: skip

@@ -24,6 +24,12 @@ SCENE_SECTIONS = ("scenes", "render", "visibility")
 FEATURIZE_SHARED_EXCLUDED = ("modalities",)
 """Shared featurize keys no single cache depends on (which caches exist is dvc.yaml's matter)."""
 
+EXECUTION_KEYS = ("rollouts.workers", "featurize.workers")
+"""Settings of how a stage runs, not of what it makes: the processes that render frames or
+decode them, whose number changes no byte of the outputs (tests compare runs with different
+numbers). They are kept out of every stage's params, so changing one reruns nothing, and out of
+the provenance an output embeds."""
+
 CACHE_CHECK_KEYS = ("featurize.max_frames", "featurize.dtype")
 """Shared featurize keys a cache is checked against by the stages that read it, besides the
 modality's own mapping."""
@@ -89,8 +95,23 @@ KEYWORD_TRAINING_KEYS = ("keyword_clips", "keyword_epochs", "keyword_hidden", "k
 def stage_params(stage: str, params: Mapping[str, Any]) -> list[str]:
     """The params keys (``section`` or ``section.key``) stage ``stage`` reads, ``NAME@ITEM``
     for a matrix stage (``featurize@rgb``, ``train@baseline``); a bare ``train``,
-    ``evaluate`` or ``featurize`` reads the sections of every item whole."""
+    ``evaluate`` or ``featurize`` reads the sections of every item whole. No
+    :data:`EXECUTION_KEYS`: a section holding one is listed key by key without it."""
     params = _sections(params)
+    out = []
+    for key in _stage_params(stage, params):
+        section, _, sub = key.partition(".")
+        held = [k.partition(".")[2] for k in EXECUTION_KEYS if k.startswith(f"{section}.")]
+        if sub:
+            out += [] if sub in held else [key]
+        elif held and isinstance(params.get(section), Mapping):
+            out += [f"{section}.{k}" for k in params[section] if k not in held]
+        else:
+            out.append(key)
+    return out
+
+
+def _stage_params(stage: str, params: Mapping[str, Any]) -> list[str]:
     name, _, item = stage.partition("@")
     if not item and name == "featurize":
         return ["featurize", "render"]

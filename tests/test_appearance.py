@@ -144,3 +144,34 @@ def test_feature_store_refuses_caches_of_other_samplings(tmp_path):
     with pytest.raises(UserError, match="2 sample"):
         FeatureStore({"rgb": two}, ["A"], appearance=2)
     assert json.loads((tmp_path / "rgb" / "meta.json").read_text())["index"]["A@1"] == [2, 3]
+
+
+def test_feature_store_converts_once_and_gives_the_same_rows(tmp_path):
+    from featurize.cache import open_cache, write_cache
+    from train.features import FeatureStore
+    from train.processors import pointwise
+
+    rng = np.random.default_rng(0)
+    feats = rng.standard_normal((10, 6, 3, 3)).astype(np.float16)
+    meta = {"modality": "rgb", "encoder": "test", "source": "test", "weights_fingerprint": "x",
+            "input_size": [1, 1], "dataset_fingerprint": "d", "dtype": "float16"}  # fmt: skip
+    write_cache(tmp_path / "rgb", {"features": feats}, {"A": list(range(10))}, meta)
+    cache = open_cache(tmp_path / "rgb")
+    states = torch.tensor([3, 0, 9, 3, 7])
+    want = torch.from_numpy(feats)[states]
+    store = FeatureStore({"rgb": cache}, ["A"], preload_bytes=1 << 20)
+    assert torch.equal(store.gather(states)["rgb"]["features"], want.float())
+    assert not store.converted  # float32 is wider than the stored float16: no copy
+    got = store.gather(states, torch.bfloat16)["rgb"]["features"]
+    assert got.dtype == torch.bfloat16 and torch.equal(got, want.to(torch.bfloat16))
+    assert got.is_contiguous(memory_format=torch.channels_last)
+    (copy,) = store.converted.values()
+    assert copy.shape == (11, 3, 3, 6)  # channels-last, with the all-zero row
+    w, b = torch.randn(4, 6, 1, 1).to(torch.bfloat16), torch.randn(4).to(torch.bfloat16)
+    assert torch.equal(pointwise(got, w, b), pointwise(want.to(torch.bfloat16), w, b))
+    store.drop_converted()
+    assert not store.converted
+    # A copy that does not fit what preloading leaves: each batch converted, the same values.
+    tight = FeatureStore({"rgb": cache}, ["A"], preload_bytes=feats.nbytes + 100)
+    again = tight.gather(states, torch.bfloat16)["rgb"]["features"]
+    assert not tight.converted and torch.equal(again, got)

@@ -95,6 +95,22 @@ def test_adding_a_variant_reruns_only_its_stages_and_the_report(repo):
     assert _status(root) == {"train@rgb_twice", "evaluate@rgb_twice", "report"}
 
 
+def test_process_counts_rerun_nothing(repo):
+    """Render and loader processes change how fast outputs are made, not their bytes (the
+    rollouts' tests compare every file across worker counts), so no stage reads them."""
+    from pipeline.provenance import EXECUTION_KEYS, provenance
+
+    root, params = repo
+    params["rollouts"]["workers"] = params["rollouts"]["workers"] + 1
+    params["featurize"]["workers"] = params["featurize"]["workers"] + 1
+    _write(root, params)
+    assert _status(root) == set()
+    for stage in ("rollouts", "featurize@rgb"):
+        config = provenance(params, stage)["config"]
+        assert config and all(k.partition(".")[2] not in config.get(k.partition(".")[0], {})
+                              for k in EXECUTION_KEYS)  # fmt: skip
+
+
 def test_an_encoder_setting_reruns_its_cache_and_what_reads_it(repo):
     root, params = repo
     params["featurize"]["segmentation"]["grid"] = 5

@@ -172,13 +172,35 @@ def test_commands_file_is_the_same_bytes_whatever_the_wall_clock(tmp_path, store
     for run in ("a", "b"):
         out, timing = tmp_path / run / "commands.jsonl", tmp_path / run / "commands.json"
         args = ["commands", "--profile", "tiny", "--params", PARAMS, "--scenes", str(store)]
-        assert main([*args, "--out", str(out), "--timing", str(timing)]) == 0
+        argv = [*args, "--out", str(out), "--timing", str(timing), "--workers", "1"]
+        assert main(argv) == 0  # one process: the patched recogniser
         summary = json.loads(timing.read_text())
         assert summary["commands"] == 4 * 8 and summary["seconds_mean"] > 0
         outs.append(out.read_bytes())
     assert outs[0] == outs[1] and b"seconds" not in outs[0]
     rows = [json.loads(line) for line in outs[0].decode().splitlines()]
     assert len(rows) == 4 * 8 and all(r["recognised_target"] is None for r in rows)
+
+
+def test_commands_heard_by_two_processes_are_the_same_records(tmp_path, store):
+    from evaluate.commands import _episodes
+    from evaluate.voice import VoiceCommander, hear_episodes
+    from pipeline.config import load_config
+    from pipeline.speech.config import speech_config
+
+    cfg = load_config("tiny", PARAMS)
+    _, episodes = _episodes(cfg, "test", store)
+    episodes = episodes[:5]
+    runs = [
+        hear_episodes(VoiceCommander(speech_config(cfg), seed=3), episodes, False, workers=w)
+        for w in (1, 2)
+    ]
+    (one, one_s), (two, two_s) = runs
+    assert one == two and len(one) == 5 and len(two_s) == 5
+    assert [r["episode_id"] for r in two] == [e.episode_id for e in episodes]
+    assert any(r["transcript"] for r in one)  # really heard, not refused
+    assert main(["commands", "--profile", "tiny", "--params", PARAMS, "--scenes", str(store),
+                 "--workers", "0"]) == 2  # fmt: skip
 
 
 def test_export_evaluation_episode_to_mcap(tmp_path, store, tiny_scene, tiny_cfg):

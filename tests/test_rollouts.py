@@ -258,6 +258,13 @@ def test_workers_give_identical_datasets(rollout_env, workers):
         ea = json.loads((rollout_env["out"] / split / "meta/rollouts.json").read_text())
         eb = json.loads((out2 / split / "meta/rollouts.json").read_text())
         assert ea["episodes"] == eb["episodes"]
+    # The number of render processes is not recorded: every file is the same bytes.
+    files = sorted(p.relative_to(out2) for p in out2.rglob("*") if p.is_file())
+    assert files == sorted(
+        p.relative_to(rollout_env["out"]) for p in rollout_env["out"].rglob("*") if p.is_file()
+    )
+    for f in files:
+        assert (out2 / f).read_bytes() == (rollout_env["out"] / f).read_bytes(), f
 
 
 def test_refuses_to_overwrite(rollout_env, capsys):

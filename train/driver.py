@@ -331,6 +331,7 @@ def _train(run: Run, stop_after: int | None, progress: bool) -> dict:
         losses = guarded(run, pretrain, model, run.opt, run.train, tc, run.rank,
                          state["pretrain"], progress)  # fmt: skip
         state["pretrain"] = tc.pretrain_updates
+        run.train.store.drop_converted()  # the bfloat16 copy the cloning steps read
         t0 = validate_and_checkpoint(run, t0, "pretrain", losses[-50:], [], bar)
     start_update, window = state["update"], []
     while state["update"] < updates:

@@ -110,6 +110,15 @@ class FeatureStore:
     (float16 stays float16: half the memory); ``gather`` indexes the rows of a batch of states
     and returns float32. Larger ones stay memory-mapped and are read row by row.
 
+    A gather in a dtype no wider than the stored one (bfloat16 from float16, for the
+    behaviour-cloning steps under autocast) converts each preloaded features array once, while
+    the copy fits in what ``preload_bytes`` leaves, and indexes the copy from then on: the same
+    values as converting each batch, without a pass over every batch. A copy of (C, H, W) maps
+    is laid out channels-last, (N, H, W, C) in memory, and its batches come back as channels-last
+    (N, C, H, W) views, so a 1x1 convolution written as a matrix product over the channels
+    (``train.processors.pointwise``) reads them without a transposing copy.
+    :meth:`drop_converted` frees the copies.
+
     Caches of several appearance samples per scene (training caches of
     ``rollouts.appearances`` > 1) hold a row per (appearance, state): ``gather`` reads each
     state under an appearance drawn uniformly per state and call from torch's generator (which
@@ -154,6 +163,8 @@ class FeatureStore:
         # per array (no host round trip); large ones stay memory-mapped.
         total = sum(a.nbytes for c in caches.values() for a in c.arrays.values())
         self.tensors = None
+        self.converted: dict[tuple[str, str], torch.Tensor] = {}
+        self._convert_budget = preload_bytes - total
         if total <= preload_bytes:
             # One extra all-zero row at the end stands for the states without a frame.
             self.tensors = {
@@ -209,7 +220,7 @@ class FeatureStore:
             out = {}
             for m, arrays in self.tensors.items():
                 r = self.row_tensors[m][0 if sample is None else sample, states]
-                out[m] = {k: a[r].to(_dtype(k, dtype)) if a.is_floating_point() else a[r]
+                out[m] = {k: self._preloaded_rows(m, k, a, r, _dtype(k, dtype))
                           for k, a in arrays.items()}  # fmt: skip
             return out
         idx = states.cpu().numpy()
@@ -228,6 +239,43 @@ class FeatureStore:
                 t = self._to_torch(rows)
                 out[m][k] = t.to(_dtype(k, dtype)) if t.is_floating_point() else t
         return out
+
+    def _preloaded_rows(
+        self, m: str, k: str, a: torch.Tensor, rows: torch.Tensor, dtype: torch.dtype
+    ) -> torch.Tensor:
+        """Rows ``rows`` of the preloaded array ``a`` (modality ``m``, array ``k``) in ``dtype``
+        (float arrays; others keep theirs), from its converted copy where there is one."""
+        if not a.is_floating_point() or dtype == a.dtype:
+            return a.index_select(0, rows)
+        copy = self.converted.get((m, k))
+        if copy is None or copy.dtype != dtype:
+            copy = self._convert(m, k, a, dtype)
+        if copy is None:
+            return a.index_select(0, rows).to(dtype)
+        picked = copy.index_select(0, rows)
+        return picked.permute(0, 3, 1, 2) if a.dim() == 4 else picked
+
+    def _convert(self, m: str, k: str, a: torch.Tensor, dtype: torch.dtype) -> torch.Tensor | None:
+        """``a`` converted to ``dtype`` once (channels-last in memory for 4-D maps), when
+        ``dtype`` is no wider than ``a``'s and the copy fits the budget; else None."""
+        if k != "features" or dtype.itemsize > a.dtype.itemsize:
+            return None
+        old = self.converted.pop((m, k), None)
+        if old is not None:
+            self._convert_budget += old.nbytes
+        need = a.numel() * dtype.itemsize
+        if need > self._convert_budget:
+            return None
+        self._convert_budget -= need
+        src = a.permute(0, 2, 3, 1) if a.dim() == 4 else a
+        copy = src.to(dtype).contiguous()
+        self.converted[(m, k)] = copy
+        return copy
+
+    def drop_converted(self) -> None:
+        """Free the converted copies (a later gather in their dtype converts again)."""
+        self._convert_budget += sum(c.nbytes for c in self.converted.values())
+        self.converted.clear()
 
     def _samples(self, states: torch.Tensor) -> torch.Tensor | int | None:
         """The appearance sample each state is read under (None: the only one)."""

@@ -14,8 +14,8 @@ scenes: {train_per_room_type: 4, val_per_room_type: 1, test_per_room_type: 1, si
 render: {width: 128, height: 128}
 episodes: {per_room_type: 50}
 speech: {dev_per_target: 3, test_per_target: 6, max_eval_per_split: 144}
-# Every state of every scene recorded and featurized, one render process beside the writer.
-rollouts: {policy: coverage, workers: 1}
+# Every state of every scene recorded and featurized, two render processes beside the writer.
+rollouts: {policy: coverage, workers: 2}
 # Perception networks (the estimated modalities) within 15 minutes on 2 cores.
 perception: {segmentation_steps: 400, depth_steps: 350, detection_steps: 240, batch_size: 16,
   train_frames: 6000, eval_frames: 400}

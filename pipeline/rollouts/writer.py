@@ -44,7 +44,7 @@ from pipeline.outputs import (
     temporary_path,
     write_text,
 )
-from pipeline.provenance import file_fingerprint, provenance
+from pipeline.provenance import EXECUTION_KEYS, file_fingerprint, provenance
 from pipeline.rollouts.config import RolloutsConfig
 from pipeline.rollouts.frames import ordered_map, render_frames, render_jobs
 from pipeline.rollouts.layout import (
@@ -269,7 +269,11 @@ def _attach_metadata(
             for sid in scenes
         },
         "episodes": eps,
-        "rollouts": dataclasses.asdict(rcfg),
+        "rollouts": {
+            k: v
+            for k, v in dataclasses.asdict(rcfg).items()
+            if f"rollouts.{k}" not in EXECUTION_KEYS
+        },  # fmt: skip
         "render": dataclasses.asdict(cfg.render),
         "provenance": provenance(cfg, stage="rollouts", inputs={}),
     }
