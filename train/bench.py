@@ -15,7 +15,10 @@ import torch
 from pipeline.bench import benchmark
 
 
-def _setup(cfg, learner: str, num_envs: int, hidden: int, device: str, precision="float32"):
+def _setup(
+    cfg, learner: str, num_envs: int, hidden: int, device: str, precision="float32",
+    shape=(512, 7, 7),
+):  # fmt: skip
     from pipeline.sim.store import get_scene
     from train.config import TrainConfig, VariantConfig
     from train.policy import build_model, load_split, target_table
@@ -25,7 +28,7 @@ def _setup(cfg, learner: str, num_envs: int, hidden: int, device: str, precision
     scene = get_scene("FloorPlan401", cfg)
     root = tempfile.mkdtemp(prefix="bench-train-")
     write_synthetic_caches(
-        root, "train", [scene], ("rgb",), shapes={"rgb": {"features": (512, 7, 7)}}
+        root, "train", [scene], ("rgb",), shapes={"rgb": {"features": tuple(shape)}}
     )
     tc = TrainConfig(learner=learner, num_envs=num_envs, hidden_size=hidden, features=root,
                      device=device, precision=precision,
@@ -33,7 +36,7 @@ def _setup(cfg, learner: str, num_envs: int, hidden: int, device: str, precision
     vc = VariantConfig(inputs=("rgb",))
     split = load_split(cfg, tc, vc, "train", device, [scene])
     split.targets = target_table(device)
-    model, loss_net = build_model(vc, tc, {"rgb": {"features": [512, 7, 7]}})
+    model, loss_net = build_model(vc, tc, {"rgb": {"features": list(shape)}})
     model.to(device)
     loss_net.to(device)
     return tc, split, model, loss_net
@@ -142,6 +145,57 @@ def bench_train(args) -> dict:
         del runs
     out["fast_path"] = "train.precision: bfloat16"
     return {k: round(v, 3) if isinstance(v, float) else v for k, v in out.items()}
+
+
+@benchmark("pretrain")
+def bench_pretrain(args) -> dict:
+    """Behaviour-cloning steps per second (``train.driver.pretrain_step``: 256 states under
+    bfloat16 autocast, as the default profile runs them) with the feature store's bfloat16
+    copy (``FeatureStore.converted``) and with every batch converted from the stored float16
+    instead, in turns, one step each per round, on the same synthetic cache of
+    EfficientNet-Lite0's map (1280x7x7). Both start from the same weights and draw the same
+    batches, so they must end with the same weights (``same_weights``)."""
+    import copy
+    import dataclasses
+
+    from pipeline.config import load_config
+    from train.driver import pretrain_step
+
+    cfg = load_config(args.profile, args.params)
+    threads = cfg.section("train").get("threads", 0)
+    if threads:
+        torch.set_num_threads(threads)
+    quick = getattr(args, "quick", False)
+    warm, rounds = (1, 2) if quick else (3, 30)
+    tc, split, model, _ = _setup(cfg, "a3c", 32, 128, "cpu", shape=(1280, 7, 7))
+    tc = dataclasses.replace(tc, pretrain_batch=256, pretrain_precision="bfloat16")
+    per_batch = copy.copy(split)
+    per_batch.store = copy.copy(split.store)
+    per_batch.store.converted, per_batch.store.convert_budget = {}, 0
+    runs = {}
+    for key, sp in (("copy", split), ("per_batch", per_batch)):
+        m = copy.deepcopy(model)
+        runs[key] = (m, torch.optim.Adam(m.parameters(), lr=tc.imitation_lr, amsgrad=True), sp)
+    seconds = dict.fromkeys(runs, 0.0)
+    for k in range(warm + rounds):
+        for key, (m, opt, sp) in runs.items():
+            gen = torch.Generator().manual_seed(k)
+            torch.manual_seed(k)
+            t = time.perf_counter()
+            pretrain_step(m, opt, sp, tc, gen)
+            if k >= warm:
+                seconds[key] += time.perf_counter() - t
+    a, b = (runs[k][0].state_dict() for k in ("copy", "per_batch"))
+    fast, slow = rounds / seconds["copy"], rounds / seconds["per_batch"]
+    return {
+        "threads": torch.get_num_threads(),
+        "batch": tc.pretrain_batch,
+        "features": [1280, 7, 7],
+        "steps_per_s": round(fast, 3),
+        "per_batch_steps_per_s": round(slow, 3),
+        "speedup": round(fast / slow, 3),
+        "same_weights": all(torch.equal(a[n], b[n]) for n in a),
+    }
 
 
 LEARNING = {

@@ -164,7 +164,8 @@ class FeatureStore:
         total = sum(a.nbytes for c in caches.values() for a in c.arrays.values())
         self.tensors = None
         self.converted: dict[tuple[str, str], torch.Tensor] = {}
-        self._convert_budget = preload_bytes - total
+        self.convert_budget = preload_bytes - total
+        """Bytes left for converted copies (0 or less: every batch is converted)."""
         if total <= preload_bytes:
             # One extra all-zero row at the end stands for the states without a frame.
             self.tensors = {
@@ -262,11 +263,11 @@ class FeatureStore:
             return None
         old = self.converted.pop((m, k), None)
         if old is not None:
-            self._convert_budget += old.nbytes
+            self.convert_budget += old.nbytes
         need = a.numel() * dtype.itemsize
-        if need > self._convert_budget:
+        if need > self.convert_budget:
             return None
-        self._convert_budget -= need
+        self.convert_budget -= need
         src = a.permute(0, 2, 3, 1) if a.dim() == 4 else a
         copy = src.to(dtype).contiguous()
         self.converted[(m, k)] = copy
@@ -274,7 +275,7 @@ class FeatureStore:
 
     def drop_converted(self) -> None:
         """Free the converted copies (a later gather in their dtype converts again)."""
-        self._convert_budget += sum(c.nbytes for c in self.converted.values())
+        self.convert_budget += sum(c.nbytes for c in self.converted.values())
         self.converted.clear()
 
     def _samples(self, states: torch.Tensor) -> torch.Tensor | int | None:
