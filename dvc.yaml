@@ -363,7 +363,11 @@ stages:
         - datasets/scenes
         - datasets/scenes
         - datasets/scenes
+        - datasets/scenes
+        - datasets/scenes
+        - datasets/scenes
         params:
+        - variants.baseline
         - variants.baseline
         - variants.baseline
         variant: baseline
@@ -373,9 +377,13 @@ stages:
         - datasets/features/train/segmentation
         - datasets/features/val/segmentation
         - featurize/modalities/segmentation.py
+        - datasets/features/train/segmentation
+        - datasets/features/train/segmentation
+        - datasets/features/train/segmentation
         params:
         - variants.segmentation
         - featurize.segmentation
+        - variants.segmentation
         variant: segmentation
         seed: 0
       region_feature:
@@ -383,9 +391,13 @@ stages:
         - datasets/features/train/region
         - datasets/features/val/region
         - featurize/modalities/region.py
+        - datasets/features/train/region
+        - datasets/features/train/region
+        - datasets/features/train/region
         params:
         - variants.region_feature
         - featurize.region
+        - variants.region_feature
         variant: region_feature
         seed: 0
       region_attention:
@@ -393,10 +405,28 @@ stages:
         - datasets/features/train/region
         - datasets/features/val/region
         - featurize/modalities/region.py
+        - datasets/features/train/region
+        - datasets/features/train/region
+        - datasets/features/train/region
         params:
         - variants.region_attention
         - featurize.region
+        - variants.region_attention
         variant: region_attention
+        seed: 0
+      segmentation_region:
+        deps:
+        - datasets/features/train/segmentation
+        - datasets/features/val/segmentation
+        - datasets/features/train/region
+        - datasets/features/val/region
+        - featurize/modalities/region.py
+        - featurize/modalities/segmentation.py
+        params:
+        - variants.segmentation_region
+        - featurize.segmentation
+        - featurize.region
+        variant: segmentation_region
         seed: 0
     do:
       desc: One stage per trained Table II row (train.variants) and seed (train.seeds).
@@ -470,6 +500,9 @@ stages:
       - ${item.deps[0]}
       - ${item.deps[1]}
       - ${item.deps[2]}
+      - ${item.deps[3]}
+      - ${item.deps[4]}
+      - ${item.deps[5]}
       params:
       - scenes
       - render
@@ -509,6 +542,7 @@ stages:
       - featurize.dtype
       - ${item.params[0]}
       - ${item.params[1]}
+      - ${item.params[2]}
       outs:
       - datasets/models/${key}/checkpoints
       - datasets/models/${key}/curves.json:
@@ -743,7 +777,10 @@ stages:
         deps:
         - datasets/scenes
         - datasets/scenes
+        - datasets/scenes
+        - datasets/scenes
         params:
+        - variants.baseline
         - variants.baseline
         - variants.baseline
         variant: baseline
@@ -752,28 +789,49 @@ stages:
         deps:
         - datasets/features/test/segmentation
         - featurize/modalities/segmentation.py
+        - datasets/features/test/segmentation
+        - datasets/features/test/segmentation
         params:
         - variants.segmentation
         - featurize.segmentation
+        - variants.segmentation
         variant: segmentation
         seed: 0
       region_feature:
         deps:
         - datasets/features/test/region
         - featurize/modalities/region.py
+        - datasets/features/test/region
+        - datasets/features/test/region
         params:
         - variants.region_feature
         - featurize.region
+        - variants.region_feature
         variant: region_feature
         seed: 0
       region_attention:
         deps:
         - datasets/features/test/region
         - featurize/modalities/region.py
+        - datasets/features/test/region
+        - datasets/features/test/region
         params:
         - variants.region_attention
         - featurize.region
+        - variants.region_attention
         variant: region_attention
+        seed: 0
+      segmentation_region:
+        deps:
+        - datasets/features/test/segmentation
+        - datasets/features/test/region
+        - featurize/modalities/region.py
+        - featurize/modalities/segmentation.py
+        params:
+        - variants.segmentation_region
+        - featurize.segmentation
+        - featurize.region
+        variant: segmentation_region
         seed: 0
     do:
       desc: Each trained row on the test split, told the true and the recognised target.
@@ -878,6 +936,8 @@ stages:
       - train/synthetic.py
       - ${item.deps[0]}
       - ${item.deps[1]}
+      - ${item.deps[2]}
+      - ${item.deps[3]}
       params:
       - scenes
       - render
@@ -918,6 +978,7 @@ stages:
       - featurize.dtype
       - ${item.params[0]}
       - ${item.params[1]}
+      - ${item.params[2]}
       outs:
       - datasets/eval/${key}
       - reports/timing/${key}.steps.json:
@@ -934,12 +995,14 @@ stages:
     - datasets/eval/segmentation
     - datasets/eval/region_feature
     - datasets/eval/region_attention
+    - datasets/eval/segmentation_region
     - datasets/eval/random
     - datasets/eval/oracle
     - datasets/models/baseline/curves.json
     - datasets/models/segmentation/curves.json
     - datasets/models/region_feature/curves.json
     - datasets/models/region_attention/curves.json
+    - datasets/models/segmentation_region/curves.json
     - reports/timing/baseline.json
     - reports/timing/baseline.steps.json
     - reports/timing/segmentation.json
@@ -948,6 +1011,8 @@ stages:
     - reports/timing/region_feature.steps.json
     - reports/timing/region_attention.json
     - reports/timing/region_attention.steps.json
+    - reports/timing/segmentation_region.json
+    - reports/timing/segmentation_region.steps.json
     - reports/timing/random.json
     - reports/timing/random.steps.json
     - reports/timing/oracle.json
@@ -1049,6 +1114,7 @@ stages:
     - variants.segmentation
     - variants.region_feature
     - variants.region_attention
+    - variants.segmentation_region
     outs:
     - reports/eval
     - reports/timing/report.md:

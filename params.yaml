@@ -175,6 +175,7 @@ train:
   - segmentation
   - region_feature
   - region_attention
+  - segmentation_region
   seed: 0
   seeds:
   - 0

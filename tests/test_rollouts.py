@@ -360,7 +360,10 @@ def test_dvc_stage_declared():
     assert "python -m pipeline rollouts" in stage["cmd"]
     code = {f"pipeline/rollouts/{m}.py" for m in ("writer", "encoder", "stats", "policies")}
     assert {"datasets/scenes", *code} <= set(stage["deps"])
-    assert "rollouts" in stage["params"] and stage["outs"] == ["datasets/rollouts"]
+    # Every rollouts setting but the number of render processes, which changes no byte.
+    assert {"rollouts.policy", "rollouts.seed", "rollouts.rgb_codec"} <= set(stage["params"])
+    assert "rollouts" not in stage["params"] and "rollouts.workers" not in stage["params"]
+    assert stage["outs"] == ["datasets/rollouts"]
 
 
 def _run(cwd: Path, *cmd: str) -> str:

@@ -35,10 +35,11 @@ featurize:
   # No loader processes: a thread decodes a batch or two ahead of the encoder.
   workers: 0
   max_frames: 0
-# Four of the eight Table II rows, one seed each, warm-started from the shortest-path expert
+# Five of the eight Table II rows, one seed each, warm-started from the shortest-path expert
 # (not in the paper): behaviour cloning on single states, DAgger, then a3c. The caches cover
 # every state, so a missing row is an error.
-train: {variants: [baseline, segmentation, region_feature, region_attention], learner: a3c,
+train: {variants: [baseline, segmentation, region_feature, region_attention,
+    segmentation_region], learner: a3c,
   lr: 0.0005, episodes: 14000,
   num_envs: 32, eval_every: 1000, val_per_room_type: 25, hidden_size: 128, threads: 2,
   missing_features: error, pretrain_updates: 1500, pretrain_batch: 256,
