@@ -27,6 +27,7 @@ sensor pools from it instead of running the backbone again (``featurize.region.b
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 from pathlib import Path
@@ -218,12 +219,13 @@ class RolloutFrames(FrameSource):
         rows = [int(r) for r in rows]
         columns = [f for f in self._features if f != OBS_RGB]
         read = self.dataset.read_columns([self.frames[r] for r in rows], columns)
-        if self._rgb_at is None or not self.batch_decode:
-            return [self._item(r, self.load(r, columns=read[i])) for i, r in enumerate(rows)]
-        try:
-            rgb = decode_frames([self._rgb_at[r] for r in rows], self.dataset.lerobot.tolerance_s)
-        except Exception:  # LeRobot's per-frame path names the damaged file
-            return super().__getitems__(rows)
+        rgb = [None] * len(rows)
+        if self._rgb_at is not None and self.batch_decode:
+            # On a decoding error the frames keep no rgb, and load's per-frame path (LeRobot's)
+            # decodes them and names the damaged file.
+            with contextlib.suppress(Exception):
+                at = [self._rgb_at[r] for r in rows]
+                rgb = decode_frames(at, self.dataset.lerobot.tolerance_s)
         return [self._item(r, self.load(r, rgb[i], read[i])) for i, r in enumerate(rows)]
 
     def row_meta(self):

@@ -315,7 +315,7 @@ def joined_process_group(device: str) -> Iterator[str]:
 def _run_splits(cfg, fcfg, modality, spec, rollouts, out, device, on_shard, progress) -> list[Path]:
     from featurize.encoders import build_encoder
     from featurize.frames import RolloutFrames
-    from pipeline.provenance import file_fingerprint, provenance
+    from pipeline.provenance import execution_keys, file_fingerprint, provenance
     from pipeline.rollouts.layout import ROLLOUTS_META
 
     roots = {s: Path(rollouts) / s for s in fcfg.splits}
@@ -329,7 +329,7 @@ def _run_splits(cfg, fcfg, modality, spec, rollouts, out, device, on_shard, prog
     rgb_caches = {}
     if reads:  # every split's rgb cache checked before any work
         rgb_caches = {s: open_rgb_cache(cfg, out, s, rollouts) for s in roots}
-    skip = ("workers", "modalities", "modality_settings")
+    skip = {*execution_keys("featurize"), "modalities", "modality_settings"}
     own = {k: v for k, v in dataclasses.asdict(fcfg).items() if k not in skip}
     settings = {m: settings_record(fcfg.settings(m)) for m in (modality, *reads)}
     paths = []

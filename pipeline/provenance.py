@@ -30,6 +30,12 @@ decode them, whose number changes no byte of the outputs (tests compare runs wit
 numbers). They are kept out of every stage's params, so changing one reruns nothing, and out of
 the provenance an output embeds."""
 
+
+def execution_keys(section: str) -> frozenset[str]:
+    """The keys of params section ``section`` that are :data:`EXECUTION_KEYS`."""
+    return frozenset(k.partition(".")[2] for k in EXECUTION_KEYS if k.startswith(f"{section}."))
+
+
 CACHE_CHECK_KEYS = ("featurize.max_frames", "featurize.dtype")
 """Shared featurize keys a cache is checked against by the stages that read it, besides the
 modality's own mapping."""
@@ -101,7 +107,7 @@ def stage_params(stage: str, params: Mapping[str, Any]) -> list[str]:
     out = []
     for key in _stage_params(stage, params):
         section, _, sub = key.partition(".")
-        held = [k.partition(".")[2] for k in EXECUTION_KEYS if k.startswith(f"{section}.")]
+        held = execution_keys(section)
         if sub:
             out += [] if sub in held else [key]
         elif held and isinstance(params.get(section), Mapping):

@@ -44,7 +44,7 @@ from pipeline.outputs import (
     temporary_path,
     write_text,
 )
-from pipeline.provenance import EXECUTION_KEYS, file_fingerprint, provenance
+from pipeline.provenance import execution_keys, file_fingerprint, provenance
 from pipeline.rollouts.config import RolloutsConfig
 from pipeline.rollouts.frames import ordered_map, render_frames, render_jobs
 from pipeline.rollouts.layout import (
@@ -270,10 +270,8 @@ def _attach_metadata(
         },
         "episodes": eps,
         "rollouts": {
-            k: v
-            for k, v in dataclasses.asdict(rcfg).items()
-            if f"rollouts.{k}" not in EXECUTION_KEYS
-        },  # fmt: skip
+            k: v for k, v in dataclasses.asdict(rcfg).items() if k not in execution_keys("rollouts")
+        },
         "render": dataclasses.asdict(cfg.render),
         "provenance": provenance(cfg, stage="rollouts", inputs={}),
     }
