@@ -56,6 +56,9 @@ ARMS = {
     # (no profile sets it), so Hydra's override adds it: ``+``.
     "scenes4_app1_faildone1": {**DEFAULT_SCENES, "+train.failed_done_reward": -1.0},
     "scenes4_app1_faildone5": {**DEFAULT_SCENES, "+train.failed_done_reward": -5.0},
+    # The default's scenes warm-started from an expert that searches (``train.search``): it
+    # turns and walks to views it has not stood at until the target has been in frame.
+    "scenes4_app1_search": {**DEFAULT_SCENES, "+train.expert": "search"},
     "scenes12_app1": {
         "scenes.train_per_room_type": 12,
         "rollouts.appearances": 1,

@@ -620,3 +620,36 @@ def test_adaptation_keeps_no_step_weights_once_no_inner_step_is_left(monkeypatch
     kept = run()
     assert len(made[-1].views) > 0
     assert torch.equal(lean.log_prob, kept.log_prob) and torch.equal(lean.value, kept.value)
+
+
+def test_training_with_the_search_expert_labels_from_its_memory(tiny_setup, tmp_path):
+    """A run with ``train.expert: search`` builds the tables from the training scenes, its warm
+    start learns from the search expert's labels (another loss than the shortest path's) and
+    the checkpoint records the expert."""
+    from train import driver
+    from train.checkpoint import load_checkpoint
+
+    cfg, root, scenes = tiny_setup
+    common = dict(features=str(root), episodes=8, num_envs=4, eval_every=8, pretrain_updates=2,
+                  pretrain_batch=16, imitation_episodes=8)  # fmt: skip
+    seen = []
+    original = driver.SearchTables.from_scenes
+
+    def spy(scene_list, render_cfg, visibility_cfg):
+        seen.append([s.id for s in scene_list])
+        return original(scene_list, render_cfg, visibility_cfg)
+
+    weights = {}
+    for expert in ("shortest", "search"):
+        out = tmp_path / expert
+        run_cfg = with_train(cfg, expert=expert, **common)
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(driver.SearchTables, "from_scenes", staticmethod(spy))
+            driver.train(run_cfg, "baseline", out, scenes=scenes, progress=False)
+        ck = load_checkpoint(out / "checkpoints" / "last.pt", "cpu", "retrain")
+        assert ck["config"]["train"]["expert"] == expert
+        weights[expert] = ck["model"]
+    assert seen == [["FloorPlan401"]]  # built once, for the search run's training scenes only
+    # The same seeds and episodes: only the labels differ, and so do the weights.
+    assert weights["search"].keys() == weights["shortest"].keys()
+    assert any(not torch.equal(w, weights["shortest"][k]) for k, w in weights["search"].items())

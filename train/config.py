@@ -31,6 +31,7 @@ class InputCache(Mapping):
 
 INPUT_CACHE = InputCache()
 LEARNERS = ("a3c", "savn")
+EXPERTS = ("shortest", "search")
 
 
 @dataclass(frozen=True)
@@ -114,6 +115,11 @@ class TrainConfig:
     sampled actions are executed and every visited state is labelled with the actions on a
     shortest path to a view of the target (Done where it is in view); the loss is
     -log P(any expert action) plus the value loss. The learner (``a3c``/``savn``) takes over after."""
+    expert: str = "shortest"
+    """The warm start's expert (``pretrain_updates``, ``imitation_episodes``): ``shortest``, the
+    shortest path to a view of the target from the first step; or ``search`` (not in the paper,
+    ``train.search``), which acts only on what the episode has shown: it turns and walks to
+    views it has not stood at until the target has been in frame, then takes the shortest path."""
     imitation_lr: float = 0.0
     """Adam learning rate during the warm start (0: ``lr``)."""
     precision: str = "float32"
@@ -164,6 +170,8 @@ class TrainConfig:
             raise ConfigError(
                 f"train.imitation_episodes must be >= 0, got {self.imitation_episodes}"
             )
+        if self.expert not in EXPERTS:
+            raise ConfigError(f"train.expert must be one of {list(EXPERTS)}, got {self.expert!r}")
         if self.missing_features not in ("error", "zero"):
             raise ConfigError("train.missing_features must be `error` or `zero`")
         if not (

@@ -60,6 +60,7 @@ from train.policy import (
     run_episodes,
     target_table,
 )
+from train.search import SearchExpert, SearchTables
 
 __all__ = ["TrainingDiverged", "train"]
 
@@ -266,6 +267,9 @@ def start_run(cfg, tc, vc, variant, out, fresh, scenes) -> Run:
     (out / "checkpoints").mkdir(parents=True, exist_ok=True)
     train_split = load_split(cfg, tc, vc, "train", device, (scenes or {}).get("train"))
     train_split.env.failed_done_reward = tc.failed_done_reward
+    if tc.expert == "search" and (tc.pretrain_updates or tc.imitation_episodes):
+        tables = SearchTables.from_scenes(train_split.scenes, cfg.render, cfg.visibility)
+        train_split.env.use_search(SearchExpert(tables.to(device)))
     val_split = load_split(cfg, tc, vc, "val", device, (scenes or {}).get("val"), appearance=0)
     targets = target_table(device, tc.target_embedding)
     train_split.targets = val_split.targets = targets

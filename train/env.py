@@ -129,6 +129,14 @@ class NavEnv:
         self.tables = tables
         self.device = tables.next_state.device
         self.failed_done_reward = failed_done_reward  # a Done out of view (SAVN: a step's)
+        self.searcher = None
+        """A ``train.search.SearchExpert`` whose labels :meth:`expert` gives instead of the
+        shortest path's (``use_search``)."""
+
+    def use_search(self, searcher) -> None:
+        """Label states with ``searcher`` (a ``train.search.SearchExpert``) from the next
+        :meth:`reset` on; None goes back to the shortest-path expert."""
+        self.searcher = searcher
 
     def reset(self, scene, target, start, max_steps) -> None:
         """Start N episodes: scene index (K), target class index (C), global start state, cap."""
@@ -142,6 +150,8 @@ class NavEnv:
         self.success = torch.zeros(n, dtype=torch.bool, device=self.device)
         self.start = self.state.clone()
         self.optimal = t.optimal[self.state, self.target]
+        if self.searcher is not None:
+            self.searcher.reset(self.state, self.target, t.offset[self.scene])
 
     def sample(self, n: int, max_steps: int, generator: torch.Generator) -> None:
         """SAVN's training episodes: a scene at random, a target class present in it at random,
@@ -166,15 +176,20 @@ class NavEnv:
         self.steps += active
         self.success |= hit
         self.done = self.done | (active & (is_done | (self.steps >= self.max_steps)))
+        if self.searcher is not None:
+            self.searcher.visit(self.state, active)
         return reward, self.done
 
     def expert(self) -> torch.Tensor:
         """(N, 6) bool: the actions on a shortest path from each episode's state to a view of
         its target (Done alone where the target is in view; a move that fails never is). All
-        False where no view of the target is reachable (SAVN does not check reachability)."""
+        False where no view of the target is reachable (SAVN does not check reachability).
+        With a searcher (``use_search``), its labels: these once the episode has had the target
+        in frame, and until then the way to the nearest view it has not stood at."""
         t = self.tables
         target = self.target[:, None]
-        after = t.optimal[t.next_state[self.state], target]  # (N, 6) optimal length after a
+        nxt = t.next_state[self.state]
+        after = t.optimal[nxt, target]  # (N, 6) optimal length after a
         after = torch.where(after < 0, torch.iinfo(after.dtype).max, after)
         after[:, DONE] = torch.iinfo(after.dtype).max
         here = t.optimal[self.state, self.target]
@@ -182,7 +197,10 @@ class NavEnv:
         seen = t.visible[self.state, self.target][:, None]
         done = torch.zeros_like(moves)
         done[:, DONE] = True
-        return torch.where(seen, done, moves & (here >= 0)[:, None])
+        pursue = torch.where(seen, done, moves & (here >= 0)[:, None])
+        if self.searcher is None:
+            return pursue
+        return torch.where(seen, done, self.searcher.labels(self.state, nxt, pursue))
 
     @property
     def length(self) -> torch.Tensor:
