@@ -496,6 +496,7 @@ stages:
       - train/model.py
       - train/policy.py
       - train/processors.py
+      - train/search.py
       - train/synthetic.py
       - ${item.deps[0]}
       - ${item.deps[1]}
