@@ -267,9 +267,6 @@ def start_run(cfg, tc, vc, variant, out, fresh, scenes) -> Run:
     (out / "checkpoints").mkdir(parents=True, exist_ok=True)
     train_split = load_split(cfg, tc, vc, "train", device, (scenes or {}).get("train"))
     train_split.env.failed_done_reward = tc.failed_done_reward
-    if tc.expert == "search" and (tc.pretrain_updates or tc.imitation_episodes):
-        tables = SearchTables.from_scenes(train_split.scenes, cfg.render, cfg.visibility)
-        train_split.env.use_search(SearchExpert(tables.to(device)))
     val_split = load_split(cfg, tc, vc, "val", device, (scenes or {}).get("val"), appearance=0)
     targets = target_table(device, tc.target_embedding)
     train_split.targets = val_split.targets = targets
@@ -316,6 +313,12 @@ def start_run(cfg, tc, vc, variant, out, fresh, scenes) -> Run:
     if "random_val" not in state:  # once per run, not again on resuming
         state["random_val"] = random_reference(val_split, val_episodes, tc.seed)
     state.setdefault("pretrain", 0)
+    warm = state["pretrain"] < tc.pretrain_updates or (
+        state["update"] * tc.num_envs * world < tc.imitation_episodes
+    )
+    if tc.expert == "search" and warm:  # a resumed run past the warm start needs no tables
+        tables = SearchTables.from_scenes(train_split.scenes, cfg.render, cfg.visibility)
+        train_split.env.use_search(SearchExpert(tables.to(device)))
     policy = Policy(model, loss_net, tc, vc, variant, shapes, inputs, targets)
     return Run(cfg, out, rank, world, train_split, val_split, val_episodes, policy, opt,
                resolved, state, timing)  # fmt: skip
@@ -347,6 +350,8 @@ def _train(run: Run, stop_after: int | None, progress: bool) -> dict:
             derive_seed(tc.seed, run.rank, "update", u, "episodes")
         )
         imitate = u * tc.num_envs * world < tc.imitation_episodes
+        if not imitate and run.train.env.searcher is not None:
+            run.train.env.use_search(None)  # the learner's episodes keep no expert memory
         for group in run.opt.param_groups:
             group["lr"] = (tc.imitation_lr or tc.lr) if imitate else tc.lr
         info = guarded(run, update_step, model, loss_net, run.opt, tc.learner, run.train, tc,
