@@ -100,21 +100,22 @@ def test_more_scenes_give_more_frames_and_rows():
 
 
 def test_default_reproduces_its_measured_stage_times():
-    """The costs were measured on a run of the default profile with 2 training scenes per
-    room type and four rows, trained in float32 (45 min; training 6.2-7.1 min a row): its
-    estimate is that run."""
-    rows = "train.variants=[baseline,segmentation,region_attention,segmentation_region]"
-    no_keywords = "speech.keyword_model=''"  # that run had no keyword classifier to train
-    est = estimate("--profile", "default", "scenes.train_per_room_type=2", rows, no_keywords)
+    """The training costs were fitted to the committed run of the default profile (4 training
+    scenes per room type, five rows: 4.3 / 4.8 / 4.6 / 4.9 / 6.5 min, 25.1 in all; about 56.5
+    minutes of `dvc repro`): its estimate is that run."""
+    est = estimate("--profile", "default")
     minutes = {s["stage"]: s["time_s"]["cpu"] / 60 for s in est["stages"]}
-    assert minutes["rollouts"] == pytest.approx(2.5, rel=0.1)
-    assert minutes["featurize@rgb"] == pytest.approx(2.5, rel=0.05)
-    # The baseline's 6.2 minutes set the rate; the other rows add their processors' FLOPs. The
-    # measured rows took 6.2-7.1 minutes (5 % either side for the fitted costs).
-    assert 6.2 * 0.95 < minutes["train"] / len(est["units"]["runs"]) < 7.1 * 1.05
+    assert len(est["units"]["runs"]) == 5
+    assert minutes["train"] == pytest.approx(25.1, rel=0.05)
+    assert minutes["commands"] == pytest.approx(1.7, rel=0.05)
+    assert minutes["featurize@rgb"] == pytest.approx(4.0, rel=0.1)
     assert "perception" not in minutes  # no row reads an estimated modality
-    assert "speech_keywords" not in minutes
-    assert est["total"]["time_s"]["cpu"] / 60 == pytest.approx(45, rel=0.15)
+    assert est["total"]["time_s"]["cpu"] / 60 == pytest.approx(56.5, rel=0.1)
+    # A sixth row costs one more run at the fitted rates.
+    six = estimate("--profile", "default", "train.variants=[baseline,segmentation,"
+                   "region_feature,region_attention,segmentation_region,region_proposal]")  # fmt: skip
+    extra = {s["stage"]: s["time_s"]["cpu"] / 60 for s in six["stages"]}["train"] - minutes["train"]
+    assert 4.0 < extra < 6.5
 
 
 def test_the_keyword_classifier_stage_is_its_measured_time():
