@@ -143,7 +143,8 @@ def write_report(
     flat = json.dumps(flat_metrics(evals, rows), indent=1)
     perception = read_perception(perception_root)
     with writing_folder(out) as tmp:
-        _write_report_files(cfg, evals, evals_root, tmp, scenes_store, rows, flat)
+        timing_note = _where_timing_goes(timing_out)
+        _write_report_files(cfg, evals, evals_root, tmp, scenes_store, rows, flat, timing_note)
         if perception:
             for png in sorted(perception_root.glob("*.png")):
                 shutil.copy(png, tmp / f"perception_{png.name}")
@@ -212,8 +213,28 @@ def timing_markdown(cfg, evals: dict[str, dict]) -> str:
     return "\n".join(lines)
 
 
+def _where_timing_goes(timing_out: Path | None) -> str:
+    """Where the report says its wall-clock figures are: ``timing_out``'s report, relative to
+    the working directory (the repository root, for the stages) when it lies under it."""
+    if timing_out is None:
+        return "are not written with this report (`report --timing-out DIR` writes them)"
+    target = Path(timing_out).resolve() / TIMING_REPORT
+    try:
+        shown = target.relative_to(Path.cwd().resolve())
+    except ValueError:
+        shown = target
+    return f"are written to `{shown.as_posix()}`"
+
+
 def _write_report_files(
-    cfg, evals: dict, evals_root: Path, tmp: Path, scenes_store: Path, rows: list, flat: str
+    cfg,
+    evals: dict,
+    evals_root: Path,
+    tmp: Path,
+    scenes_store: Path,
+    rows: list,
+    flat: str,
+    timing_note: str,
 ) -> None:
     plot_bars(evals, tmp / "bars.png")
     plot_success_by_length(evals, tmp / "success_by_length.png")
@@ -224,7 +245,7 @@ def _write_report_files(
         if src.exists():
             shutil.copy(src, tmp / f"attention_{name}.png")
             extra.append(f"![attention of {name}](attention_{name}.png)")
-    (tmp / "report.md").write_text(render_markdown(cfg, evals, samples, extra, rows))
+    (tmp / "report.md").write_text(render_markdown(cfg, evals, samples, extra, rows, timing_note))
     (tmp / "metrics.json").write_text(flat)
     (tmp / "provenance.json").write_text(
         json.dumps(provenance(cfg, stage="report", inputs={"evaluations": sorted(evals)}), indent=1)
@@ -232,7 +253,12 @@ def _write_report_files(
 
 
 def render_markdown(
-    cfg, evals: dict[str, dict], samples: list[str], extra: list[str], rows: list | None = None
+    cfg,
+    evals: dict[str, dict],
+    samples: list[str],
+    extra: list[str],
+    rows: list | None = None,
+    timing_note: str = f"are written to `reports/timing/{TIMING_REPORT}`",
 ) -> str:
     from evaluate.rows import estimated_markdown
     from evaluate.rows import markdown as rows_markdown
@@ -305,8 +331,7 @@ def render_markdown(
         "",
         "Inference speed (ms per policy step), the cumulative inference time (the paper's "
         "Fig. 7) and the speech seconds per command change from run to run, so they are not "
-        "in this report, which the same evaluations reproduce byte for byte: the `report` "
-        f"stage writes them to `reports/timing/{TIMING_REPORT}`.",
+        f"in this report, which the same evaluations reproduce byte for byte: they {timing_note}.",
         "",
         "## Reference figures from the papers (AI2-THOR, not directly comparable)",
         "",

@@ -87,11 +87,13 @@ def run_evaluate(root, store, agent_args, out, *extra) -> int:
     )  # fmt: skip
 
 
-def run_report(root, store, evals, out) -> int:
+def run_report(root, store, evals, out, timing_out=None) -> int:
+    extra = [] if timing_out is None else ["--timing-out", str(timing_out)]
     return main(
         ["report", "--profile", "tiny", "--params", str(root / "params.yaml"), "--evals",
          str(evals), "--out", str(out), "--scenes", str(store), "--metrics",
-         str(out.parent / f"{out.name}_metrics.json"), "--timing", str(evals.parent / "timing")]
+         str(out.parent / f"{out.name}_metrics.json"), "--timing", str(evals.parent / "timing"),
+         *extra]
     )  # fmt: skip
 
 
@@ -227,6 +229,8 @@ def test_report_of_every_trained_row(trained, tmp_path):
     assert not (out / "inference_time.png").exists()
     timed = (timing / "report.md").read_text()
     assert "| baseline |" in timed and "ms per step" in timed and "inference_time.png" in timed
+    # The report names where they went (outside the working directory: the whole path).
+    assert f"written to `{(timing / 'report.md').resolve().as_posix()}`" in md
     flat = json.loads((out / "metrics.json").read_text())
     assert flat["oracle"]["spl_all"] == 100.0 and flat["random"]["spl_all"] < 50
     assert json.loads((tmp_path / "report_metrics.json").read_text()) == flat
@@ -237,7 +241,9 @@ def test_report_folder_does_not_change_with_the_wall_clock(trained, tmp_path):
     bytes; only the wall-clock report beside it changes."""
     root, cfg, store, *_ = trained
     evals = copy_evaluations(root, tmp_path)
-    assert run_report(root, store, evals, tmp_path / "first") == 0
+    timing_out = tmp_path / "wall_clock"  # one place for both: the report names it
+    assert run_report(root, store, evals, tmp_path / "first", timing_out) == 0
+    timed = [(timing_out / "report.md").read_text()]
     for f in (tmp_path / "timing").glob("*.json"):
         data = json.loads(f.read_text())
         if f.name.endswith(".steps.json"):
@@ -247,13 +253,13 @@ def test_report_folder_does_not_change_with_the_wall_clock(trained, tmp_path):
         elif "latency" in data:
             data["latency"] = {k: v if k == "steps" else 3 * v for k, v in data["latency"].items()}
         f.write_text(json.dumps(data))
-    assert run_report(root, store, evals, tmp_path / "second") == 0
+    assert run_report(root, store, evals, tmp_path / "second", timing_out) == 0
+    timed.append((timing_out / "report.md").read_text())
     first, second = tmp_path / "first", tmp_path / "second"
     names = sorted(p.name for p in first.iterdir())
     assert names == sorted(p.name for p in second.iterdir())
     for name in names:
         assert (first / name).read_bytes() == (second / name).read_bytes(), name
-    timed = [(tmp_path / f"{r}.timing/report.md").read_text() for r in ("first", "second")]
     assert timed[0] != timed[1]
 
 
@@ -386,3 +392,18 @@ def test_nan_test_features_are_refused_before_any_episode(trained, tmp_path, cap
     err = capsys.readouterr().err
     assert code == 2 and str(features / "test/rgb") in err and "dvc repro featurize@rgb" in err
     assert "Traceback" not in err and not out.exists()
+
+
+def test_the_report_names_its_wall_clock_figures_where_they_go(tmp_path, monkeypatch):
+    from evaluate.report import _where_timing_goes
+
+    monkeypatch.chdir(tmp_path)
+    assert _where_timing_goes(Path("reports/timing")) == (
+        "are written to `reports/timing/report.md`"
+    )
+    assert _where_timing_goes(tmp_path / "reports" / "x.timing") == (
+        "are written to `reports/x.timing/report.md`"
+    )
+    elsewhere = tmp_path.parent / "elsewhere"
+    assert _where_timing_goes(elsewhere) == f"are written to `{elsewhere.as_posix()}/report.md`"
+    assert "--timing-out" in _where_timing_goes(None)
