@@ -59,6 +59,9 @@ ARMS = {
     # The default's scenes warm-started from an expert that searches (``train.search``): it
     # turns and walks to views it has not stood at until the target has been in frame.
     "scenes4_app1_search": {**DEFAULT_SCENES, "+train.expert": "search"},
+    # The default's scenes and warm start with a3c run on to 40,000 episodes (the default: to
+    # 14,000), about 5x the episodes after the warm start.
+    "scenes4_app1_long": {**DEFAULT_SCENES, "train.episodes": 40000},
     "scenes12_app1": {
         "scenes.train_per_room_type": 12,
         "rollouts.appearances": 1,
