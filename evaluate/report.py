@@ -257,9 +257,11 @@ def render_markdown(
     evals: dict[str, dict],
     samples: list[str],
     extra: list[str],
-    rows: list | None = None,
-    timing_note: str = f"are written to `reports/timing/{TIMING_REPORT}`",
+    rows: list | None,
+    timing_note: str,
 ) -> str:
+    """The report's Markdown; ``timing_note`` says where its wall-clock figures were written
+    (:func:`_where_timing_goes`)."""
     from evaluate.rows import estimated_markdown
     from evaluate.rows import markdown as rows_markdown
 
