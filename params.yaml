@@ -9,8 +9,8 @@ featurize:
   depth:
     source: sensor
     map_size:
-    - 128
-    - 128
+    - 64
+    - 64
   region:
     source: sensor
     backbone: cache

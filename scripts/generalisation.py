@@ -62,6 +62,13 @@ ARMS = {
     # The default's scenes and warm start with a3c run on to 40,000 episodes (the default: to
     # 14,000), about 5x the episodes after the warm start.
     "scenes4_app1_long": {**DEFAULT_SCENES, "train.episodes": 40000},
+    # The table2 profile's test episodes (250 per room type, 1,000) on the default's data, with
+    # the depth map stored at 64x64: the Table II rows the committed table2 run left out.
+    "scenes4_app1_ep250": {
+        **DEFAULT_SCENES,
+        "episodes.per_room_type": 250,
+        "featurize.depth.map_size": "[64,64]",
+    },
     "scenes12_app1": {
         "scenes.train_per_room_type": 12,
         "rollouts.appearances": 1,

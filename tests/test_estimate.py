@@ -165,15 +165,16 @@ def test_bad_input_is_refused(capsys):
 
 def test_inputs_cost_their_processors_flops():
     """A row's inputs beyond the baseline's cost their processors' counted FLOPs: the default's
-    depth row (``depth_native``: 3x3 convs 1->16->32->64->64 at 63, 31, 15, 7 pixels a side)
-    more than the baseline, Table I's stack over the 384x512 upsampled map more again."""
+    depth row (``depth_native`` over its 64x64 map: 3x3 convs 1->16->32->64 at 31, 15, 7
+    pixels a side) more than the baseline, Table I's stack over the 384x512 upsampled map more
+    again."""
     runs = {}
     for name, extra in (("baseline", []), ("depth", []),
                         ("table_i", ["variants.depth.inputs=[rgb,depth]"])):  # fmt: skip
         variant = "baseline" if name == "baseline" else "depth"
         est = estimate("--profile", "default", f"train.variants=[{variant}]", *extra)
         runs[name] = (est["units"]["runs"][0], stage(est, "train")["time_s"]["cpu"])
-    macs = 63**2 * 16 * 9 + 31**2 * 32 * 16 * 9 + 15**2 * 64 * 32 * 9 + 7**2 * 64 * 64 * 9
+    macs = 31**2 * 16 * 9 + 15**2 * 32 * 16 * 9 + 7**2 * 64 * 32 * 9
     assert runs["baseline"][0]["extra_flops_per_state"] == 0
     assert runs["depth"][0]["extra_flops_per_state"] == pytest.approx(2 * macs)
     assert (

@@ -379,14 +379,16 @@ def test_class_occupancy_is_the_pooled_one_hot_masks(h, w, grid):
         class_occupancy(torch.full((1, h, w), len(CLASSES)), len(CLASSES), grid)
 
 
-@pytest.mark.parametrize("profile", ["tiny", "default"])
-def test_profiles_store_depth_at_the_render_size(profile):
-    """No upsampled copy on disk (training resizes any map to 384x512 itself)."""
+@pytest.mark.parametrize("profile", ["tiny", "default", "table2"])
+def test_profiles_store_depth_at_most_at_the_render_size(profile):
+    """No upsampled copy on disk (the `depth` input resizes any map to 384x512 itself); the
+    laptop profiles keep 64x64, which `depth_native` reads as stored."""
     from pipeline.config import load_config
 
     cfg = load_config(profile, REPO / "params.yaml")
     spec = featurize_config(cfg).modality("depth")
-    assert spec.source == "sensor" and spec.map_size == (cfg.render.height, cfg.render.width)
+    assert spec.source == "sensor" and spec.map_size == (64, 64)
+    assert spec.map_size[0] <= cfg.render.height and spec.map_size[1] <= cfg.render.width
 
 
 # --- Stage: cache, dedup, NaN, resume ------------------------------------------------------------

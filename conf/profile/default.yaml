@@ -23,9 +23,10 @@ featurize:
   # RGB through OpenVINO in bf16 (`precision: float32` is the exact path, `bfloat16` torch's
   # autocast, also on GPUs).
   rgb: {precision: openvino_bfloat16}
-  # Depth at the render size (the `depth` input resizes it to Table I's 384x512, `depth_native`
-  # reads it as it is).
-  depth: {map_size: [128, 128]}
+  # Rendered depth stored at half the render size (the `depth` input resizes it to Table I's
+  # 384x512, `depth_native` reads it as it is): a quarter of the bytes, and `depth_native`'s
+  # convolutions over it cost a sixth of what they cost at 128x128.
+  depth: {map_size: [64, 64]}
   est_depth: {map_size: [128, 128], precision: bfloat16}
   # The perception networks under bfloat16 autocast, as they were trained.
   est_segmentation: {precision: bfloat16}
@@ -47,8 +48,9 @@ train: {variants: [baseline, segmentation, region_feature, region_attention,
   imitation_episodes: 8000, imitation_lr: 0.002, normalize_features: true,
   adapt: [processors, target, action, fuse, actor, critic]}
 # The depth rows read the map at its stored size (`depth_native`: stride-2 convs to 7x7; not in
-# the paper) instead of upsampling it to Table I's 384x512 (12x the pixels): a 128x128 map
-# holds no more depth that way, and Table I's stack over it costs about 3.7x the compute.
+# the paper) instead of upsampling it to Table I's 384x512 (48x the pixels of a 64x64 map): an
+# upsampled map holds no more depth, and Table I's stack over it costs 19x the FLOPs (80.7 MFLOP a
+# state against 4.2).
 variants:
   depth: {inputs: [rgb, depth_native]}
   est_depth: {inputs: [rgb, est_depth_native]}

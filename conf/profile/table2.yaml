@@ -17,7 +17,8 @@ speech: {dev_per_target: 3, test_per_target: 6, max_eval_per_split: 144}
 rollouts: {policy: coverage, workers: 1}
 featurize:
   rgb: {precision: openvino_bfloat16}
-  depth: {map_size: [128, 128]}
+  # Rendered depth at half the render size, as in `default`.
+  depth: {map_size: [64, 64]}
   region: {backbone: cache}
   workers: 0
   max_frames: 0
@@ -30,8 +31,9 @@ train: {variants: [baseline, segmentation, depth, region_feature, region_attenti
   imitation_episodes: 8000, imitation_lr: 0.002, normalize_features: true,
   adapt: [processors, target, action, fuse, actor, critic]}
 # The depth rows read the map at its stored size (`depth_native`: stride-2 convs to 7x7; not in
-# the paper) instead of upsampling it to Table I's 384x512 (12x the pixels): a 128x128 map
-# holds no more depth that way, and Table I's stack over it costs about 3.7x the compute.
+# the paper) instead of upsampling it to Table I's 384x512 (48x the pixels of a 64x64 map): an
+# upsampled map holds no more depth, and Table I's stack over it costs 19x the FLOPs (80.7 MFLOP a
+# state against 4.2).
 variants:
   depth: {inputs: [rgb, depth_native]}
   est_depth: {inputs: [rgb, est_depth_native]}
