@@ -292,3 +292,24 @@ def test_a_300d_target_table_is_trained_with_and_kept_in_the_checkpoint(setup, t
         train(cfg300, tmp_path / "n", scenes)
     with pytest.raises(UserError, match=r"cannot read .*import-savn"):
         train(with_train(cfg, target_embedding=str(tmp_path / "none.json")), tmp_path / "o", scenes)
+
+
+def test_resume_names_the_settings_that_changed(tmp_path):
+    """A checkpoint of other settings is refused naming each differing key: one whose value
+    changed, and one the checkpoint lacks (a setting added since it was made)."""
+    from train.checkpoint import check_resumable
+
+    then = {"train": {"lr": 0.001, "episodes": 10}, "seed": 0}
+    now = {"train": {"lr": 0.0005, "episodes": 10, "expert": "shortest"}, "seed": 0}
+    ck = {"config": then, "shapes": {"rgb": [512, 7, 7]}, "inputs": {}}
+    path = tmp_path / "last.pt"
+    with pytest.raises(UserError) as e:
+        check_resumable(ck, path, now, {"rgb": [512, 7, 7]}, {})
+    msg = str(e.value)
+    assert "config.train.expert: (absent) then, 'shortest' now" in msg
+    assert "config.train.lr: 0.001 then, 0.0005 now" in msg
+    assert "episodes" not in msg and msg.endswith("pass --fresh to start over")
+    # Other cache shapes are named the same way; the same settings and shapes resume.
+    with pytest.raises(UserError, match=r"shapes\.rgb: \[512, 7, 7\] then, \[64, 7, 7\] now"):
+        check_resumable({**ck, "config": now}, path, now, {"rgb": [64, 7, 7]}, {})
+    check_resumable({**ck, "config": now}, path, now, {"rgb": [512, 7, 7]}, {})

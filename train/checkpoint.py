@@ -42,12 +42,44 @@ def load_checkpoint(path: Path, device, mend: str) -> dict:
 def check_resumable(ck: dict, path: Path, resolved: dict, shapes: dict, inputs: dict) -> None:
     """Refuse to resume from a checkpoint made with other settings or other feature caches."""
     if dumps(ck["config"]) != dumps(resolved) or ck["shapes"] != shapes:
-        raise UserError(f"{path} was made with other settings; pass --fresh to start over")
+        changed = changed_settings({"config": ck["config"], "shapes": ck["shapes"]},
+                                   {"config": resolved, "shapes": shapes})  # fmt: skip
+        raise UserError(
+            f"{path} was made with other settings ({changed}); pass --fresh to start over"
+        )
     if dumps(ck["inputs"]) != dumps(inputs):
         raise UserError(
             f"{path} was trained on other feature caches ({changed_input(ck['inputs'], inputs)}); "
             f"pass --fresh to start over on the current ones"
         )
+
+
+ABSENT = "(absent)"
+
+
+def flatten(d, prefix: str = "") -> dict[str, object]:
+    """A nested dict as ``{"a.b.c": leaf}`` (lists and other values are leaves)."""
+    if not isinstance(d, dict) or not d:
+        return {prefix: d}
+    out = {}
+    for k, v in d.items():
+        out.update(flatten(v, f"{prefix}.{k}" if prefix else str(k)))
+    return out
+
+
+def changed_settings(old: dict, new: dict, limit: int = 3) -> str:
+    """The settings that differ between two records, as ``key: then, now`` for the first
+    ``limit`` dotted keys in order and a count of the rest (a key one of them lacks, e.g. a
+    setting added after the checkpoint was made, shows as ``(absent)``)."""
+    a, b = flatten(old), flatten(new)
+    keys = [k for k in sorted(set(a) | set(b)) if k not in a or k not in b or a[k] != b[k]]
+
+    def shown_value(d: dict, k: str) -> str:
+        return repr(d[k]) if k in d else ABSENT
+
+    shown = [f"{k}: {shown_value(a, k)} then, {shown_value(b, k)} now" for k in keys[:limit]]
+    more = f"; {len(keys) - limit} more" if len(keys) > limit else ""
+    return "; ".join(shown) + more if keys else "?"
 
 
 def changed_input(old: dict, new: dict) -> str:
