@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import shutil
 import sys
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -266,10 +267,14 @@ def _evaluate(args, cfg, out: Path) -> int:
         }
     if speech_seconds:  # recognised here, not read from a commands file
         timing["speech_seconds_mean"] = float(np.mean(speech_seconds))
-    figures = (
-        _attention_figure(agent, scenes, records, split, cfg) if hasattr(agent, "play") else []
-    )
-    write_evaluation(out, metrics, records, cfg, [s.id for s in scenes], figures)
+    # The figure is drawn into a scratch folder that goes once the evaluation is written.
+    with tempfile.TemporaryDirectory(prefix="mvvin-att-") as scratch:
+        figures = (
+            _attention_figure(agent, scenes, records, split, cfg, Path(scratch))
+            if hasattr(agent, "play")
+            else []
+        )
+        write_evaluation(out, metrics, records, cfg, [s.id for s in scenes], figures)
     summary = timing_path(args, out)
     steps = {"agent": name, "episode_step_seconds": timings}
     write_text(steps_file(summary), json.dumps(steps))
@@ -315,15 +320,14 @@ def cmd_commands(args) -> int:
     return 0
 
 
-def _attention_figure(agent, scenes, records, split, cfg) -> list[Path]:
-    """Fig. 6 for a policy with region self-attention: a successful episode, else the first."""
-    import tempfile
-
+def _attention_figure(agent, scenes, records, split, cfg, folder: Path) -> list[Path]:
+    """Fig. 6 for a policy with region self-attention, drawn into ``folder``: a successful
+    episode, else the first."""
     from evaluate.attention import draw_attention
 
     if not records:
         return []
-    path = Path(tempfile.mkdtemp(prefix="mvvin-att-")) / "attention.png"
+    path = folder / "attention.png"
     # A successful episode of some length reads best; else any episode with features to show.
     ranked = sorted(records, key=lambda r: (not r["success"], r["episode_length"] <= 3))
     for rec in ranked[:20]:

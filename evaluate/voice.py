@@ -48,7 +48,9 @@ class VoiceCommander:
         self.cfg = cfg
         self.seed = seed
         self._cache: dict[tuple[SpokenCommand, str], Heard] = {}
-        self._dir = Path(tempfile.mkdtemp(prefix="mvvin-voice-"))
+        # Scratch for each command's audio, removed when the commander goes (or at exit).
+        self._scratch = tempfile.TemporaryDirectory(prefix="mvvin-voice-")
+        self._dir = Path(self._scratch.name)
 
     def command_for(self, episode_index: int, target: str) -> SpokenCommand:
         rng = np.random.default_rng([self.seed, episode_index])

@@ -83,16 +83,25 @@ def test_unknown_agent_and_missing_variant(tmp_path, store, capsys):
     assert code == 2 and "--variant" in capsys.readouterr().err
 
 
-def test_spoken_command_round_trip(tiny_cfg):
+def test_spoken_command_round_trip(tiny_cfg, tmp_path, monkeypatch):
+    import tempfile
+
     from evaluate.voice import VoiceCommander
     from pipeline.speech.config import speech_config
 
+    scratch = tmp_path / "scratch"
+    scratch.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(scratch))
     commander = VoiceCommander(speech_config(tiny_cfg), seed=3)
     a, b = commander.command_for(5, "Television"), commander.command_for(5, "Television")
     assert a == b and a.voice in speech_config(tiny_cfg).test_voices
     heard = commander.hear(commander.command_for(0, "Fridge"), "kitchen")
     assert heard.error is None and heard.target == "Fridge"
     assert commander.hear(commander.command_for(0, "Fridge"), "kitchen") is heard  # cached
+    # The audio's scratch folder goes with the commander.
+    assert [p.name.startswith("mvvin-voice-") for p in scratch.iterdir()] == [True]
+    del commander
+    assert list(scratch.iterdir()) == []
 
 
 def test_voice_from_recognised_commands(tmp_path, store, capsys):

@@ -107,6 +107,21 @@ def read_log(folder: Path) -> list[dict]:
     return [json.loads(x) for x in (folder / "episodes.jsonl").read_text().splitlines()]
 
 
+def test_an_evaluation_leaves_no_scratch_behind(trained, tmp_path, monkeypatch):
+    """The attention figure is drawn in a scratch folder that goes once it is copied."""
+    import tempfile
+
+    root, cfg, store, models, _ = trained
+    scratch = tmp_path / "scratch"
+    scratch.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(scratch))
+    ck = models / "region_attention" / "checkpoints" / "best.pt"
+    out = tmp_path / "eval" / "region_attention"
+    assert run_evaluate(root, store, ["--agent", "policy", "--checkpoint", str(ck)], out) == 0
+    assert (out / "attention.png").stat().st_size > 1000
+    assert list(scratch.iterdir()) == []
+
+
 def test_policy_evaluation_logs_every_episode_with_measured_step_times(trained):
     from pipeline.protocol import max_steps
 

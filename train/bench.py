@@ -7,6 +7,8 @@ so it needs no featurize output. ``--quick`` for smoke runs.
 
 from __future__ import annotations
 
+import atexit
+import shutil
 import tempfile
 import time
 
@@ -27,6 +29,7 @@ def _setup(
     cfg = synthetic_config(cfg)
     scene = get_scene("FloorPlan401", cfg)
     root = tempfile.mkdtemp(prefix="bench-train-")
+    atexit.register(shutil.rmtree, root, True)  # the split may read its caches until then
     write_synthetic_caches(
         root, "train", [scene], ("rgb",), shapes={"rgb": {"features": tuple(shape)}}
     )
@@ -229,36 +232,39 @@ def bench_train_learning(args) -> dict:
     cfg = synthetic_config(load_config(args.profile, args.params))
     quick = getattr(args, "quick", False)
     root = Path(tempfile.mkdtemp(prefix="bench-train-learning-"))
-    # Validated on the training scenes: at this scale the policy fits its scenes but does not
-    # yet generalise to new ones, and the question is whether both paths learn alike.
-    train_scenes = [get_scene(i.id, cfg) for i in scene_ids(cfg.scenes) if i.split == "train"]
-    scenes = {"train": train_scenes, "val": train_scenes}
-    for split, sc in scenes.items():
-        write_synthetic_caches(root / "features", split, sc)
-    variant = (cfg.section("train").get("variants") or ["baseline"])[0]
-    out = {"profile": cfg.profile, "variant": variant}
-    for precision in ("bfloat16", "float32"):
-        sections = dict(cfg.sections)
-        extra = {**LEARNING, "episodes": 64, "eval_every": 64} if quick else LEARNING
-        sections["train"] = {**sections["train"], "features": str(root / "features"),
-                             "precision": precision, **extra}  # fmt: skip
-        run = dataclasses.replace(cfg, sections=sections)
-        t = time.perf_counter()
-        train(run, variant, root / precision, fresh=True, scenes=scenes, progress=False)
-        metrics = json.loads((root / precision / "metrics.json").read_text())
-        final = metrics["final"]
-        n = _val_episodes(run, scenes["val"])
-        lo, hi = wilson_interval(round(final["val_success"] * n), n)
-        name = "fp32" if precision == "float32" else "bf16"
-        out[f"{name}_val_success"] = final["val_success"]
-        out[f"{name}_val_success_95"] = [round(lo, 4), round(hi, 4)]
-        out[f"{name}_val_spl"] = final["val_spl"]
-        out[f"{name}_seconds"] = time.perf_counter() - t
-    out["val_episodes"] = n
-    out["random_val_success"] = metrics["random_val_success"]
-    lo, hi = out["fp32_val_success_95"]
-    out["bf16_within_fp32_interval"] = lo <= out["bf16_val_success"] <= hi
-    return {k: round(v, 4) if isinstance(v, float) else v for k, v in out.items()}
+    try:
+        # Validated on the training scenes: at this scale the policy fits its scenes but does not
+        # yet generalise to new ones, and the question is whether both paths learn alike.
+        train_scenes = [get_scene(i.id, cfg) for i in scene_ids(cfg.scenes) if i.split == "train"]
+        scenes = {"train": train_scenes, "val": train_scenes}
+        for split, sc in scenes.items():
+            write_synthetic_caches(root / "features", split, sc)
+        variant = (cfg.section("train").get("variants") or ["baseline"])[0]
+        out = {"profile": cfg.profile, "variant": variant}
+        for precision in ("bfloat16", "float32"):
+            sections = dict(cfg.sections)
+            extra = {**LEARNING, "episodes": 64, "eval_every": 64} if quick else LEARNING
+            sections["train"] = {**sections["train"], "features": str(root / "features"),
+                                 "precision": precision, **extra}  # fmt: skip
+            run = dataclasses.replace(cfg, sections=sections)
+            t = time.perf_counter()
+            train(run, variant, root / precision, fresh=True, scenes=scenes, progress=False)
+            metrics = json.loads((root / precision / "metrics.json").read_text())
+            final = metrics["final"]
+            n = _val_episodes(run, scenes["val"])
+            lo, hi = wilson_interval(round(final["val_success"] * n), n)
+            name = "fp32" if precision == "float32" else "bf16"
+            out[f"{name}_val_success"] = final["val_success"]
+            out[f"{name}_val_success_95"] = [round(lo, 4), round(hi, 4)]
+            out[f"{name}_val_spl"] = final["val_spl"]
+            out[f"{name}_seconds"] = time.perf_counter() - t
+        out["val_episodes"] = n
+        out["random_val_success"] = metrics["random_val_success"]
+        lo, hi = out["fp32_val_success_95"]
+        out["bf16_within_fp32_interval"] = lo <= out["bf16_val_success"] <= hi
+        return {k: round(v, 4) if isinstance(v, float) else v for k, v in out.items()}
+    finally:
+        shutil.rmtree(root, ignore_errors=True)
 
 
 def _val_episodes(cfg, scenes) -> int:
