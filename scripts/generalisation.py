@@ -223,6 +223,12 @@ def summarise(results: dict, work: Path) -> dict:
                 "train_scenes_success": train_eval.as_list(),
                 "test_success": test.as_list(),
                 "test_success_per_seed": x.mean(axis=1).tolist(),
+                "test_spl_per_seed": [
+                    json.loads((Path(v["eval"]) / "metrics.json").read_text())["true_target"][
+                        "all"
+                    ]["spl"]
+                    for v in seeds.values()
+                ],
                 "train_scenes_minus_test": train_eval.mean - test.mean,
                 "test_success_by_target": by_target(list(played.values())),
                 "train_scenes_success_by_target": by_target(list(played_train.values())),
