@@ -304,4 +304,21 @@ variants:
     - segmentation
     learner: savn
     description: Segmentation (learner savn)
+  segmentation_only:
+    inputs:
+    - segmentation
+    description: Segmentation without RGB (not in the paper)
+  segmentation_rgb_dropout:
+    inputs:
+    - rgb
+    - segmentation
+    input_dropout:
+      rgb: 0.5
+    description: Segmentation with RGB dropout 0.5 (not in the paper)
+  baseline_rgb_dropout:
+    inputs:
+    - rgb
+    input_dropout:
+      rgb: 0.5
+    description: Baseline with RGB dropout 0.5 (not in the paper)
 profile: default

@@ -197,3 +197,8 @@ variants:
   # The same rows trained by savn whatever train.learner says: a3c against savn on one budget.
   baseline_savn: {inputs: [rgb], learner: savn, description: Baseline - SAVN (learner savn)}
   segmentation_savn: {inputs: [rgb, segmentation], learner: savn, description: Segmentation (learner savn)}
+  # Not in the paper: what the policies tell rooms apart by. Segmentation without RGB, and RGB's
+  # A-tensor zeroed in half the training episodes (modality dropout; evaluation sees it always).
+  segmentation_only: {inputs: [segmentation], description: Segmentation without RGB (not in the paper)}
+  segmentation_rgb_dropout: {inputs: [rgb, segmentation], input_dropout: {rgb: 0.5}, description: Segmentation with RGB dropout 0.5 (not in the paper)}
+  baseline_rgb_dropout: {inputs: [rgb], input_dropout: {rgb: 0.5}, description: Baseline with RGB dropout 0.5 (not in the paper)}

@@ -34,3 +34,16 @@ def _scene(scene_id: str):
 def tiny_scene():
     """``tiny_scene("FloorPlan201")``: a generated tiny-profile scene (cached)."""
     return _scene
+
+
+@pytest.fixture(scope="module")
+def tiny_setup(tmp_path_factory, tiny_scene, tiny_cfg):
+    """The tiny profile's config over synthetic caches of one training and one validation
+    scene: ``(cfg, features root, {split: scenes})``."""
+    from train.synthetic import synthetic_config, write_synthetic_caches
+
+    root = tmp_path_factory.mktemp("features")
+    train_s, val_s = [tiny_scene("FloorPlan401")], [tiny_scene("FloorPlan421")]
+    write_synthetic_caches(root, "train", train_s)
+    write_synthetic_caches(root, "val", val_s, seed=1)
+    return synthetic_config(tiny_cfg), root, {"train": train_s, "val": val_s}

@@ -278,17 +278,6 @@ def test_meta_gradient_matches_finite_differences(actions):
     assert float(grads[2].abs().sum()) > 0
 
 
-@pytest.fixture(scope="module")
-def tiny_setup(tmp_path_factory, tiny_scene, tiny_cfg):
-    from train.synthetic import synthetic_config, write_synthetic_caches
-
-    root = tmp_path_factory.mktemp("features")
-    train_s, val_s = [tiny_scene("FloorPlan401")], [tiny_scene("FloorPlan421")]
-    write_synthetic_caches(root, "train", train_s)
-    write_synthetic_caches(root, "val", val_s, seed=1)
-    return synthetic_config(tiny_cfg), root, {"train": train_s, "val": val_s}
-
-
 def with_train(cfg, **overrides):
     sections = dict(cfg.sections)
     sections["train"] = {**sections["train"], **overrides}

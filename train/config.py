@@ -201,6 +201,19 @@ class VariantConfig:
     learner: str | None = None
     """The learner of this row in place of ``train.learner`` (a row trained both ways, e.g.
     ``baseline`` with a3c beside ``baseline_savn`` with savn on the same budget)."""
+    input_dropout: dict[str, float] = dataclasses.field(default_factory=dict, hash=False)
+    """Modality dropout, not in the paper: input name -> the probability that a training
+    episode (and a behaviour-cloning state) runs with that input's A-tensor zeroed throughout.
+    The draw is per episode, so the LSTM learns to act on what the other inputs show; validation
+    and evaluation see every input. Empty: none."""
+
+    def record(self) -> dict:
+        """The settings a run records (checkpoints, metrics): modality dropout only when on, so
+        that a row without it records what it always has."""
+        out = dataclasses.asdict(self)
+        if not out["input_dropout"]:
+            del out["input_dropout"]
+        return out
 
     def __post_init__(self) -> None:
         if self.learner is not None and self.learner not in LEARNERS:
@@ -217,6 +230,21 @@ class VariantConfig:
             )
         if len(set(self.inputs)) != len(self.inputs):
             raise ConfigError(f"variant inputs repeat: {list(self.inputs)}")
+        if not isinstance(self.input_dropout, Mapping):
+            raise ConfigError(
+                f"variant input_dropout must map inputs to probabilities, e.g. {{rgb: 0.5}}; "
+                f"got {self.input_dropout!r}"
+            )
+        for name, p in self.input_dropout.items():
+            if name not in self.inputs:
+                raise ConfigError(
+                    f"variant input_dropout names {name!r}, which is not one of its inputs "
+                    f"{list(self.inputs)}"
+                )
+            if isinstance(p, bool) or not isinstance(p, int | float) or not 0 <= p < 1:
+                raise ConfigError(
+                    f"variant input_dropout.{name} must be a probability in [0, 1), got {p!r}"
+                )
 
     @property
     def caches(self) -> tuple[str, ...]:

@@ -50,7 +50,7 @@ from train.learners import (
     rollout,
     sample_from,
 )
-from train.model import feature_stats
+from train.model import KEEP, feature_stats
 from train.policy import (
     Policy,
     Split,
@@ -126,6 +126,9 @@ def pretrain_step(model, opt, split: Split, tc, gen) -> float:
     label = env.expert()
     bf16 = "bfloat16" in (tc.precision, tc.pretrain_precision)
     obs = split.store.gather(env.state, torch.bfloat16 if bf16 else torch.float32)
+    keep = model.draw_keep(n, env.device, torch.float32)  # modality dropout, per state
+    if keep is not None:
+        obs[KEEP] = keep
     hx = torch.zeros(n, model.hidden_size, device=env.device)
     prev = torch.zeros(n, label.shape[1], device=env.device)
     with torch.autocast(env.device.type, torch.bfloat16, enabled=bf16):
@@ -283,7 +286,7 @@ def start_run(cfg, tc, vc, variant, out, fresh, scenes) -> Run:
         "variant": variant,
         "run": run_name(variant, tc.seed),
         "train": train_settings,
-        "variants": {variant: dataclasses.asdict(vc)},
+        "variants": {variant: vc.record()},
         "world_size": world,
     }
     inputs = {"train": fingerprints(train_split.caches), "val": fingerprints(val_split.caches)}

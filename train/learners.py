@@ -27,7 +27,7 @@ import torch.nn.functional as F
 from torch.func import functional_call, vmap
 
 from pipeline.constants import NUM_ACTIONS
-from train.model import TimeBatchedGates
+from train.model import KEEP, TimeBatchedGates
 
 
 @dataclass
@@ -231,6 +231,7 @@ def rollout(
     cx = torch.zeros_like(hx)
     prev = torch.zeros(n, NUM_ACTIONS, device=dev, dtype=dtype)  # SAVN: no previous action
     emb = target_table[env.target].to(dtype)
+    keep = model.draw_keep(n, dev, dtype)  # modality dropout, one draw per episode
     # The cached features go to the network in the dtype its first products run in.
     features = torch.bfloat16 if cfg.precision == "bfloat16" else dtype
     weights, adapt = None, inner is not None
@@ -257,6 +258,8 @@ def rollout(
             every = len(rows) == n
             pick = partial(_take, rows=None if every else rows)
             obs = store.gather(pick(env.state), features)
+            if keep is not None:
+                obs[KEEP] = {k: pick(v) for k, v in keep.items()}
             mine = None if weights is None else weights.of(rows)
             with autocast(cfg, dev):
                 logits, value, h, c = forward(model, mine, obs, pick(emb), pick(prev),

@@ -27,6 +27,9 @@ from train.processors import A_CHANNELS, GRID, ReLUDropout, Standardised, pointw
 
 RELU_GAIN = math.sqrt(2.0)  # paper Sec. III.C: conv weights scaled for ReLU
 TARGET_DIM = 50  # GloVe 6B 50-d by default (the paper's 300-d: train.target_embedding)
+KEEP = "input_keep"
+"""The key of an observation that holds modality dropout's draws (``draw_keep``): input name
+-> (N,) float, 1 where that input's A-tensor is kept and 0 where it is zeroed."""
 
 
 class Processors(Mapping):
@@ -150,9 +153,11 @@ class MVVIN(nn.Module):
         dropout: float = 0.0,
         normalize: bool = False,
         target_dim: int = TARGET_DIM,
+        input_dropout: Mapping[str, float] | None = None,
     ):
         super().__init__()
         self.inputs = tuple(inputs)
+        self.input_dropout = {k: float(v) for k, v in (input_dropout or {}).items() if v > 0}
         self.input_cache = {i: input_cache[i] for i in self.inputs}
         self.processors = nn.ModuleDict(
             {i: PROCESSORS[i](shapes[input_cache[i]], dropout) for i in self.inputs}
@@ -201,12 +206,26 @@ class MVVIN(nn.Module):
                 proc.in_mean.copy_(mean.flatten())
                 proc.in_std.copy_(std.flatten())
 
+    def draw_keep(self, n: int, device, dtype) -> dict[str, torch.Tensor] | None:
+        """Modality dropout's draws for ``n`` episodes or states from torch's global generator
+        (``obs[KEEP]``), or None when no input is dropped or the model is not training."""
+        if not (self.training and self.input_dropout):
+            return None
+        return {
+            name: (torch.rand(n, device=device) >= p).to(dtype)
+            for name, p in sorted(self.input_dropout.items())
+        }
+
     def embed(self, obs: dict, target_emb: torch.Tensor, prev_probs: torch.Tensor):
-        """The embedding e_i of eq. (2): (..., 64 * 7 * 7)."""
-        parts = []
+        """The embedding e_i of eq. (2): (..., 64 * 7 * 7). An input named in ``obs[KEEP]``
+        has its A-tensor multiplied by its draw (modality dropout)."""
+        parts, keep = [], obs.get(KEEP) or {}
         for name, proc in self.processors.items():
             x = obs[self.input_cache[name]]
-            parts.append(proc(x if getattr(proc, "reads_arrays", False) else x["features"]))
+            a = proc(x if getattr(proc, "reads_arrays", False) else x["features"])
+            if name in keep:
+                a = a * keep[name].to(a.dtype)[..., None, None, None]
+            parts.append(a)
         parts.append(tile(F.relu(self.target(target_emb))))
         parts.append(tile(F.relu(self.action(prev_probs))))
         fused = pointwise(torch.cat(parts, dim=-3), self.fuse.weight, self.fuse.bias)

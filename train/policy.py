@@ -95,7 +95,7 @@ def build_model(
     vc: VariantConfig, tc: TrainConfig, shapes: dict, target_dim: int = TARGET_DIM
 ) -> tuple[MVVIN, InteractionLoss]:
     model = MVVIN(vc.inputs, shapes, INPUT_CACHE, tc.hidden_size, tc.dropout,
-                  tc.normalize_features, target_dim)  # fmt: skip
+                  tc.normalize_features, target_dim, vc.input_dropout)  # fmt: skip
     return model, InteractionLoss(tc.inner_every)
 
 
