@@ -206,6 +206,7 @@ stages:
       - pipeline/config.py
       - pipeline/constants.py
       - pipeline/errors.py
+      - pipeline/hardware.py
       - pipeline/outputs.py
       - pipeline/protocol.py
       - pipeline/provenance.py
@@ -454,6 +455,7 @@ stages:
       - pipeline/config.py
       - pipeline/constants.py
       - pipeline/errors.py
+      - pipeline/hardware.py
       - pipeline/outputs.py
       - pipeline/protocol.py
       - pipeline/provenance.py

@@ -315,11 +315,14 @@ def joined_process_group(device: str) -> Iterator[str]:
 def _run_splits(cfg, fcfg, modality, spec, rollouts, out, device, on_shard, progress) -> list[Path]:
     from featurize.encoders import build_encoder
     from featurize.frames import RolloutFrames
+    from pipeline.hardware import warn_slow_bfloat16
     from pipeline.provenance import execution_keys, file_fingerprint, provenance
     from pipeline.rollouts.layout import ROLLOUTS_META
 
     roots = {s: Path(rollouts) / s for s in fcfg.splits}
     encoder = build_encoder(modality, spec, device)
+    if spec.precision == "bfloat16":
+        warn_slow_bfloat16([f"featurize.{modality}.precision"], device)
     reads = registry.cache_inputs(modality, fcfg)
     if set(reads) - {"rgb"} or ("rgb" in reads) != ("rgb_map" in encoder.needs):
         raise ValueError(

@@ -33,6 +33,7 @@ from perception import models
 from perception.config import TASKS, PerceptionConfig
 from perception.data import Frames, augment, detection_targets, flip_targets, read_frames
 from pipeline.constants import CLASSES
+from pipeline.hardware import warn_slow_bfloat16
 
 EVAL_BATCH = 32
 PICTURE_FRAMES = 4
@@ -78,6 +79,7 @@ def fit(task: str, frames: Frames, cfg: PerceptionConfig, device: torch.device):
     sched = torch.optim.lr_scheduler.LambdaLR(opt, rate)
     g = torch.Generator().manual_seed(cfg.seed)
     bf16 = cfg.precision == "bfloat16"
+    warn_slow_bfloat16(["perception.precision"] if bf16 else [], device)
     losses = []
     for _ in tqdm(range(steps), desc=f"train {task}", unit="step"):
         idx = torch.randint(len(frames), (cfg.batch_size,), generator=g)

@@ -33,6 +33,7 @@ from tqdm import tqdm
 
 from pipeline.config import dumps
 from pipeline.errors import UserError
+from pipeline.hardware import warn_slow_bfloat16
 from pipeline.outputs import clean_stale_temporaries, output_lock
 from pipeline.provenance import provenance
 from pipeline.runs import run_name
@@ -267,6 +268,11 @@ def start_run(cfg, tc, vc, variant, out, fresh, scenes) -> Run:
         device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", 0)))
     if tc.threads:
         torch.set_num_threads(tc.threads)
+    if rank == 0:
+        bf16 = ["train.precision"] if tc.precision == "bfloat16" else []
+        if tc.pretrain_precision == "bfloat16" and tc.pretrain_updates and not bf16:
+            bf16.append("train.pretrain_precision")
+        warn_slow_bfloat16(bf16, device)
     (out / "checkpoints").mkdir(parents=True, exist_ok=True)
     train_split = load_split(cfg, tc, vc, "train", device, (scenes or {}).get("train"))
     train_split.env.failed_done_reward = tc.failed_done_reward
