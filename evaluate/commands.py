@@ -45,6 +45,15 @@ def register(sub) -> None:
         "--seed", type=int, default=None, help="with --variant: the training seed (default 0)"
     )
     p.add_argument("--checkpoint", type=Path, help="with --agent policy: a checkpoint file")
+    p.add_argument(
+        "--without",
+        action="append",
+        default=[],
+        metavar="INPUT",
+        help="with --agent policy: zero this input's A-tensor in every step (repeatable), to "
+        "measure what the policy reads from it; give --out, the run's own folder keeps its "
+        "evaluation with every input",
+    )
     p.add_argument("--split", help="episodes' split (default: episodes.split)")
     p.add_argument("--voice", action="store_true", help="also drive episodes by spoken commands")
     p.add_argument("--voice-from", type=Path, help="commands already recognised (`commands`)")
@@ -133,8 +142,21 @@ def make_agent(args, cfg):
 
         seed = args.seed or 0
         agent = PolicyAgent.load(cfg, variant=args.variant, checkpoint=args.checkpoint, seed=seed)
+        withhold(agent.policy.model, getattr(args, "without", []))
         return agent, run_name(args.variant, seed) if args.variant else agent.name
+    if getattr(args, "without", []):
+        raise UserError(f"--without needs --agent policy (a network's inputs), not {args.agent!r}")
     raise UserError(f"unknown agent {args.agent!r}; valid: {sorted(AGENTS) + ['policy']}")
+
+
+def withhold(model, names: list[str]) -> None:
+    """Zero the A-tensors of inputs ``names`` of ``model`` in every step (``--without``)."""
+    unknown = sorted(set(names) - set(model.inputs))
+    if unknown:
+        raise UserError(
+            f"--without {unknown[0]}: not an input of this policy; its inputs: {list(model.inputs)}"
+        )
+    model.withheld = frozenset(names)
 
 
 def evaluate_agent(agent, scenes, episodes, heard=None, split="test", progress=True):
@@ -240,6 +262,10 @@ def _evaluate(args, cfg, out: Path) -> int:
     from evaluate.metrics import evaluate_metrics
 
     split = args.split or cfg.episodes.split
+    if getattr(args, "without", []) and args.out is None:
+        raise UserError(
+            "--without needs --out: the run's own folder keeps its evaluation with every input"
+        )
     if out.exists() and not args.overwrite:
         raise UserError(f"{out} exists; pass --overwrite to replace it")
     agent, name = make_agent(args, cfg)
@@ -257,6 +283,8 @@ def _evaluate(args, cfg, out: Path) -> int:
     metrics = {"agent": name, "split": split, "true_target": evaluate_metrics(records)}
     if args.variant:
         metrics.update(variant=args.variant, train_seed=args.seed or 0)
+    if getattr(args, "without", []):
+        metrics["withheld_inputs"] = sorted(set(args.without))
     timing = {"latency": _latency(timings)}  # DVC's metrics: numbers only
     if heard is not None:
         metrics["voice"] = evaluate_metrics([{**r, **r["voice"]} for r in records])

@@ -200,7 +200,7 @@ def by_target(evals: list[list[dict]]) -> dict[str, float]:
     return {t: sum(v) / len(v) for t, v in sorted(hits.items())}
 
 
-def summarise(results: dict, work: Path) -> dict:
+def summarise(results: dict, work: Path, versus: list[tuple[str, str]] = ()) -> dict:
     from evaluate.stats import aligned, paired_difference, row_interval
 
     per_arm, matrices = {}, {}
@@ -257,6 +257,14 @@ def summarise(results: dict, work: Path) -> dict:
                 raise SystemExit(f"{arm} {variant} played other test episodes than {first}'s")
             d = paired_difference(x, matrices[first, variant][1], seed=0)
             per_arm[arm]["variants"][variant][f"test_success_minus_{first}"] = d.as_list()
+        # Named pairs of rows of one arm (``--versus``), e.g. a row against itself with a
+        # modality dropped: the paired difference on the same test episodes.
+        for a, b in versus:
+            if variant == a and (arm, b) in matrices:
+                if ids != matrices[arm, b][0]:
+                    raise SystemExit(f"{arm}: {a} played other test episodes than {b}")
+                d = paired_difference(x, matrices[arm, b][1], seed=0)
+                per_arm[arm]["variants"][a][f"test_success_minus_{b}"] = d.as_list()
     return per_arm
 
 
@@ -296,11 +304,16 @@ def main() -> int:
     ap.add_argument("--seeds", nargs="+", type=int, default=[0, 1])
     ap.add_argument("--work", type=Path, default=Path("/work/arms"))
     ap.add_argument("--out", type=Path, default=REPO / "docs" / "results" / "generalisation.json")
+    ap.add_argument("--versus", nargs="*", default=[], metavar="A:B",
+                    help="also give row A's paired test difference to row B of the same arm")  # fmt: skip
     ap.add_argument("--summary-only", action="store_true",
                     help="summarise the finished runs of the arms' workspaces; run nothing")  # fmt: skip
     args = ap.parse_args()
     if args.variants[0] != "baseline":
         ap.error("--variants: the first is baseline (the others are paired with it)")
+    versus = [tuple(p.split(":")) for p in args.versus]
+    if any(len(p) != 2 or not set(p) <= set(args.variants) for p in versus):
+        ap.error("--versus: pairs A:B of the variants named by --variants")
     results = {}
     for arm in args.arms:
         if args.summary_only:
@@ -316,7 +329,7 @@ def main() -> int:
             with open(ws / "arm.log", "a") as log:
                 print(f"[{arm}] {ws}", file=sys.stderr, flush=True)
                 results[arm] = arm_run(ws, ARMS[arm], args.variants, args.seeds, log)
-        summary = summarise(results, args.work)
+        summary = summarise(results, args.work, versus)
         write_text(args.out, json.dumps(summary, indent=1) + "\n")
         plot(summary, args.out.with_suffix(".png"))
         print(json.dumps(summary[arm]), file=sys.stderr, flush=True)

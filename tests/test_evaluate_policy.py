@@ -19,6 +19,7 @@ import yaml
 
 from pipeline.cli import main
 from pipeline.errors import UserError
+from train.model import KEEP
 
 REPO = Path(__file__).resolve().parents[1]
 VARIANTS = ("baseline", "region_attention")
@@ -120,6 +121,45 @@ def test_an_evaluation_leaves_no_scratch_behind(trained, tmp_path, monkeypatch):
     assert run_evaluate(root, store, ["--agent", "policy", "--checkpoint", str(ck)], out) == 0
     assert (out / "attention.png").stat().st_size > 1000
     assert list(scratch.iterdir()) == []
+
+
+def test_an_evaluation_without_an_input_zeroes_it_and_says_so(
+    trained, tmp_path, monkeypatch, capsys
+):
+    """``--without rgb``: every step of every episode goes to the network with the rgb
+    A-tensor's keep at 0 (so the features it reads do not matter); the metrics name the
+    withheld input; an input the policy lacks and a missing --out are refused."""
+    import train.learners as learners
+
+    root, cfg, store, models, _ = trained
+    seen = []
+    real = learners.forward
+
+    def recording(model, params, obs, *a):
+        seen.append(obs.get(KEEP))
+        return real(model, params, obs, *a)
+
+    monkeypatch.setattr(learners, "forward", recording)
+    ck = models / "baseline" / "checkpoints" / "best.pt"
+    out = tmp_path / "eval" / "baseline_without_rgb"
+    args = ["--agent", "policy", "--checkpoint", str(ck), "--without", "rgb"]
+    assert run_evaluate(root, store, args, out) == 0
+    assert json.loads((out / "metrics.json").read_text())["withheld_inputs"] == ["rgb"]
+    assert seen and all(set(k) == {"rgb"} and not k["rgb"].any() for k in seen)
+    steps = sum(r["episode_length"] for r in read_log(out))
+    assert steps > 0
+    seen.clear()
+    assert run_evaluate(root, store, args[:4], tmp_path / "eval" / "baseline") == 0
+    assert seen and all(k is None for k in seen)
+    capsys.readouterr()
+    assert main(["evaluate", *args[:4], "--without", "depth", "--profile", "tiny", "--params",
+                 str(root / "params.yaml"), "--scenes", str(store), "--out",
+                 str(tmp_path / "x")]) != 0  # fmt: skip
+    assert "--without depth: not an input of this policy" in capsys.readouterr().err
+    assert main(["evaluate", *args, "--profile", "tiny", "--params", str(root / "params.yaml"),
+                 "--scenes", str(store)]) != 0  # fmt: skip
+    assert "--without needs --out" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()
 
 
 def test_policy_evaluation_logs_every_episode_with_measured_step_times(trained):

@@ -148,3 +148,13 @@ def test_training_with_input_dropout_resumes_exactly_and_records_it(tiny_setup, 
     assert any(not torch.equal(v, c["model"][k]) for k, v in a["model"].items())
     assert a["config"]["variants"]["segmentation_drop"]["input_dropout"] == {"rgb": 0.5}
     assert "input_dropout" not in c["config"]["variants"]["segmentation"]
+
+
+def test_withheld_inputs_are_zero_in_every_mode():
+    """An evaluation's ``--without``: zeros whether or not the model trains, over the draw."""
+    model, _ = model_with_dropout(0.5)
+    model.withheld = frozenset({"rgb"})
+    for train in (True, False):
+        model.train(train)
+        keep = model.draw_keep(64, "cpu", torch.float32)
+        assert set(keep) == {"rgb"} and not keep["rgb"].any()

@@ -158,6 +158,8 @@ class MVVIN(nn.Module):
         super().__init__()
         self.inputs = tuple(inputs)
         self.input_dropout = {k: float(v) for k, v in (input_dropout or {}).items() if v > 0}
+        self.withheld: frozenset[str] = frozenset()
+        """Inputs zeroed in every episode, training or not (an evaluation's ``--without``)."""
         self.input_cache = {i: input_cache[i] for i in self.inputs}
         self.processors = nn.ModuleDict(
             {i: PROCESSORS[i](shapes[input_cache[i]], dropout) for i in self.inputs}
@@ -208,13 +210,15 @@ class MVVIN(nn.Module):
 
     def draw_keep(self, n: int, device, dtype) -> dict[str, torch.Tensor] | None:
         """Modality dropout's draws for ``n`` episodes or states from torch's global generator
-        (``obs[KEEP]``), or None when no input is dropped or the model is not training."""
-        if not (self.training and self.input_dropout):
-            return None
-        return {
-            name: (torch.rand(n, device=device) >= p).to(dtype)
-            for name, p in sorted(self.input_dropout.items())
-        }
+        (``obs[KEEP]``), zeros for the ``withheld`` inputs; None when no input is dropped
+        (modality dropout draws only in training)."""
+        keep = {}
+        if self.training:
+            for name, p in sorted(self.input_dropout.items()):
+                keep[name] = (torch.rand(n, device=device) >= p).to(dtype)
+        for name in sorted(self.withheld):
+            keep[name] = torch.zeros(n, device=device, dtype=dtype)
+        return keep or None
 
     def embed(self, obs: dict, target_emb: torch.Tensor, prev_probs: torch.Tensor):
         """The embedding e_i of eq. (2): (..., 64 * 7 * 7). An input named in ``obs[KEEP]``
