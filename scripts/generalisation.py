@@ -134,6 +134,30 @@ def run_paths(ws: Path, name: str) -> dict[str, Path]:
             "eval_train": data / "eval_train" / name}  # fmt: skip
 
 
+def without_path(ws: Path, name: str, withheld: str, split: str) -> Path:
+    """A run's evaluation on ``split`` with input ``withheld`` zeroed (``evaluate --without``)."""
+    return ws / "datasets" / f"eval_without_{withheld}" / split / name
+
+
+def evaluate_without(ws: Path, py: list[str], variant: str, seed: int, withheld: list[str],
+                     log, seconds: dict) -> None:  # fmt: skip
+    """The run's evaluations on the test and the training scenes with each input of
+    ``withheld`` that the variant reads zeroed in every step."""
+    import yaml
+
+    inputs = yaml.safe_load((ws / "params.yaml").read_text())["variants"][variant]["inputs"]
+    name = run_name(variant, seed)
+    for i in (i for i in withheld if i in inputs):
+        for split in ("test", "train"):
+            out = without_path(ws, name, i, split)
+            if not (out / "metrics.json").exists():
+                seconds[f"evaluate_{split}_without_{i}_{name}"] = run(
+                    [*py, "evaluate", "--agent", "policy", "--variant", variant, "--seed",
+                     str(seed), "--split", split, "--without", i, "--overwrite", "--out",
+                     str(out), "--timing", str(out) + ".timing.json"], ws, log,
+                )  # fmt: skip
+
+
 def finished(ws: Path, variants: list[str], seeds: list[int]) -> dict:
     """What :func:`arm_run` returns, for the runs of ``ws`` that are trained and evaluated on
     both splits (a cut run's summary); no stage is run."""
@@ -146,7 +170,8 @@ def finished(ws: Path, variants: list[str], seeds: list[int]) -> dict:
     return {"seconds": {}, "runs": runs}
 
 
-def arm_run(ws: Path, overrides: dict, variants: list[str], seeds: list[int], log) -> dict:
+def arm_run(ws: Path, overrides: dict, variants: list[str], seeds: list[int], log,
+            withheld: list[str] = ()) -> dict:  # fmt: skip
     py = [str(REPO / ".venv" / "bin" / "python"), "-m", "pipeline"]
     sets = [f"{k}={v}" for k, v in overrides.items()]
     seconds = {}
@@ -178,6 +203,7 @@ def arm_run(ws: Path, overrides: dict, variants: list[str], seeds: list[int], lo
                      "--overwrite", "--out", str(tr), "--timing", str(tr) + ".timing.json"],
                     ws, log,
                 )  # fmt: skip
+            evaluate_without(ws, py, variant, seed, withheld, log, seconds)
             out["runs"].setdefault(variant, {})[seed] = {k: str(p) for k, p in paths.items()}
     return out
 
@@ -200,7 +226,9 @@ def by_target(evals: list[list[dict]]) -> dict[str, float]:
     return {t: sum(v) / len(v) for t, v in sorted(hits.items())}
 
 
-def summarise(results: dict, work: Path, versus: list[tuple[str, str]] = ()) -> dict:
+def summarise(
+    results: dict, work: Path, versus: list[tuple[str, str]] = (), withheld: list[str] = ()
+) -> dict:
     from evaluate.stats import aligned, paired_difference, row_interval
 
     per_arm, matrices = {}, {}
@@ -222,7 +250,7 @@ def summarise(results: dict, work: Path, versus: list[tuple[str, str]] = ()) -> 
             ids, x = aligned({s: success_of(e) for s, e in played.items()})
             matrices[arm, variant] = (ids, x)
             test = row_interval(x, seed=0)
-            _, xt = aligned({s: success_of(e) for s, e in played_train.items()})
+            ids_t, xt = aligned({s: success_of(e) for s, e in played_train.items()})
             train_eval = row_interval(xt, seed=0)
             row = {
                 "seeds": sorted(seeds),
@@ -241,6 +269,21 @@ def summarise(results: dict, work: Path, versus: list[tuple[str, str]] = ()) -> 
                 "test_success_by_target": by_target(list(played.values())),
                 "train_scenes_success_by_target": by_target(list(played_train.values())),
             }
+            # With an input zeroed in every step (where every seed has both evaluations):
+            # success, and the paired difference to the same runs with every input.
+            for i in withheld:
+                for split, full, full_ids in (("test", x, ids), ("train", xt, ids_t)):
+                    dirs = {sd: without_path(work / arm, run_name(variant, sd), i, split)
+                            for sd in seeds}  # fmt: skip
+                    if not all((d / "metrics.json").exists() for d in dirs.values()):
+                        continue
+                    ids_w, xw = aligned({sd: success_of(episodes_of(d)) for sd, d in dirs.items()})
+                    if ids_w != full_ids:
+                        raise SystemExit(f"{arm} {variant}: without {i}, other {split} episodes")
+                    key = "test" if split == "test" else "train_scenes"
+                    row[f"{key}_success_without_{i}"] = row_interval(xw, seed=0).as_list()
+                    d = paired_difference(xw, full, seed=0)
+                    row[f"{key}_success_without_{i}_minus_with"] = d.as_list()
             per_arm[arm]["variants"][variant] = row
     # Paired differences once every matrix is read, so they do not depend on which run came
     # first: each variant against its arm's baseline, and against itself in the first arm.
@@ -306,6 +349,9 @@ def main() -> int:
     ap.add_argument("--out", type=Path, default=REPO / "docs" / "results" / "generalisation.json")
     ap.add_argument("--versus", nargs="*", default=[], metavar="A:B",
                     help="also give row A's paired test difference to row B of the same arm")  # fmt: skip
+    ap.add_argument("--withheld", nargs="*", default=[], metavar="INPUT",
+                    help="also evaluate every run that reads INPUT with it zeroed (`evaluate "
+                    "--without`), on the test and the training scenes")  # fmt: skip
     ap.add_argument("--summary-only", action="store_true",
                     help="summarise the finished runs of the arms' workspaces; run nothing")  # fmt: skip
     args = ap.parse_args()
@@ -328,8 +374,9 @@ def main() -> int:
             ws = workspace(args.work, arm)
             with open(ws / "arm.log", "a") as log:
                 print(f"[{arm}] {ws}", file=sys.stderr, flush=True)
-                results[arm] = arm_run(ws, ARMS[arm], args.variants, args.seeds, log)
-        summary = summarise(results, args.work, versus)
+                results[arm] = arm_run(ws, ARMS[arm], args.variants, args.seeds, log,
+                                       args.withheld)  # fmt: skip
+        summary = summarise(results, args.work, versus, args.withheld)
         write_text(args.out, json.dumps(summary, indent=1) + "\n")
         plot(summary, args.out.with_suffix(".png"))
         print(json.dumps(summary[arm]), file=sys.stderr, flush=True)
