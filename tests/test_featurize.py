@@ -259,7 +259,7 @@ def test_openvino_cache_records_its_runtime(sim_frames, tmp_path):
     training asks for the same path, so another runtime's cache is refused."""
     import openvino as ov
 
-    from featurize.openvino import compute_path
+    from featurize.openvino import compute_path, cpu_bf16
 
     spec = tiny_spec("model", "resnet18", precision="openvino_bfloat16")
     fcfg = small_cfg().with_settings(rgb=spec)
@@ -269,7 +269,9 @@ def test_openvino_cache_records_its_runtime(sim_frames, tmp_path):
     assert meta["compute_precision"] == "openvino_bfloat16"
     assert meta["compute_path"] == compute_path()
     assert ov.get_version().split("-")[0] in meta["compute_path"]
-    assert "inference precision bf16" in meta["compute_path"]  # this CPU has bf16 kernels
+    # The precision the CPU plugin runs: bf16 where this CPU has bf16 kernels, else f32.
+    ran = "bf16" if cpu_bf16() else "f32"
+    assert f"inference precision {ran};" in meta["compute_path"]
     with pytest.raises(CacheError, match="compute_path"):
         open_cache(path, expect={"compute_path": "openvino 0.0 CPU, inference precision f32"})
 
