@@ -132,6 +132,8 @@ def register(sub) -> None:
 def make_agent(args, cfg):
     from evaluate.agents import AGENTS
 
+    if getattr(args, "without", []) and args.agent != "policy":
+        raise UserError(f"--without needs --agent policy (a network's inputs), not {args.agent!r}")
     if args.agent in AGENTS:
         return AGENTS[args.agent](), args.agent
     if args.agent == "policy":
@@ -144,8 +146,6 @@ def make_agent(args, cfg):
         agent = PolicyAgent.load(cfg, variant=args.variant, checkpoint=args.checkpoint, seed=seed)
         withhold(agent.policy.model, getattr(args, "without", []))
         return agent, run_name(args.variant, seed) if args.variant else agent.name
-    if getattr(args, "without", []):
-        raise UserError(f"--without needs --agent policy (a network's inputs), not {args.agent!r}")
     raise UserError(f"unknown agent {args.agent!r}; valid: {sorted(AGENTS) + ['policy']}")
 
 

@@ -159,6 +159,9 @@ def test_an_evaluation_without_an_input_zeroes_it_and_says_so(
     assert main(["evaluate", *args, "--profile", "tiny", "--params", str(root / "params.yaml"),
                  "--scenes", str(store)]) != 0  # fmt: skip
     assert "--without needs --out" in capsys.readouterr().err
+    assert run_evaluate(root, store, ["--agent", "random", "--without", "rgb"],
+                        tmp_path / "eval" / "random_without_rgb") != 0  # fmt: skip
+    assert "--without needs --agent policy" in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
 
 
