@@ -69,19 +69,17 @@ ARMS = {
         "episodes.per_room_type": 250,
         "featurize.depth.map_size": "[64,64]",
     },
-    # The same with behaviour cloning in float32: on a CPU without bf16 kernels (AVX2 only)
-    # bfloat16 matrix products run about 8x slower than float32 ones.
-    "scenes4_app1_ep250_fp32": {
-        **DEFAULT_SCENES,
-        "episodes.per_room_type": 250,
-        "featurize.depth.map_size": "[64,64]",
-        "train.pretrain_precision": "float32",
-    },
     "scenes12_app1": {
         "scenes.train_per_room_type": 12,
         "rollouts.appearances": 1,
         "scenes.max_attempts": 400,
     },
+}
+# The `table2` episodes' arm with behaviour cloning in float32: on a CPU without bf16 kernels
+# (AVX2 only) bfloat16 matrix products run about 8x slower than float32 ones.
+ARMS["scenes4_app1_ep250_fp32"] = {
+    **ARMS["scenes4_app1_ep250"],
+    "train.pretrain_precision": "float32",
 }
 
 
