@@ -75,6 +75,13 @@ ARMS = {
         "scenes.max_attempts": 400,
     },
 }
+# Twice the default's training scenes on the `table2` episodes (1,000 test episodes), so that its
+# rows can be set beside the ep250 arms' on the same test episodes.
+ARMS["scenes8_app1_ep250"] = {
+    **ARMS["scenes8_app1"],
+    "episodes.per_room_type": 250,
+    "featurize.depth.map_size": "[64,64]",
+}
 # The `table2` episodes' arm with behaviour cloning in float32: on a CPU without bf16 kernels
 # (AVX2 only) bfloat16 matrix products run about 8x slower than float32 ones.
 ARMS["scenes4_app1_ep250_fp32"] = {
