@@ -128,6 +128,22 @@ def test_pointwise_is_a_1x1_convolution_batched_and_per_example():
     assert (fast.float() - want).abs().max() < 0.05 * want.abs().max()
 
 
+@pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])
+def test_relu_dropout_gives_the_values_of_relu_then_a_masked_scale(dtype):
+    from train.processors import _ReLUDropout
+
+    gen = torch.Generator().manual_seed(3)
+    x = torch.randn(16, 64, 7, 7, generator=gen).to(dtype).requires_grad_()
+    keep = torch.rand(16, 64, 7, 7, generator=gen) > 0.25
+    g = torch.randn(16, 64, 7, 7, generator=gen).to(dtype)
+    y = _ReLUDropout.apply(x, keep, 4 / 3)
+    (dx,) = torch.autograd.grad(y, x, g)
+    passed = keep & (x > 0)
+    assert y.dtype == dtype and dx.dtype == dtype
+    assert torch.equal(y, torch.where(passed, x.detach() * (4 / 3), 0))
+    assert torch.equal(dx, torch.where(passed, g * (4 / 3), 0))
+
+
 def test_relu_dropout_keeps_each_value_with_its_probability_and_scales_it_back():
     from torch.func import vmap
 

@@ -113,17 +113,22 @@ class _ReLUDropout(torch.autograd.Function):
     """ReLU then inverted dropout with a given keep mask, one pass each way: the backward pass
     keeps the gradient where the input was positive and kept, times ``scale``."""
 
+    # The mask is a 0/1 tensor of x's dtype, multiplied in: on CPU a product with a bool
+    # tensor, or ``torch.where`` on one, ran about ten times slower than a product of two
+    # tensors of one dtype (bfloat16, 256x64x7x7, torch 2.11). x * scale * 1 is x * scale
+    # exactly, so the values are those of ``where(passed, x * scale, 0)``.
+
     @staticmethod
     def forward(ctx, x, keep, scale: float):
-        passed = keep & (x > 0)
+        passed = (keep & (x > 0)).to(x.dtype)
         ctx.save_for_backward(passed)
         ctx.scale = scale
-        return torch.where(passed, x * scale, x.new_zeros(()))
+        return (x * scale).mul_(passed)
 
     @staticmethod
     def backward(ctx, g):
         (passed,) = ctx.saved_tensors
-        return torch.where(passed, g * ctx.scale, g.new_zeros(())), None, None
+        return (g * ctx.scale).mul_(passed.to(g.dtype)), None, None
 
 
 class ReLUDropout(nn.Module):
