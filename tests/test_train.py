@@ -544,7 +544,15 @@ def test_time_batched_gates_give_the_plain_gradients(learner, monkeypatch):
         learners.a3c_loss(ro, cfg)[0].backward()
         return [torch.zeros_like(p) if p.grad is None else p.grad.clone() for p in params]
 
+    from train.model import TimeBatchedGates
+
+    made, calls = TimeBatchedGates.recorded, []
+    monkeypatch.setattr(
+        TimeBatchedGates, "recorded", lambda self: calls.append(made(self)) or calls[-1]
+    )
     batched = gradients()
+    if learner == "savn":  # the inner steps' recorded weights: one concatenation per rollout
+        assert len(calls) > 1 and len({id(w) for w in calls}) == 1
     real = learners.time_batched_gates
     monkeypatch.setattr(learners, "time_batched_gates", lambda m, c, d, on: real(m, c, d, False))
     per_step = gradients()

@@ -97,8 +97,7 @@ class _FusedGates(torch.autograd.Function):
         if torch.is_grad_enabled():
             # A savn inner step differentiates this gradient again (create_graph): the plain,
             # recorded product, so the outer pass sees its dependence on the weights.
-            w = torch.cat([w_ih, w_hh], 1).to(xh.dtype)
-            return g @ w, None, None, bias, bias, None
+            return g @ owner.recorded().to(xh.dtype), None, None, bias, bias, None
         owner.stash(xh, g)
         return g @ owner.weight, None, None, bias, bias, None
 
@@ -118,6 +117,15 @@ class TimeBatchedGates:
         with torch.no_grad():
             self.weight = torch.cat([lstm.ih.weight, lstm.hh.weight], 1).to(dtype)
         self.rows: list[tuple[torch.Tensor, torch.Tensor]] = []
+        self._recorded: torch.Tensor | None = None
+
+    def recorded(self) -> torch.Tensor:
+        """[W_ih, W_hh] with its dependence on the weights recorded, made once per batch of
+        episodes: savn's inner steps take it in every step's gradient (a 2048x3648
+        concatenation per step at the paper's shapes was a sixth of a savn update)."""
+        if self._recorded is None:
+            self._recorded = torch.cat([self.lstm.ih.weight, self.lstm.hh.weight], 1)
+        return self._recorded
 
     def __call__(self, x, hx):
         xh = torch.cat([x.to(self.dtype), hx.to(self.dtype)], -1)
