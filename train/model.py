@@ -95,11 +95,31 @@ class _FusedGates(torch.autograd.Function):
         g = g.to(xh.dtype)
         bias = g.sum(0).to(w_ih.dtype)
         if torch.is_grad_enabled():
-            # A savn inner step differentiates this gradient again (create_graph): the plain,
-            # recorded product, so the outer pass sees its dependence on the weights.
-            return g @ owner.recorded().to(xh.dtype), None, None, bias, bias, None
+            # A savn inner step differentiates this gradient again (create_graph): a recorded
+            # product, so the outer pass sees its dependence on the weights.
+            dx = _ProductOfCast.apply(g, owner.recorded(), owner.weight)
+            return dx, None, None, bias, bias, None
         owner.stash(xh, g)
         return g @ owner.weight, None, None, bias, bias, None
+
+
+class _ProductOfCast(torch.autograd.Function):
+    """g @ w with ``w_cast`` (w in the products' dtype, not recorded) standing in for w: w's
+    gradient is taken in that dtype and handed to w in w's own, so the steps' gradients add
+    up in float32 where w is float32 (a cast recorded once per batch would add them in
+    bfloat16; one recorded per step costs a 2048x3648 copy each time)."""
+
+    @staticmethod
+    def forward(ctx, g, w, w_cast):
+        ctx.save_for_backward(g, w_cast)
+        ctx.w_dtype = w.dtype
+        return g @ w_cast
+
+    @staticmethod
+    def backward(ctx, up):
+        g, w_cast = ctx.saved_tensors
+        up = up.to(g.dtype)
+        return up @ w_cast.t(), (g.t() @ up).to(ctx.w_dtype), None
 
 
 class TimeBatchedGates:
