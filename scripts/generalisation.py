@@ -82,6 +82,11 @@ ARMS["scenes8_app1_ep250"] = {
     "episodes.per_room_type": 250,
     "featurize.depth.map_size": "[64,64]",
 }
+# The same with a3c run on to 40,000 episodes (as scenes4_app1_long): 1,250 training episodes
+# per training room against the default's 875 (14,000 over 16 rooms). Its workspace may link
+# the scenes, rollouts and features of scenes8_app1_ep250's (the same settings but
+# train.episodes).
+ARMS["scenes8_app1_ep250_long"] = {**ARMS["scenes8_app1_ep250"], "train.episodes": 40000}
 # The `table2` episodes' arm with behaviour cloning in float32: on a CPU without bf16 kernels
 # (AVX2 only) bfloat16 matrix products run about 8x slower than float32 ones.
 ARMS["scenes4_app1_ep250_fp32"] = {
