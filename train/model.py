@@ -142,7 +142,7 @@ class TimeBatchedGates:
     def recorded(self) -> torch.Tensor:
         """[W_ih, W_hh] with its dependence on the weights recorded, made once per batch of
         episodes: savn's inner steps take it in every step's gradient (a 2048x3648
-        concatenation per step at the paper's shapes was a sixth of a savn update)."""
+        concatenation per step at the paper's shapes was about a fifth of a savn update)."""
         if self._recorded is None:
             self._recorded = torch.cat([self.lstm.ih.weight, self.lstm.hh.weight], 1)
         return self._recorded

@@ -116,7 +116,8 @@ class _ReLUDropout(torch.autograd.Function):
     # The mask is a 0/1 tensor of x's dtype, multiplied in: on CPU a product with a bool
     # tensor, or ``torch.where`` on one, ran about ten times slower than a product of two
     # tensors of one dtype (bfloat16, 256x64x7x7, torch 2.11). x * scale * 1 is x * scale
-    # exactly, so the values are those of ``where(passed, x * scale, 0)``.
+    # exactly, so the values are those of ``where(passed, x * scale, 0)`` (a dropped negative
+    # input gives -0.0 for 0.0: equal to it, and the same in any sum with a nonzero term).
 
     @staticmethod
     def forward(ctx, x, keep, scale: float):
