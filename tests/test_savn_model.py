@@ -166,3 +166,27 @@ def test_relu_dropout_keeps_each_value_with_its_probability_and_scales_it_back()
     out = vmap(drop, randomness="different")(torch.ones(8, 1000))
     assert out.shape == (8, 1000) and not torch.equal(out[0], out[1])
     assert set(out.unique().tolist()) <= {0.0, torch.tensor(4 / 3).item()}
+
+
+def test_product_of_cast_adds_the_steps_weight_gradients_in_the_weights_dtype():
+    """savn's inner-step gradient through the fused gates multiplies by a bfloat16 copy of the
+    float32 weights: each product's weight gradient reaches the weights cast to float32, so
+    the steps' gradients add up in float32."""
+    from train.model import _ProductOfCast
+
+    gen = torch.Generator().manual_seed(0)
+    w = torch.randn(64, 48, generator=gen).requires_grad_()
+    w_cast = w.detach().to(torch.bfloat16)
+    gs = [torch.randn(5, 64, generator=gen).to(torch.bfloat16).requires_grad_() for _ in range(3)]
+    ups = [torch.randn(5, 48, generator=gen).to(torch.bfloat16) for _ in range(3)]
+    ys = [_ProductOfCast.apply(g, w, w_cast) for g in gs]
+    for g, y in zip(gs, ys, strict=True):
+        assert y.dtype == torch.bfloat16 and torch.equal(y, g.detach() @ w_cast)
+    sum((y.float() * up.float()).sum() for y, up in zip(ys, ups, strict=True)).backward()
+    assert w.grad.dtype == torch.float32
+    want = torch.zeros_like(w)
+    for g, up in zip(gs, ups, strict=True):
+        want += (g.detach().t() @ up).float()
+    torch.testing.assert_close(w.grad, want, rtol=0, atol=1e-6)
+    for g, up in zip(gs, ups, strict=True):
+        assert torch.equal(g.grad, up @ w_cast.t())
