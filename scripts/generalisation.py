@@ -83,7 +83,7 @@ ARMS["scenes8_app1_ep250"] = {
     "featurize.depth.map_size": "[64,64]",
 }
 # The same with a3c run on to 40,000 episodes (as scenes4_app1_long): 1,250 training episodes
-# per training room against the default's 875 (14,000 over 16 rooms). Its workspace may link
+# per training room against the default's 876 (14,016 over 16 rooms). Its workspace may link
 # the scenes, rollouts and features of scenes8_app1_ep250's (the same settings but
 # train.episodes).
 ARMS["scenes8_app1_ep250_long"] = {**ARMS["scenes8_app1_ep250"], "train.episodes": 40000}
