@@ -84,16 +84,18 @@ class _FusedGates(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, xh, w_ih, w_hh, b_ih, b_hh, owner):
-        ctx.owner = owner
-        ctx.save_for_backward(xh, w_ih, w_hh)
+        # The weights are inputs only so that autograd routes the biases' gradients and knows
+        # the product depends on them; the product itself is owner.weight's.
+        ctx.owner, ctx.bias_dtype = owner, b_ih.dtype
+        ctx.save_for_backward(xh)
         return torch.addmm((b_ih + b_hh).to(xh.dtype), xh, owner.weight.t())
 
     @staticmethod
     def backward(ctx, g):
-        xh, w_ih, w_hh = ctx.saved_tensors
+        (xh,) = ctx.saved_tensors
         owner = ctx.owner
         g = g.to(xh.dtype)
-        bias = g.sum(0).to(w_ih.dtype)
+        bias = g.sum(0).to(ctx.bias_dtype)
         if torch.is_grad_enabled():
             # A savn inner step differentiates this gradient again (create_graph): a recorded
             # product, so the outer pass sees its dependence on the weights.

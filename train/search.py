@@ -25,7 +25,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 import torch
 
-from pipeline.constants import DONE, NUM_ACTIONS, TARGET_CLASSES
+from pipeline.constants import DONE, TARGET_CLASSES
 from pipeline.sim.graph import NUM_HOR
 from pipeline.sim.scene import compute_visibility
 
@@ -138,21 +138,18 @@ class SearchExpert:
         self.seen[rows] |= self.tables.in_frame[state[rows], self.target[rows]]
 
     def explore(self, state: torch.Tensor, next_state: torch.Tensor) -> torch.Tensor:
-        """(N, 6) bool: the moves on a shortest path to the nearest view not yet stood at (all
-        False where every reachable view has been)."""
+        """(N, actions) bool: the moves on a shortest path to the nearest view not yet stood
+        at (all False where every reachable view has been)."""
         d = self.tables.view_distance
         here = torch.where(self.visited, FAR, d[state]).min(-1).values  # (N,)
-        after = torch.where(self.visited[:, None], FAR, d[next_state]).min(-1).values  # (N, 6)
+        after = torch.where(self.visited[:, None], FAR, d[next_state]).min(-1).values  # (N, moves)
         after[:, DONE] = FAR
         best = after.min(1, keepdim=True).values
         return (after == best) & (after < here[:, None]) & (here < FAR)[:, None]
 
     def labels(self, state: torch.Tensor, next_state: torch.Tensor, pursue: torch.Tensor):
-        """(N, 6) bool: ``pursue`` (the shortest-path expert's labels) once the target has been
-        in frame or where nothing is left to explore, else the exploring moves."""
+        """(N, actions) bool: ``pursue`` (the shortest-path expert's labels) once the target
+        has been in frame or where nothing is left to explore, else the exploring moves."""
         explore = self.explore(state, next_state)
         go = self.seen | ~explore.any(1)
         return torch.where(go[:, None], pursue, explore)
-
-
-assert NUM_ACTIONS == 6

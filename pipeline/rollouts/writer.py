@@ -259,6 +259,7 @@ def _attach_metadata(
     for sid in scenes:
         shutil.copytree(store / sid, root / SCENES_META / sid)
     frames = sum(e["length"] for e in eps)
+    execution = execution_keys("rollouts")
     meta = {
         "format_version": FORMAT_VERSION,
         "repo_id": repo_id(split),
@@ -269,9 +270,7 @@ def _attach_metadata(
             for sid in scenes
         },
         "episodes": eps,
-        "rollouts": {
-            k: v for k, v in dataclasses.asdict(rcfg).items() if k not in execution_keys("rollouts")
-        },
+        "rollouts": {k: v for k, v in dataclasses.asdict(rcfg).items() if k not in execution},
         "render": dataclasses.asdict(cfg.render),
         "provenance": provenance(cfg, stage="rollouts", inputs={}),
     }
