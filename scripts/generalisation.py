@@ -87,6 +87,14 @@ ARMS["scenes8_app1_ep250"] = {
 # the scenes, rollouts and features of scenes8_app1_ep250's (the same settings but
 # train.episodes).
 ARMS["scenes8_app1_ep250_long"] = {**ARMS["scenes8_app1_ep250"], "train.episodes": 40000}
+# Two and a half times those training scenes (20 per room type, 80 rooms: the most the scene
+# ids allow, as in SAVN) with a3c to 40,000 episodes:
+# 500 training episodes per room (the 14,016-episode arm: 438), on the same 1,000
+# test episodes, so that its rows pair with both 8-scene arms'.
+ARMS["scenes20_app1_ep250_long"] = {
+    **ARMS["scenes8_app1_ep250_long"],
+    "scenes.train_per_room_type": 20,
+}
 # The `table2` episodes' arm with behaviour cloning in float32: on a CPU without bf16 kernels
 # (AVX2 only) bfloat16 matrix products run about 8x slower than float32 ones.
 ARMS["scenes4_app1_ep250_fp32"] = {
