@@ -172,14 +172,23 @@ def per_class_auc(scores: np.ndarray, labels: np.ndarray, mask: np.ndarray) -> d
     return out
 
 
-def split_data(split, batch: int = 2048) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """A ``train.policy.Split``'s (G, ...) features of its only cache for every state (float16),
-    (G, C) bool ``visible`` and (G, C) bool ``present`` (the state's scene holds the class)."""
+def split_data(
+    split, batch: int = 2048, states: torch.Tensor | None = None
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """A ``train.policy.Split``'s (N, ...) features of its only cache (float16), (N, C) bool
+    ``visible`` and (N, C) bool ``present`` (the state's scene holds the class) for the global
+    ``states`` (N,), in their order; every state of the split by default. The features are
+    read into one tensor a batch at a time (peak memory: the result, not twice it)."""
     (cache,) = split.store.modalities
     tables = split.env.tables
-    g = tables.num_states
-    states = torch.arange(g)
-    parts = [split.store.gather(states[i : i + batch], torch.float16)[cache]["features"]
-             for i in range(0, g, batch)]  # fmt: skip
+    states = torch.arange(tables.num_states) if states is None else torch.as_tensor(states)
+    if len(states) == 0:
+        raise ValueError("no states to read")
+    x = None
+    for i in range(0, len(states), batch):
+        part = split.store.gather(states[i : i + batch], torch.float16)[cache]["features"]
+        if x is None:
+            x = torch.empty((len(states), *part.shape[1:]), dtype=part.dtype)
+        x[i : i + len(part)] = part
     scene = torch.bucketize(states, tables.offset, right=True) - 1
-    return torch.cat(parts), tables.visible.bool(), tables.present[scene].bool()
+    return x, tables.visible.bool()[states], tables.present[scene].bool()

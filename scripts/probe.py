@@ -4,12 +4,14 @@ per target class, how well a linear per-cell detector fitted on the training sce
 and on the test scenes'.
 
     python scripts/probe.py --ws LABEL=PATH [LABEL=PATH ...] [--input rgb] [--epochs 12]
-        [--policy-seeds 0 1 [--variant baseline] [--outcomes-only]]
+        [--train-states N] [--policy-seeds 0 1 [--variant baseline] [--outcomes-only]]
         [--out docs/results/probe/probe.json]
 
 Each PATH is a workspace with its params.yaml and datasets (this checkout, or an arm of
 ``scripts/generalisation.py``); every state of its train and test splits is read under its
-first appearance sample (train, val and test). With ``--policy-seeds``, each class also gets
+first appearance sample (train, val and test), or with ``--train-states N`` N training states
+drawn at random (the same number from workspaces of more and of fewer rooms: more rooms, not
+more states). With ``--policy-seeds``, each class also gets
 the success by target of the workspace's ``--variant`` runs (test and training scenes) and the
 summary the rank correlation across classes of probe AUC and policy success. Writes the JSON and a PNG of test AUC per class beside it.
 """
@@ -23,8 +25,12 @@ import os
 import sys
 from contextlib import contextmanager
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    import torch
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
@@ -47,7 +53,18 @@ def inside(ws: Path):
         os.chdir(here)
 
 
-def probe_workspace(ws: Path, input_name: str, epochs: int, seed: int) -> dict:
+def train_subset(num_states: int, limit: int, seed: int) -> torch.Tensor | None:
+    """``limit`` of the training split's ``num_states`` global states drawn without
+    replacement (seeded, sorted), or None (every state) when ``limit`` is 0 or covers them."""
+    import torch
+
+    if limit <= 0 or limit >= num_states:
+        return None
+    gen = torch.Generator().manual_seed(seed)
+    return torch.randperm(num_states, generator=gen)[:limit].sort().values
+
+
+def probe_workspace(ws: Path, input_name: str, epochs: int, seed: int, train_states: int) -> dict:
     from tqdm import tqdm
 
     from evaluate.probe import fit_probe, mean_auc, per_class_auc, probe_scores, split_data
@@ -57,8 +74,14 @@ def probe_workspace(ws: Path, input_name: str, epochs: int, seed: int) -> dict:
     with inside(ws) as cfg:
         tc = train_config(cfg)
         vc = VariantConfig(inputs=(input_name,))
-        data = {s: split_data(load_split(cfg, tc, vc, s, "cpu", appearance=0))
-                for s in ("train", "val", "test")}  # fmt: skip
+        data = {}
+        for s in ("train", "val", "test"):
+            split = load_split(cfg, tc, vc, s, "cpu", appearance=0)
+            subset = None
+            if s == "train":
+                subset = train_subset(split.env.tables.num_states, train_states, seed)
+            data[s] = split_data(split, states=subset)
+            del split
     x, y, m = data["train"]
     with tqdm(total=epochs, desc=f"probe {ws.name}") as bar:
         probe = fit_probe(x, y, m, epochs=epochs, seed=seed, val=data["val"], progress=bar)
@@ -154,6 +177,9 @@ def main() -> int:
     ap.add_argument("--input", default="rgb", help="the training input probed (its cache)")
     ap.add_argument("--epochs", type=int, default=12)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--train-states", type=int, default=0, metavar="N",
+                    help="fit on N training states drawn at random (seeded by --seed; 0: all), "
+                         "e.g. the same number from workspaces of more and of fewer rooms")  # fmt: skip
     ap.add_argument("--variant", default="baseline",
                     help="whose success by target to set beside the probe (each workspace's "
                          "evaluations of it, as generalisation.py writes them)")  # fmt: skip
@@ -186,9 +212,10 @@ def run(args, spaces: dict[str, Path]) -> int:
         write_text(args.out, json.dumps(out, indent=1) + "\n")
         print(json.dumps({k: v["outcomes"] for k, v in out.items()}))
         return 0
-    summary = {"input": args.input, "epochs": args.epochs, "seed": args.seed, "workspaces": {}}
+    summary = {"input": args.input, "epochs": args.epochs, "seed": args.seed,
+               "train_states": args.train_states, "workspaces": {}}  # fmt: skip
     for label, ws in spaces.items():
-        res = probe_workspace(ws, args.input, args.epochs, args.seed)
+        res = probe_workspace(ws, args.input, args.epochs, args.seed, args.train_states)
         if args.policy_seeds:
             from evaluate.probe import rank_correlation
 

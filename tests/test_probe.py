@@ -131,3 +131,30 @@ def test_split_data_reads_every_state_with_its_scene_targets(tiny_cfg, tmp_path)
     assert torch.equal(present[0], tables.present[0]) and torch.equal(
         present[n0], tables.present[1]
     )
+
+
+def test_split_data_reads_a_subset_of_states_in_their_order(tiny_cfg, tmp_path):
+    from pipeline.sim.scene import scene_ids
+    from pipeline.sim.store import get_scene
+    from train.config import TrainConfig, VariantConfig
+    from train.policy import load_split
+    from train.synthetic import synthetic_config, write_synthetic_caches
+
+    cfg = synthetic_config(tiny_cfg)
+    scenes = [
+        get_scene(i.id, cfg, store=None) for i in scene_ids(cfg.scenes) if i.split == "train"
+    ][:2]
+    write_synthetic_caches(tmp_path, "train", scenes, ("rgb",))
+    tc = TrainConfig(features=str(tmp_path))
+    split = load_split(cfg, tc, VariantConfig(inputs=("rgb",)), "train", "cpu", scenes)
+    x, visible, present = split_data(split, batch=5)
+    n0 = int(split.env.tables.offset[1])
+    states = torch.tensor([n0 + 1, 0, n0, 2, n0 - 1])  # both scenes, out of order
+    xs, vs, ps = split_data(split, batch=2, states=states)
+    assert xs.dtype == torch.float16 and len(xs) == len(states)
+    assert torch.equal(xs, x[states]) and torch.equal(vs, visible[states])
+    assert torch.equal(ps, present[states])
+    assert torch.equal(ps[0], split.env.tables.present[1].bool())  # n0 + 1: the second scene
+    assert torch.equal(ps[1], split.env.tables.present[0].bool())
+    with pytest.raises(ValueError, match="no states"):
+        split_data(split, states=torch.tensor([], dtype=torch.long))
