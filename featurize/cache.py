@@ -124,10 +124,17 @@ def non_finite_rows(a: np.ndarray, limit: int = 5) -> list[int]:
 
 
 def write_cache(
-    path: Path, arrays: dict[str, np.ndarray], index: dict[str, list[int]], meta: dict[str, Any]
+    path: Path,
+    arrays: dict[str, np.ndarray],
+    index: dict[str, list[int]],
+    meta: dict[str, Any],
+    saved: dict[str, Path] | None = None,
 ) -> Path:
     """Write a cache atomically (a temporary folder unique to this process, then rename), with
-    the checksums ``open_cache`` verifies. NaN or Inf is an error.
+    the checksums ``open_cache`` verifies. NaN or Inf is an error. ``saved``: arrays of
+    ``arrays`` already written as ``.npy`` files on the cache's filesystem (e.g. through
+    ``np.lib.format.open_memmap``), moved into the cache instead of written again: the same
+    bytes as ``np.save`` gives, without a second copy of a cache that may not fit in memory.
 
     A caller that can race another writer of ``path`` holds ``pipeline.outputs.output_lock``
     (the featurize stage does); this function only makes sure two writers never share a
@@ -155,12 +162,22 @@ def write_cache(
         shutil.rmtree(tmp)
     tmp.mkdir(parents=True)
     specs = {}
+    saved = saved or {}
     for name, a in arrays.items():
-        np.save(tmp / f"{name}.npy", a)
+        dst = tmp / f"{name}.npy"
+        if name in saved:
+            os.replace(saved[name], dst)
+            on_disk = np.load(dst, mmap_mode="r")
+            if on_disk.shape != a.shape or on_disk.dtype != a.dtype:
+                raise ValueError(f"{saved[name]} holds {on_disk.shape} {on_disk.dtype}, not "
+                                 f"the {a.shape} {a.dtype} of array {name!r}")  # fmt: skip
+            del on_disk
+        else:
+            np.save(dst, a)
         specs[name] = {
             "shape": list(a.shape[1:]),
             "dtype": str(a.dtype),
-            "sha256": file_sha256(tmp / f"{name}.npy"),
+            "sha256": file_sha256(dst),
         }
     full = {
         **meta,

@@ -54,7 +54,7 @@ def save_shard(path: Path, plan_id: str, rows: tuple[int, int], arrays: dict[str
     }  # fmt: skip
     buf = io.BytesIO()  # a file object: np.savez would append .npz to a name
     np.savez(buf, **arrays, **{SHARD_RECORD: np.array(json.dumps(record, sort_keys=True))})
-    write_bytes(path, buf.getvalue())
+    write_bytes(path, buf.getbuffer())
 
 
 def read_shard(

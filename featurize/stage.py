@@ -244,7 +244,8 @@ def _featurize_locked(
         "shard_size": fcfg.shard_size,
         **(meta or {}),
     }
-    write_cache(out, arrays, frames.index(), full_meta)
+    saved = {name: partial / f"joined-{name}.npy" for name in outputs}
+    write_cache(out, arrays, frames.index(), full_meta, saved=saved)
     del arrays
     shutil.rmtree(partial)
     _barrier(world)

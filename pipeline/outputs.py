@@ -115,7 +115,7 @@ def replace(tmp: Path | str, out: Path | str) -> Path:
     return out
 
 
-def write_bytes(path: Path | str, data: bytes) -> Path:
+def write_bytes(path: Path | str, data: bytes | memoryview) -> Path:
     """Write a file atomically (unique temporary, then rename)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -789,3 +789,27 @@ def test_end_to_end_ceiling_by_hand():
     # One encoder thread beside one decoding thread on 2 cores: the slower of the two.
     assert ceiling_over_bare(100, 50, threads=1, cpus=2) == pytest.approx(0.5)
     assert ceiling_over_bare(100, 400, threads=1, cpus=2) == pytest.approx(1.0)
+
+
+def test_a_saved_array_is_moved_into_the_cache_as_the_same_bytes(tmp_path):
+    meta = {"modality": "depth", "encoder": "x", "source": "sensor", "weights_fingerprint": "",
+            "input_size": [1], "dataset_fingerprint": ""}  # fmt: skip
+    rng = np.random.default_rng(0)
+    feats = rng.standard_normal((6, 3, 2, 2)).astype(np.float16)
+    boxes = rng.standard_normal((6, 4)).astype(np.float32)
+    index = {"s": [0, 1, 2, 3, 4, 5]}
+    plain = write_cache(tmp_path / "plain", {"features": feats, "boxes": boxes}, index, meta)
+    joined = np.lib.format.open_memmap(tmp_path / "joined.npy", mode="w+", dtype=feats.dtype,
+                                       shape=feats.shape)  # fmt: skip
+    joined[:] = feats
+    moved = write_cache(tmp_path / "moved", {"features": joined, "boxes": boxes}, index, meta,
+                        saved={"features": tmp_path / "joined.npy"})  # fmt: skip
+    assert not (tmp_path / "joined.npy").exists()  # moved, not copied
+    for name in ("features.npy", "boxes.npy", "meta.json"):
+        assert (moved / name).read_bytes() == (plain / name).read_bytes(), name
+    np.testing.assert_array_equal(open_cache(moved).features, feats)
+    # A saved file that is not the array it stands for is refused.
+    np.save(tmp_path / "other.npy", feats[:5])
+    with pytest.raises(ValueError, match="not the"):
+        write_cache(tmp_path / "bad", {"features": feats}, index, meta,
+                    saved={"features": tmp_path / "other.npy"})  # fmt: skip
