@@ -84,8 +84,9 @@ class _FusedGates(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, xh, w_ih, w_hh, b_ih, b_hh, owner):
-        # The weights are inputs only so that autograd routes the biases' gradients and knows
-        # the product depends on them; the product itself is owner.weight's.
+        # The weights are inputs for autograd's sake only: their gradient comes from
+        # ``TimeBatchedGates.flush`` (or the recorded product of savn's inner steps), and the
+        # product reads ``owner.weight``, their concatenation in the products' dtype.
         ctx.owner, ctx.bias_dtype = owner, b_ih.dtype
         ctx.save_for_backward(xh)
         return torch.addmm((b_ih + b_hh).to(xh.dtype), xh, owner.weight.t())
