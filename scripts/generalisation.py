@@ -88,9 +88,9 @@ ARMS["scenes8_app1_ep250"] = {
 # train.episodes).
 ARMS["scenes8_app1_ep250_long"] = {**ARMS["scenes8_app1_ep250"], "train.episodes": 40000}
 # Two and a half times those training scenes (20 per room type, 80 rooms: the most the scene
-# ids allow, as in SAVN) with a3c to 40,000 episodes:
-# 500 training episodes per room (the 14,016-episode arm: 438), on the same 1,000
-# test episodes, so that its rows pair with both 8-scene arms'.
+# ids allow, as in SAVN) with a3c to 40,000 episodes: 500 training episodes per room (the
+# 14,016-episode arm: 438), on the same 1,000 test episodes, so that its rows pair with both
+# 8-scene arms'.
 ARMS["scenes20_app1_ep250_long"] = {
     **ARMS["scenes8_app1_ep250_long"],
     "scenes.train_per_room_type": 20,

@@ -106,7 +106,8 @@ def test_probe_refuses_disagreeing_shapes():
         fit_probe(x, y[:10], m[:10])
 
 
-def test_split_data_reads_every_state_with_its_scene_targets(tiny_cfg, tmp_path):
+def two_scene_split(tiny_cfg, tmp_path):
+    """A training split of two synthetic scenes with a synthetic rgb cache."""
     from pipeline.sim.scene import scene_ids
     from pipeline.sim.store import get_scene
     from train.config import TrainConfig, VariantConfig
@@ -119,7 +120,11 @@ def test_split_data_reads_every_state_with_its_scene_targets(tiny_cfg, tmp_path)
     ][:2]
     write_synthetic_caches(tmp_path, "train", scenes, ("rgb",))
     tc = TrainConfig(features=str(tmp_path))
-    split = load_split(cfg, tc, VariantConfig(inputs=("rgb",)), "train", "cpu", scenes)
+    return load_split(cfg, tc, VariantConfig(inputs=("rgb",)), "train", "cpu", scenes)
+
+
+def test_split_data_reads_every_state_with_its_scene_targets(tiny_cfg, tmp_path):
+    split = two_scene_split(tiny_cfg, tmp_path)
     x, visible, present = split_data(split, batch=7)
     tables = split.env.tables
     assert len(x) == tables.num_states and x.dtype == torch.float16
@@ -134,19 +139,7 @@ def test_split_data_reads_every_state_with_its_scene_targets(tiny_cfg, tmp_path)
 
 
 def test_split_data_reads_a_subset_of_states_in_their_order(tiny_cfg, tmp_path):
-    from pipeline.sim.scene import scene_ids
-    from pipeline.sim.store import get_scene
-    from train.config import TrainConfig, VariantConfig
-    from train.policy import load_split
-    from train.synthetic import synthetic_config, write_synthetic_caches
-
-    cfg = synthetic_config(tiny_cfg)
-    scenes = [
-        get_scene(i.id, cfg, store=None) for i in scene_ids(cfg.scenes) if i.split == "train"
-    ][:2]
-    write_synthetic_caches(tmp_path, "train", scenes, ("rgb",))
-    tc = TrainConfig(features=str(tmp_path))
-    split = load_split(cfg, tc, VariantConfig(inputs=("rgb",)), "train", "cpu", scenes)
+    split = two_scene_split(tiny_cfg, tmp_path)
     x, visible, present = split_data(split, batch=5)
     n0 = int(split.env.tables.offset[1])
     states = torch.tensor([n0 + 1, 0, n0, 2, n0 - 1])  # both scenes, out of order
