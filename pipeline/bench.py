@@ -41,6 +41,8 @@ def register(sub) -> None:
     p.add_argument("name", help="benchmark name (`bench list` lists them)")
     add_profile_args(p)
     p.add_argument("--quick", action="store_true", help="fewer repetitions (for smoke tests)")
+    p.add_argument("--seeds", type=int, default=None, metavar="N",
+                   help="training runs per setting, seeds 0 to N-1 (benchmarks that train)")  # fmt: skip
     p.set_defaults(func=cmd_bench)
 
 

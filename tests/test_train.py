@@ -650,3 +650,25 @@ def test_training_with_the_search_expert_labels_from_its_memory(tiny_setup, tmp_
     # The same seeds and episodes: only the labels differ, and so do the weights.
     assert weights["search"].keys() == weights["shortest"].keys()
     assert any(not torch.equal(w, weights["shortest"][k]) for k, w in weights["search"].items())
+
+
+def test_precision_comparison_is_paired_on_the_same_episodes():
+    from train.bench import compare_precisions
+
+    # Two seeds, 200 episodes: float32 succeeds on the first 120 (seed 0) and 100 (seed 1).
+    fp32 = [[1.0] * 120 + [0.0] * 80, [1.0] * 100 + [0.0] * 100]
+    same = compare_precisions({"bfloat16": fp32, "float32": fp32}, {"bfloat16": fp32,
+                              "float32": fp32}, {"bfloat16": 1.0, "float32": 2.0})  # fmt: skip
+    # The seeds of the two paths are resampled independently (conservative for seed-matched
+    # runs), so the interval of identical rows is the seeds' spread around 0.
+    lo, hi = same["bf16_minus_fp32_95"]
+    assert same["bf16_minus_fp32"] == 0.0 and -0.11 <= lo < 0 < hi <= 0.11
+    assert same["bf16_not_shown_worse"] and same["fp32_val_success"] == 0.55
+    assert same["fp32_val_success_per_seed"] == [0.6, 0.5] and same["bf16_seconds"] == 1.0
+    # bfloat16 fails 40 of float32's successes in every seed: 0.2 lower, the interval below 0.
+    bf16 = [[1.0] * 80 + [0.0] * 120, [1.0] * 60 + [0.0] * 140]
+    worse = compare_precisions({"bfloat16": bf16, "float32": fp32}, {"bfloat16": bf16,
+                               "float32": fp32}, {"bfloat16": 1.0, "float32": 1.0})  # fmt: skip
+    assert worse["bf16_minus_fp32"] == -0.2
+    assert worse["bf16_minus_fp32_95"][1] < 0 and not worse["bf16_not_shown_worse"]
+    assert worse["bf16_val_success_per_seed"] == [0.4, 0.3]

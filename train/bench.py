@@ -211,26 +211,35 @@ LEARNING = {
 a3c) scaled to minutes on generated caches, with 100 validation episodes per room type."""
 
 
+PRECISIONS = {"bfloat16": "bf16", "float32": "fp32"}
+"""The two numeric paths ``bench train-learning`` compares, with the prefixes of its figures."""
+
+
 @benchmark("train-learning")
 def bench_train_learning(args) -> dict:
     """Does the fast path learn as well as float32? ``LEARNING`` over the profile's ``train``
     section (``--profile tiny``: its scenes), on generated caches (``train.synthetic``) of the
-    profile's train scenes, once per precision with the same seed; validation success
-    of the final policy on ``val_per_room_type`` episodes per room type, with Wilson 95 %
-    intervals. Same seeds, so the two runs differ only by the numeric path."""
+    profile's train scenes, trained once per precision and seed (``--seeds N``: seeds 0 to
+    N-1, the same seeds for both paths, so paired runs differ only by the numeric path). Each
+    final policy plays the same ``val_per_room_type`` episodes per room type (drawn with seed
+    0, actions sampled from seed 0), so the two paths are compared on identical episodes:
+    per path the mean success with a 95 % interval over seeds and episodes, and bfloat16 minus
+    float32 with its paired interval (``evaluate.stats``)."""
     import dataclasses
     import json
     from pathlib import Path
 
-    from evaluate.metrics import wilson_interval
     from pipeline.config import load_config
+    from pipeline.sim.episodes import sample_episodes
     from pipeline.sim.scene import scene_ids
     from pipeline.sim.store import get_scene
     from train.driver import train
+    from train.policy import load_policy, policy_split, run_episodes
     from train.synthetic import synthetic_config, write_synthetic_caches
 
     cfg = synthetic_config(load_config(args.profile, args.params))
     quick = getattr(args, "quick", False)
+    seeds = list(range(getattr(args, "seeds", None) or (1 if quick else 3)))
     root = Path(tempfile.mkdtemp(prefix="bench-train-learning-"))
     try:
         # Validated on the training scenes: at this scale the policy fits its scenes but does not
@@ -240,36 +249,60 @@ def bench_train_learning(args) -> dict:
         for split, sc in scenes.items():
             write_synthetic_caches(root / "features", split, sc)
         variant = (cfg.section("train").get("variants") or ["baseline"])[0]
-        out = {"profile": cfg.profile, "variant": variant}
-        for precision in ("bfloat16", "float32"):
-            sections = dict(cfg.sections)
-            extra = {**LEARNING, "episodes": 64, "eval_every": 64} if quick else LEARNING
-            sections["train"] = {**sections["train"], "features": str(root / "features"),
-                                 "precision": precision, **extra}  # fmt: skip
-            run = dataclasses.replace(cfg, sections=sections)
-            t = time.perf_counter()
-            train(run, variant, root / precision, fresh=True, scenes=scenes, progress=False)
-            metrics = json.loads((root / precision / "metrics.json").read_text())
-            final = metrics["final"]
-            n = _val_episodes(run, scenes["val"])
-            lo, hi = wilson_interval(round(final["val_success"] * n), n)
-            name = "fp32" if precision == "float32" else "bf16"
-            out[f"{name}_val_success"] = final["val_success"]
-            out[f"{name}_val_success_95"] = [round(lo, 4), round(hi, 4)]
-            out[f"{name}_val_spl"] = final["val_spl"]
-            out[f"{name}_seconds"] = time.perf_counter() - t
-        out["val_episodes"] = n
-        out["random_val_success"] = metrics["random_val_success"]
-        lo, hi = out["fp32_val_success_95"]
-        out["bf16_within_fp32_interval"] = lo <= out["bf16_val_success"] <= hi
-        return {k: round(v, 4) if isinstance(v, float) else v for k, v in out.items()}
+        extra = {**LEARNING, "episodes": 64, "eval_every": 64} if quick else LEARNING
+        episodes = sample_episodes(scenes["val"], extra["val_per_room_type"], 0)
+        success = {p: [] for p in PRECISIONS}
+        spl = {p: [] for p in PRECISIONS}
+        seconds = {p: 0.0 for p in PRECISIONS}
+        for seed in seeds:
+            for precision in PRECISIONS:
+                sections = dict(cfg.sections)
+                sections["train"] = {**sections["train"], "features": str(root / "features"),
+                                     "precision": precision, **extra, "seed": seed}  # fmt: skip
+                run = dataclasses.replace(cfg, sections=sections)
+                out = root / f"{precision}-seed{seed}"
+                t = time.perf_counter()
+                train(run, variant, out, fresh=True, scenes=scenes, progress=False)
+                seconds[precision] += time.perf_counter() - t
+                policy = load_policy(out / "checkpoints" / "last.pt")
+                data = policy_split(policy, run, "val", scenes["val"], name=str(out))
+                batch = run_episodes(policy, data, episodes, seed=0)
+                success[precision].append(batch.success.float().tolist())
+                spl[precision].append(batch.spl.tolist())
+        random = json.loads((out / "metrics.json").read_text())["random_val_success"]
     finally:
         shutil.rmtree(root, ignore_errors=True)
+    figures = {"profile": cfg.profile, "variant": variant, "seeds": seeds,
+               "val_episodes": len(episodes), "random_val_success": random}  # fmt: skip
+    figures.update(compare_precisions(success, spl, seconds))
+    return figures
 
 
-def _val_episodes(cfg, scenes) -> int:
-    from pipeline.sim.episodes import sample_episodes
-    from train.config import train_config
+def compare_precisions(success: dict, spl: dict, seconds: dict) -> dict:
+    """``bench train-learning``'s figures from each path's (seeds, episodes) successes and SPL
+    on shared episodes: per path the mean, its 95 % interval over seeds and episodes and the
+    per-seed means; bfloat16 minus float32, paired on the episodes, with its interval (the
+    seeds of the two paths resampled independently, as for two rows of the report, which
+    over-covers for runs that share their seeds);
+    ``bf16_not_shown_worse``: that interval reaches 0 or lies above it (with few seeds a wide
+    interval, so read it beside the interval)."""
+    from evaluate.stats import paired_difference, row_interval
 
-    tc = train_config(cfg)
-    return len(sample_episodes(scenes, tc.val_per_room_type, tc.seed))
+    out = {}
+    for precision, name in PRECISIONS.items():
+        s = row_interval(success[precision])
+        out[f"{name}_val_success"] = round(s.mean, 4)
+        out[f"{name}_val_success_95"] = [round(s.low, 4), round(s.high, 4)]
+        out[f"{name}_val_success_per_seed"] = [
+            round(sum(r) / len(r), 4) for r in success[precision]
+        ]
+        out[f"{name}_val_spl"] = round(row_interval(spl[precision]).mean, 4)
+        out[f"{name}_seconds"] = round(seconds[precision], 2)
+    d = paired_difference(success["bfloat16"], success["float32"])
+    out["bf16_minus_fp32"] = round(d.mean, 4)
+    out["bf16_minus_fp32_95"] = [round(d.low, 4), round(d.high, 4)]
+    out["bf16_not_shown_worse"] = d.high >= 0.0
+    out["bf16_within_fp32_interval"] = (
+        out["fp32_val_success_95"][0] <= out["bf16_val_success"] <= out["fp32_val_success_95"][1]
+    )
+    return out
