@@ -322,15 +322,19 @@ def start_run(cfg, tc, vc, variant, out, fresh, scenes) -> Run:
     if "random_val" not in state:  # once per run, not again on resuming
         state["random_val"] = random_reference(val_split, val_episodes, tc.seed)
     state.setdefault("pretrain", 0)
-    warm = state["pretrain"] < tc.pretrain_updates or (
-        state["update"] * tc.num_envs * world < tc.imitation_episodes
-    )
+    warm = state["pretrain"] < tc.pretrain_updates or imitating(state["update"], tc, world)
     if tc.expert == "search" and warm:  # a resumed run past the warm start needs no tables
         tables = SearchTables.from_scenes(train_split.scenes, cfg.render, cfg.visibility)
         train_split.env.use_search(SearchExpert(tables.to(device)))
     policy = Policy(model, loss_net, tc, vc, variant, shapes, inputs, targets)
     return Run(cfg, out, rank, world, train_split, val_split, val_episodes, policy, opt,
                resolved, state, timing)  # fmt: skip
+
+
+def imitating(update: int, tc, world: int) -> bool:
+    """Whether update ``update`` (counted from 0, over ``world`` processes) is one of the warm
+    start's DAgger updates: its episodes come before ``tc.imitation_episodes``."""
+    return update * tc.num_envs * world < tc.imitation_episodes
 
 
 def _train(run: Run, stop_after: int | None, progress: bool) -> dict:
@@ -358,7 +362,7 @@ def _train(run: Run, stop_after: int | None, progress: bool) -> dict:
         gen = torch.Generator(device=run.train.env.device).manual_seed(
             derive_seed(tc.seed, run.rank, "update", u, "episodes")
         )
-        imitate = u * tc.num_envs * world < tc.imitation_episodes
+        imitate = imitating(u, tc, world)
         if not imitate and run.train.env.searcher is not None:
             run.train.env.use_search(None)  # the learner's episodes keep no expert memory
         for group in run.opt.param_groups:
