@@ -263,7 +263,8 @@ def summarise(
             "variants": {},
         }
         for variant, runs in res["runs"].items():
-            seeds = {int(s): v for s, v in runs.items()}
+            # In seed order, whatever order they ran in: every per-seed list below follows it.
+            seeds = {int(s): runs[s] for s in sorted(runs, key=int)}
             metrics = [json.loads((Path(v["model"]) / "metrics.json").read_text())
                        for v in seeds.values()]  # fmt: skip
             played = {s: episodes_of(Path(v["eval"])) for s, v in seeds.items()}
