@@ -98,18 +98,14 @@ ARMS["scenes20_app1_ep250_long"] = {
 # The same trained twice as long (a3c to 80,000 episodes, 1,000 per training room); its
 # workspace may link the scenes, rollouts and features of scenes20_app1_ep250_long's.
 ARMS["scenes20_app1_ep250_x2"] = {**ARMS["scenes20_app1_ep250_long"], "train.episodes": 80000}
-# The same with behaviour cloning in float32, for CPUs without bf16 kernels (below); its
-# workspace may link the scenes, rollouts and features of scenes20_app1_ep250_x2's.
-ARMS["scenes20_app1_ep250_x2_fp32"] = {
-    **ARMS["scenes20_app1_ep250_x2"],
-    "train.pretrain_precision": "float32",
-}
-# The `table2` episodes' arm with behaviour cloning in float32: on a CPU without bf16 kernels
-# (AVX2 only) bfloat16 matrix products run about 8x slower than float32 ones.
-ARMS["scenes4_app1_ep250_fp32"] = {
-    **ARMS["scenes4_app1_ep250"],
-    "train.pretrain_precision": "float32",
-}
+# Behaviour cloning in float32: on a CPU without bf16 kernels (AVX2 only) bfloat16 matrix
+# products run about 8x slower than float32 ones.
+FLOAT32_CLONING = {"train.pretrain_precision": "float32"}
+# The 80-room arm at 80,000 episodes so cloned; its workspace may link the scenes, rollouts
+# and features of scenes20_app1_ep250_x2's.
+ARMS["scenes20_app1_ep250_x2_fp32"] = {**ARMS["scenes20_app1_ep250_x2"], **FLOAT32_CLONING}
+# The `table2` episodes' arm so cloned.
+ARMS["scenes4_app1_ep250_fp32"] = {**ARMS["scenes4_app1_ep250"], **FLOAT32_CLONING}
 
 
 from pipeline.outputs import write_bytes, write_text  # noqa: E402 (after the repository is on the path)
