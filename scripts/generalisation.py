@@ -104,6 +104,12 @@ FLOAT32_CLONING = {"train.pretrain_precision": "float32"}
 # The 80-room arm at 80,000 episodes so cloned; its workspace may link the scenes, rollouts
 # and features of scenes20_app1_ep250_x2's.
 ARMS["scenes20_app1_ep250_x2_fp32"] = {**ARMS["scenes20_app1_ep250_x2"], **FLOAT32_CLONING}
+# The same run on to 120,000 episodes (1,500 per training room); its workspace may link the
+# scenes, rollouts and features of scenes20_app1_ep250_x2_fp32's.
+ARMS["scenes20_app1_ep250_x3_fp32"] = {
+    **ARMS["scenes20_app1_ep250_x2_fp32"],
+    "train.episodes": 120000,
+}
 # The `table2` episodes' arm so cloned.
 ARMS["scenes4_app1_ep250_fp32"] = {**ARMS["scenes4_app1_ep250"], **FLOAT32_CLONING}
 
