@@ -330,15 +330,57 @@ def summarise(
                 raise SystemExit(f"{arm} {variant} played other test episodes than {first}'s")
             d = paired_difference(x, matrices[first, variant][1], seed=0)
             per_arm[arm]["variants"][variant][f"test_success_minus_{first}"] = d.as_list()
-        # Named pairs of rows of one arm (``--versus``), e.g. a row against itself with a
-        # modality dropped: the paired difference on the same test episodes.
-        for a, b in versus:
-            if variant == a and (arm, b) in matrices:
-                if ids != matrices[arm, b][0]:
-                    raise SystemExit(f"{arm}: {a} played other test episodes than {b}")
-                d = paired_difference(x, matrices[arm, b][1], seed=0)
-                per_arm[arm]["variants"][a][f"test_success_minus_{b}"] = d.as_list()
+    # Named pairs of rows (``--versus``): the paired difference on the same test episodes,
+    # kept under the first row as ``test_success_minus_ROW`` (``_minus_ARM/ROW`` across arms).
+    for (arm_a, a), (arm_b, b) in versus:
+        if arm_a is None:  # the two rows within every arm
+            pairs = [((arm, a), (arm, b)) for arm in per_arm]
+        else:
+            pairs = [((arm_a, a), (arm_b, b))]
+        for ka, kb in pairs:
+            if ka not in matrices or kb not in matrices:
+                if arm_a is not None:
+                    print(f"--versus {'/'.join(ka)}:{'/'.join(kb)}: a row has no finished run; "
+                          "left out", file=sys.stderr)  # fmt: skip
+                continue
+            (ids_a, xa), (ids_b, xb) = matrices[ka], matrices[kb]
+            if ids_a != ids_b:
+                raise SystemExit(
+                    f"{'/'.join(ka)} played other test episodes than {'/'.join(kb)}: only rows "
+                    "evaluated on the same episodes (arms of the same test scenes) pair"
+                )
+            key = f"test_success_minus_{b}" if ka[0] == kb[0] else f"test_success_minus_{kb[0]}/{b}"
+            per_arm[ka[0]]["variants"][a][key] = paired_difference(xa, xb, seed=0).as_list()
     return per_arm
+
+
+def parse_versus(pairs: list[str], arms: list[str], variants: list[str]) -> list[tuple]:
+    """``--versus`` pairs ``A:B`` as ``((arm, row), (arm, row))``; an operand is ``ROW`` (the
+    pair is taken within every arm, arm ``None``) or ``ARM/ROW`` (that arm's row). Raises
+    ``ValueError`` naming what is wrong."""
+    out = []
+    for pair in pairs:
+        operands = pair.split(":")
+        if len(operands) != 2:
+            raise ValueError(
+                f"{pair!r}: a pair is A:B, e.g. depth:baseline or ARM/depth:ARM/baseline"
+            )
+        parsed = []
+        for op in operands:
+            arm, _, row = op.rpartition("/")
+            if arm and arm not in arms:
+                raise ValueError(f"{pair!r}: arm {arm!r} is not one of --arms ({' '.join(arms)})")
+            if row not in variants:
+                raise ValueError(
+                    f"{pair!r}: row {row!r} is not one of --variants ({' '.join(variants)})"
+                )
+            parsed.append((arm or None, row))
+        if (parsed[0][0] is None) != (parsed[1][0] is None):
+            raise ValueError(f"{pair!r}: name an arm in both operands (ARM/ROW) or in neither")
+        if parsed[0] == parsed[1]:
+            raise ValueError(f"{pair!r}: a row against itself")
+        out.append(tuple(parsed))
+    return out
 
 
 def plot(summary: dict, path: Path) -> None:
@@ -378,7 +420,8 @@ def main() -> int:
     ap.add_argument("--work", type=Path, default=Path("/work/arms"))
     ap.add_argument("--out", type=Path, default=REPO / "docs" / "results" / "generalisation.json")
     ap.add_argument("--versus", nargs="*", default=[], metavar="A:B",
-                    help="also give row A's paired test difference to row B of the same arm")  # fmt: skip
+                    help="also give row A's paired test difference to row B: ROW:ROW within "
+                    "every arm, ARM/ROW:ARM/ROW across arms of the same test episodes")  # fmt: skip
     ap.add_argument("--withheld", nargs="*", default=[], metavar="INPUT",
                     help="also evaluate every run that reads INPUT with it zeroed (`evaluate "
                     "--without`), on the test and the training scenes")  # fmt: skip
@@ -387,9 +430,10 @@ def main() -> int:
     args = ap.parse_args()
     if args.variants[0] != "baseline":
         ap.error("--variants: the first is baseline (the others are paired with it)")
-    versus = [tuple(p.split(":")) for p in args.versus]
-    if any(len(p) != 2 or not set(p) <= set(args.variants) for p in versus):
-        ap.error("--versus: pairs A:B of the variants named by --variants")
+    try:
+        versus = parse_versus(args.versus, args.arms, args.variants)
+    except ValueError as e:
+        ap.error(f"--versus: {e}")
     results = {}
     for arm in args.arms:
         if args.summary_only:

@@ -1,0 +1,105 @@
+"""The generalisation driver's summary: rows paired within an arm and across arms."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from evaluate.stats import paired_difference
+from pipeline.runs import run_name
+
+REPO = Path(__file__).resolve().parents[1]
+X2, X3 = "scenes20_app1_ep250_x2_fp32", "scenes20_app1_ep250_x3_fp32"
+
+
+@pytest.fixture(scope="module")
+def driver():
+    spec = importlib.util.spec_from_file_location(
+        "generalisation", REPO / "scripts" / "generalisation.py"
+    )
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _write_run(ws: Path, variant: str, seed: int, success: np.ndarray, ids: list[str]) -> None:
+    name = run_name(variant, seed)
+    for split in ("eval", "eval_train"):
+        d = ws / "datasets" / split / name
+        d.mkdir(parents=True)
+        rows = [{"episode_id": i, "success": bool(s), "target": "Television"}
+                for i, s in zip(ids, success, strict=True)]  # fmt: skip
+        (d / "episodes.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+        spl = float(success.mean()) / 2
+        (d / "metrics.json").write_text(json.dumps({"true_target": {"all": {"spl": spl}}}))
+    m = ws / "datasets" / "models" / name
+    m.mkdir(parents=True)
+    (m / "metrics.json").write_text(
+        json.dumps({"final": {"train_success": 0.5}, "best_val_success": 0.4})
+    )
+
+
+def _arm(work: Path, arm: str, rows: dict[str, np.ndarray], ids: list[str]) -> None:
+    ws = work / arm
+    meta = ws / "datasets" / "features" / "train" / "rgb" / "meta.json"
+    meta.parent.mkdir(parents=True)
+    meta.write_text(json.dumps({"rows": 123}))
+    for variant, x in rows.items():
+        for seed, success in enumerate(x):
+            _write_run(ws, variant, seed, success, ids)
+
+
+def test_rows_pair_within_and_across_arms(driver, tmp_path):
+    rng = np.random.default_rng(3)
+    ids = [f"ep{i:03d}" for i in range(60)]
+    x2 = {"baseline": rng.random((2, 60)) < 0.3, "depth": rng.random((2, 60)) < 0.5}
+    x3 = {"baseline": rng.random((3, 60)) < 0.4, "depth": rng.random((3, 60)) < 0.7}
+    _arm(tmp_path, X2, x2, ids)
+    _arm(tmp_path, X3, x3, ids)
+    variants = ["baseline", "depth"]
+    results = {a: driver.finished(tmp_path / a, variants, [0, 1, 2]) for a in (X2, X3)}
+    versus = driver.parse_versus(
+        ["depth:baseline", f"{X3}/depth:{X2}/baseline"], [X2, X3], variants
+    )
+    summary = driver.summarise(results, tmp_path, versus)
+
+    across = summary[X3]["variants"]["depth"][f"test_success_minus_{X2}/baseline"]
+    want = paired_difference(x3["depth"].astype(float), x2["baseline"].astype(float), seed=0)
+    assert across == pytest.approx(want.as_list())
+    assert across[0] == pytest.approx(x3["depth"].mean() - x2["baseline"].mean())
+    for arm, rows in ((X2, x2), (X3, x3)):
+        within = summary[arm]["variants"]["depth"]["test_success_minus_baseline"]
+        assert within[0] == pytest.approx(rows["depth"].mean() - rows["baseline"].mean())
+    # The explicit cross-arm pair is kept under its own arm only.
+    assert f"test_success_minus_{X3}/baseline" not in summary[X2]["variants"]["depth"]
+
+
+def test_rows_of_other_episodes_do_not_pair(driver, tmp_path):
+    rng = np.random.default_rng(4)
+    ids = [f"ep{i:03d}" for i in range(20)]
+    _arm(tmp_path, X2, {"baseline": rng.random((1, 20)) < 0.5}, ids)
+    _arm(tmp_path, X3, {"depth": rng.random((1, 20)) < 0.5}, [i + "b" for i in ids])
+    variants = ["baseline", "depth"]
+    results = {a: driver.finished(tmp_path / a, variants, [0]) for a in (X2, X3)}
+    versus = driver.parse_versus([f"{X3}/depth:{X2}/baseline"], [X2, X3], variants)
+    with pytest.raises(SystemExit, match=f"{X3}/depth played other test episodes than {X2}/"):
+        driver.summarise(results, tmp_path, versus)
+
+
+@pytest.mark.parametrize(
+    ("pair", "message"),
+    [
+        ("depth", "a pair is A:B"),
+        ("depth:rgb", "row 'rgb' is not one of --variants"),
+        (f"nowhere/depth:{X2}/baseline", "arm 'nowhere' is not one of --arms"),
+        (f"{X2}/depth:baseline", "in both operands"),
+        (f"{X2}/depth:{X2}/depth", "against itself"),
+    ],
+)
+def test_bad_versus_pairs_say_what_is_wrong(driver, pair, message):
+    with pytest.raises(ValueError, match=message):
+        driver.parse_versus([pair], [X2, X3], ["baseline", "depth"])
