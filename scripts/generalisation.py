@@ -110,6 +110,14 @@ ARMS["scenes20_app1_ep250_x3_fp32"] = {
     **ARMS["scenes20_app1_ep250_x2_fp32"],
     "train.episodes": 120000,
 }
+# The 80-room arm at 80,000 episodes with a Done out of view costing 1 in training (as
+# scenes4_app1_faildone1): on 80 rooms the rgb features find targets in new rooms better than
+# on 16 (the probe), so a wrong Done may be a guess that a price removes; its workspace may
+# link the scenes, rollouts and features of scenes20_app1_ep250_x2_fp32's.
+ARMS["scenes20_app1_ep250_x2_fp32_faildone1"] = {
+    **ARMS["scenes20_app1_ep250_x2_fp32"],
+    "+train.failed_done_reward": -1.0,
+}
 # The `table2` episodes' arm so cloned.
 ARMS["scenes4_app1_ep250_fp32"] = {**ARMS["scenes4_app1_ep250"], **FLOAT32_CLONING}
 
