@@ -164,11 +164,20 @@ def caches_of(ws: Path, variants: list[str]) -> list[str]:
     return sorted(wanted, key=lambda m: (m != "rgb", m))
 
 
-def run_paths(ws: Path, name: str) -> dict[str, Path]:
-    """A run's model folder, its test evaluation and its evaluation on the training scenes."""
-    data = ws / "datasets"
-    return {"model": data / "models" / name, "eval": data / "eval" / name,
-            "eval_train": data / "eval_train" / name}  # fmt: skip
+CHECKPOINTS = ("best", "last")
+"""Which checkpoint of a run is evaluated: ``best.pt`` (the best validation success so far,
+SAVN's choice and the ``evaluate`` stage's) or ``last.pt`` (where training ended)."""
+
+
+def run_paths(ws: Path, name: str, checkpoint: str = "best") -> dict[str, Path]:
+    """A run's model folder, its test evaluation and its evaluation on the training scenes,
+    of ``checkpoint`` (``best``: the folders the ``evaluate`` stage writes; ``last``: beside
+    them, ``eval_last`` and ``eval_train_last``)."""
+    if checkpoint not in CHECKPOINTS:
+        raise ValueError(f"checkpoint {checkpoint!r}: one of {', '.join(CHECKPOINTS)}")
+    data, tail = ws / "datasets", "" if checkpoint == "best" else f"_{checkpoint}"
+    return {"model": data / "models" / name, "eval": data / f"eval{tail}" / name,
+            "eval_train": data / f"eval_train{tail}" / name}  # fmt: skip
 
 
 def without_path(ws: Path, name: str, withheld: str, split: str) -> Path:
@@ -195,20 +204,20 @@ def evaluate_without(ws: Path, py: list[str], variant: str, seed: int, withheld:
                 )  # fmt: skip
 
 
-def finished(ws: Path, variants: list[str], seeds: list[int]) -> dict:
+def finished(ws: Path, variants: list[str], seeds: list[int], checkpoint: str = "best") -> dict:
     """What :func:`arm_run` returns, for the runs of ``ws`` that are trained and evaluated on
     both splits (a cut run's summary); no stage is run."""
     runs = {}
     for variant in variants:
         for seed in seeds:
-            paths = run_paths(ws, run_name(variant, seed))
+            paths = run_paths(ws, run_name(variant, seed), checkpoint)
             if all((p / "metrics.json").exists() for p in paths.values()):
                 runs.setdefault(variant, {})[seed] = {k: str(p) for k, p in paths.items()}
     return {"seconds": {}, "runs": runs}
 
 
 def arm_run(ws: Path, overrides: dict, variants: list[str], seeds: list[int], log,
-            withheld: list[str] = ()) -> dict:  # fmt: skip
+            withheld: list[str] = (), checkpoint: str = "best") -> dict:  # fmt: skip
     py = [str(REPO / ".venv" / "bin" / "python"), "-m", "pipeline"]
     sets = [f"{k}={v}" for k, v in overrides.items()]
     seconds = {}
@@ -224,19 +233,28 @@ def arm_run(ws: Path, overrides: dict, variants: list[str], seeds: list[int], lo
     for seed in seeds:  # every variant's first seed before any second: a cut run covers every row
         for variant in variants:
             name = run_name(variant, seed)
-            paths = run_paths(ws, name)
+            paths = run_paths(ws, name, checkpoint)
             model, ev, tr = paths["model"], paths["eval"], paths["eval_train"]
             base = ["--variant", variant, "--seed", str(seed)]
-            if not (model / "checkpoints" / "best.pt").exists():
+            # A finished run has its metrics.json (last.pt is also that of a cut run).
+            done = model / ("checkpoints/best.pt" if checkpoint == "best" else "metrics.json")
+            if not done.exists():
                 seconds[f"train_{name}"] = run([*py, "train", *base], ws, log)
+            if checkpoint == "best":
+                agent, tag = base, ""
+            else:
+                agent, tag = ["--checkpoint", str(model / "checkpoints" / "last.pt")], "_last"
             if not (ev / "metrics.json").exists():
-                seconds[f"evaluate_{name}"] = run(
-                    [*py, "evaluate", "--agent", "policy", *base, "--overwrite"], ws, log
+                # The best checkpoint's into the evaluate stage's own folder and timing.
+                out = [] if checkpoint == "best" else ["--out", str(ev), "--timing",
+                                                       str(ev) + ".timing.json"]  # fmt: skip
+                seconds[f"evaluate{tag}_{name}"] = run(
+                    [*py, "evaluate", "--agent", "policy", *agent, "--overwrite", *out], ws, log
                 )
             # The same protocol on the training scenes (as generated): the generalisation gap.
             if not (tr / "metrics.json").exists():
-                seconds[f"evaluate_train_{name}"] = run(
-                    [*py, "evaluate", "--agent", "policy", *base, "--split", "train",
+                seconds[f"evaluate_train{tag}_{name}"] = run(
+                    [*py, "evaluate", "--agent", "policy", *agent, "--split", "train",
                      "--overwrite", "--out", str(tr), "--timing", str(tr) + ".timing.json"],
                     ws, log,
                 )  # fmt: skip
@@ -264,7 +282,11 @@ def by_target(evals: list[list[dict]]) -> dict[str, float]:
 
 
 def summarise(
-    results: dict, work: Path, versus: list[tuple[str, str]] = (), withheld: list[str] = ()
+    results: dict,
+    work: Path,
+    versus: list[tuple[str, str]] = (),
+    withheld: list[str] = (),
+    checkpoint: str = "best",
 ) -> dict:
     from evaluate.stats import aligned, paired_difference, row_interval
 
@@ -275,6 +297,7 @@ def summarise(
         per_arm[arm] = {
             "settings": ARMS[arm],
             "train_frames_featurized": int(meta["rows"]),
+            "checkpoint": checkpoint,
             "seconds": res["seconds"],
             "variants": {},
         }
@@ -307,6 +330,23 @@ def summarise(
                 "test_success_by_target": by_target(list(played.values())),
                 "train_scenes_success_by_target": by_target(list(played_train.values())),
             }
+            # Another checkpoint's rows: paired with the best checkpoint's evaluations of the
+            # same runs, where every seed has both.
+            if checkpoint != "best":
+                best = {sd: run_paths(work / arm, run_name(variant, sd)) for sd in seeds}
+                if all((b[k] / "metrics.json").exists() for b in best.values()
+                       for k in ("eval", "eval_train")):  # fmt: skip
+                    for key, full, full_ids, k in (("test", x, ids, "eval"),
+                                                   ("train_scenes", xt, ids_t, "eval_train")):  # fmt: skip
+                        ids_b, xb = aligned(
+                            {sd: success_of(episodes_of(b[k])) for sd, b in best.items()}
+                        )
+                        if ids_b != full_ids:
+                            raise SystemExit(f"{arm} {variant}: best and {checkpoint} checkpoints "
+                                             f"played other {key} episodes")  # fmt: skip
+                        row[f"{key}_success_best_checkpoint"] = row_interval(xb, seed=0).as_list()
+                        d = paired_difference(full, xb, seed=0)
+                        row[f"{key}_success_minus_best_checkpoint"] = d.as_list()
             # With an input zeroed in every step (where every seed has both evaluations):
             # success, and the paired difference to the same runs with every input.
             for i in withheld:
@@ -433,9 +473,15 @@ def main() -> int:
     ap.add_argument("--withheld", nargs="*", default=[], metavar="INPUT",
                     help="also evaluate every run that reads INPUT with it zeroed (`evaluate "
                     "--without`), on the test and the training scenes")  # fmt: skip
+    ap.add_argument("--checkpoint", choices=CHECKPOINTS, default="best",
+                    help="the checkpoint of every run to evaluate and summarise (best: the best "
+                    "validation success, SAVN's; last: where training ended, each row also "
+                    "paired with the best checkpoint's)")  # fmt: skip
     ap.add_argument("--summary-only", action="store_true",
                     help="summarise the finished runs of the arms' workspaces; run nothing")  # fmt: skip
     args = ap.parse_args()
+    if args.checkpoint != "best" and args.withheld:
+        ap.error("--withheld evaluates the best checkpoints only: leave out --checkpoint")
     if args.variants[0] != "baseline":
         ap.error("--variants: the first is baseline (the others are paired with it)")
     try:
@@ -445,7 +491,7 @@ def main() -> int:
     results = {}
     for arm in args.arms:
         if args.summary_only:
-            done = finished(args.work / arm, args.variants, args.seeds)
+            done = finished(args.work / arm, args.variants, args.seeds, args.checkpoint)
             if "baseline" not in done["runs"]:
                 print(
                     f"[{arm}] no finished baseline in {args.work / arm}: left out", file=sys.stderr
@@ -457,8 +503,8 @@ def main() -> int:
             with open(ws / "arm.log", "a") as log:
                 print(f"[{arm}] {ws}", file=sys.stderr, flush=True)
                 results[arm] = arm_run(ws, ARMS[arm], args.variants, args.seeds, log,
-                                       args.withheld)  # fmt: skip
-        summary = summarise(results, args.work, versus, args.withheld)
+                                       args.withheld, args.checkpoint)  # fmt: skip
+        summary = summarise(results, args.work, versus, args.withheld, args.checkpoint)
         write_text(args.out, json.dumps(summary, indent=1) + "\n")
         plot(summary, args.out.with_suffix(".png"))
         print(json.dumps(summary[arm]), file=sys.stderr, flush=True)

@@ -26,9 +26,11 @@ def driver():
     return mod
 
 
-def _write_run(ws: Path, variant: str, seed: int, success: np.ndarray, ids: list[str]) -> None:
+def _write_run(
+    ws: Path, variant: str, seed: int, success: np.ndarray, ids: list[str], tail: str = ""
+) -> None:
     name = run_name(variant, seed)
-    for split in ("eval", "eval_train"):
+    for split in (f"eval{tail}", f"eval_train{tail}"):
         d = ws / "datasets" / split / name
         d.mkdir(parents=True)
         rows = [{"episode_id": i, "success": bool(s), "target": "Television"}
@@ -37,20 +39,20 @@ def _write_run(ws: Path, variant: str, seed: int, success: np.ndarray, ids: list
         spl = float(success.mean()) / 2
         (d / "metrics.json").write_text(json.dumps({"true_target": {"all": {"spl": spl}}}))
     m = ws / "datasets" / "models" / name
-    m.mkdir(parents=True)
+    m.mkdir(parents=True, exist_ok=True)
     (m / "metrics.json").write_text(
         json.dumps({"final": {"train_success": 0.5}, "best_val_success": 0.4})
     )
 
 
-def _arm(work: Path, arm: str, rows: dict[str, np.ndarray], ids: list[str]) -> None:
+def _arm(work: Path, arm: str, rows: dict[str, np.ndarray], ids: list[str], tail: str = "") -> None:
     ws = work / arm
     meta = ws / "datasets" / "features" / "train" / "rgb" / "meta.json"
-    meta.parent.mkdir(parents=True)
+    meta.parent.mkdir(parents=True, exist_ok=True)
     meta.write_text(json.dumps({"rows": 123}))
     for variant, x in rows.items():
         for seed, success in enumerate(x):
-            _write_run(ws, variant, seed, success, ids)
+            _write_run(ws, variant, seed, success, ids, tail)
 
 
 def test_rows_pair_within_and_across_arms(driver, tmp_path):
@@ -88,6 +90,29 @@ def test_rows_of_other_episodes_do_not_pair(driver, tmp_path):
     versus = driver.parse_versus([f"{X3}/depth:{X2}/baseline"], [X2, X3], variants)
     with pytest.raises(SystemExit, match=f"{X3}/depth played other test episodes than {X2}/"):
         driver.summarise(results, tmp_path, versus)
+
+
+def test_last_checkpoint_rows_pair_with_the_best_checkpoints(driver, tmp_path):
+    rng = np.random.default_rng(5)
+    ids = [f"ep{i:03d}" for i in range(40)]
+    best = {"baseline": rng.random((3, 40)) < 0.3}
+    last = {"baseline": rng.random((3, 40)) < 0.5}
+    _arm(tmp_path, X3, best, ids)
+    # Only seeds 0 and 1 have a last-checkpoint evaluation so far: seed 2 is left out.
+    _arm(tmp_path, X3, {"baseline": last["baseline"][:2]}, ids, tail="_last")
+    results = {X3: driver.finished(tmp_path / X3, ["baseline"], [0, 1, 2], "last")}
+    assert sorted(results[X3]["runs"]["baseline"]) == [0, 1]
+    row = driver.summarise(results, tmp_path, checkpoint="last")[X3]["variants"]["baseline"]
+    assert row["seeds"] == [0, 1]
+    assert row["test_success"][0] == pytest.approx(last["baseline"][:2].mean())
+    assert row["test_success_best_checkpoint"][0] == pytest.approx(best["baseline"][:2].mean())
+    want = paired_difference(last["baseline"][:2].astype(float), best["baseline"][:2].astype(float))
+    assert row["test_success_minus_best_checkpoint"] == pytest.approx(want.as_list())
+    assert "train_scenes_success_minus_best_checkpoint" in row
+    paths = driver.run_paths(tmp_path / X3, "baseline-seed1", "last")
+    assert paths["eval"] == tmp_path / X3 / "datasets" / "eval_last" / "baseline-seed1"
+    with pytest.raises(ValueError, match="one of best, last"):
+        driver.run_paths(tmp_path / X3, "baseline", "first")
 
 
 @pytest.mark.parametrize(
