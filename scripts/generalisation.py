@@ -449,6 +449,15 @@ def plot(summary: dict, path: Path) -> None:
         x = np.arange(len(groups)) + off
         ax.bar(x, m, 0.38, color=color, label=name)
         ax.errorbar(x, m, yerr=[m - lo, hi - m], fmt="none", ecolor="k", capsize=3, lw=1)
+    # Rows of another checkpoint: the best checkpoint's success of the same runs, as a marker.
+    for off, key in ((-0.2, "test_success_best_checkpoint"),
+                     (0.2, "train_scenes_success_best_checkpoint")):  # fmt: skip
+        at = [(i, 100 * r[key][0]) for i, (_, _, r) in enumerate(groups) if key in r]
+        if at:
+            i, m = zip(*at, strict=True)
+            ax.scatter(np.array(i) + off, m, marker="_", s=400, linewidths=2.5,
+                       color="#d62728", zorder=3,
+                       label="best-validation checkpoint" if off < 0 else None)  # fmt: skip
     ax.set_xticks(np.arange(len(groups)), labels, fontsize=8)
     ax.set_ylabel("success (%), 95 % interval over seeds and episodes")
     ax.set_ylim(0, 100)
