@@ -246,10 +246,10 @@ def arm_run(ws: Path, overrides: dict, variants: list[str], seeds: list[int], lo
                 agent, tag = ["--checkpoint", str(model / "checkpoints" / "last.pt")], "_last"
             if not (ev / "metrics.json").exists():
                 # The best checkpoint's into the evaluate stage's own folder and timing.
-                out = [] if checkpoint == "best" else ["--out", str(ev), "--timing",
-                                                       str(ev) + ".timing.json"]  # fmt: skip
+                dest = [] if checkpoint == "best" else ["--out", str(ev), "--timing",
+                                                        str(ev) + ".timing.json"]  # fmt: skip
                 seconds[f"evaluate{tag}_{name}"] = run(
-                    [*py, "evaluate", "--agent", "policy", *agent, "--overwrite", *out], ws, log
+                    [*py, "evaluate", "--agent", "policy", *agent, "--overwrite", *dest], ws, log
                 )
             # The same protocol on the training scenes (as generated): the generalisation gap.
             if not (tr / "metrics.json").exists():

@@ -128,3 +128,42 @@ def test_last_checkpoint_rows_pair_with_the_best_checkpoints(driver, tmp_path):
 def test_bad_versus_pairs_say_what_is_wrong(driver, pair, message):
     with pytest.raises(ValueError, match=message):
         driver.parse_versus([pair], [X2, X3], ["baseline", "depth"])
+
+
+@pytest.mark.parametrize("checkpoint", ["best", "last"])
+def test_arm_run_evaluates_the_named_checkpoint(driver, tmp_path, monkeypatch, checkpoint):
+    ws = tmp_path / X3
+    for d in ("scenes", "rollouts/test", "features/test/rgb"):
+        (ws / "datasets" / d).mkdir(parents=True)
+    (ws / "params.yaml").write_text("variants:\n  baseline:\n    inputs: [rgb]\n")
+    model = ws / "datasets" / "models" / "baseline-seed1"
+    (model / "checkpoints").mkdir(parents=True)
+    (model / "checkpoints" / "best.pt").write_bytes(b"")
+    (model / "metrics.json").write_text("{}")
+    calls = []
+
+    def fake_run(cmd, cwd, log):
+        calls.append(cmd)
+        if "evaluate" in cmd:
+            out = Path(cmd[cmd.index("--out") + 1]) if "--out" in cmd else None
+            out = out or ws / "datasets" / "eval" / "baseline-seed1"
+            out.mkdir(parents=True)
+            (out / "metrics.json").write_text("{}")
+        return 0.0
+
+    monkeypatch.setattr(driver, "run", fake_run)
+    res = driver.arm_run(ws, {}, ["baseline"], [1], log=None, checkpoint=checkpoint)
+    paths = driver.run_paths(ws, "baseline-seed1", checkpoint)
+    assert res["runs"] == {"baseline": {1: {k: str(p) for k, p in paths.items()}}}
+    evals = [c for c in calls if "evaluate" in c]
+    assert len(evals) == 2 and not any("train" in c[:4] for c in calls)  # trained already
+    for c in evals:
+        if checkpoint == "last":
+            assert c[c.index("--checkpoint") + 1] == str(model / "checkpoints" / "last.pt")
+        else:
+            assert "--checkpoint" not in c and c[c.index("--seed") + 1] == "1"
+    assert all((p / "metrics.json").exists() for p in (paths["eval"], paths["eval_train"]))
+    # Run again: everything is there, so only the profile is written.
+    calls.clear()
+    driver.arm_run(ws, {}, ["baseline"], [1], log=None, checkpoint=checkpoint)
+    assert [c[3] for c in calls] == ["profile"]
