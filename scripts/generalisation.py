@@ -14,8 +14,12 @@ the same test episodes.
     python scripts/generalisation.py [--arms scenes2_app1 scenes4_app1 scenes2_app2]
         [--variants baseline depth] [--seeds 0 1] [--work /work/arms]
         [--out docs/results/generalisation.json]   (and its picture, generalisation.png)
+        [--versus depth:baseline ARM/depth:ARM/baseline] [--checkpoint best|last]
+        [--summary-only]
 
-Run on an otherwise idle machine: it takes about 20 minutes per arm and variant on 2 cores
+``--versus`` adds named paired differences, within every arm or between two arms' rows;
+``--checkpoint last`` evaluates each run's ``last.pt`` instead of its ``best.pt`` and pairs the
+two. Run on an otherwise idle machine: it takes about 20 minutes per arm and variant on 2 cores
 (a second arm of twice the scenes about 15 minutes more for its rollouts and caches).
 """
 
