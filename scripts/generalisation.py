@@ -240,9 +240,9 @@ def arm_run(ws: Path, overrides: dict, variants: list[str], seeds: list[int], lo
             paths = run_paths(ws, name, checkpoint)
             model, ev, tr = paths["model"], paths["eval"], paths["eval_train"]
             base = ["--variant", variant, "--seed", str(seed)]
-            # A finished run has its metrics.json (last.pt is also that of a cut run).
-            done = model / ("checkpoints/best.pt" if checkpoint == "best" else "metrics.json")
-            if not done.exists():
+            # A finished run has its metrics.json; a cut one has best.pt and last.pt too, and
+            # training resumes it.
+            if not (model / "metrics.json").exists():
                 seconds[f"train_{name}"] = run([*py, "train", *base], ws, log)
             if checkpoint == "best":
                 agent, tag = base, ""

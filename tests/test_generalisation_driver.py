@@ -167,3 +167,31 @@ def test_arm_run_evaluates_the_named_checkpoint(driver, tmp_path, monkeypatch, c
     calls.clear()
     driver.arm_run(ws, {}, ["baseline"], [1], log=None, checkpoint=checkpoint)
     assert [c[3] for c in calls] == ["profile"]
+
+
+@pytest.mark.parametrize("checkpoint", ["best", "last"])
+def test_arm_run_resumes_a_cut_run_before_evaluating(driver, tmp_path, monkeypatch, checkpoint):
+    ws = tmp_path / X3
+    for d in ("scenes", "rollouts/test", "features/test/rgb"):
+        (ws / "datasets" / d).mkdir(parents=True)
+    (ws / "params.yaml").write_text("variants:\n  baseline:\n    inputs: [rgb]\n")
+    model = ws / "datasets" / "models" / "baseline"
+    (model / "checkpoints").mkdir(parents=True)
+    for name in ("best.pt", "last.pt"):  # a run cut before its end: no metrics.json
+        (model / "checkpoints" / name).write_bytes(b"")
+    calls = []
+
+    def fake_run(cmd, cwd, log):
+        calls.append(cmd[3])
+        if cmd[3] == "train":
+            (model / "metrics.json").write_text("{}")
+        elif cmd[3] == "evaluate":
+            out = Path(cmd[cmd.index("--out") + 1]) if "--out" in cmd else None
+            out = out or ws / "datasets" / "eval" / "baseline"
+            out.mkdir(parents=True)
+            (out / "metrics.json").write_text("{}")
+        return 0.0
+
+    monkeypatch.setattr(driver, "run", fake_run)
+    driver.arm_run(ws, {}, ["baseline"], [0], log=None, checkpoint=checkpoint)
+    assert calls == ["profile", "train", "evaluate", "evaluate"]
