@@ -285,6 +285,20 @@ def by_target(evals: list[list[dict]]) -> dict[str, float]:
     return {t: sum(v) / len(v) for t, v in sorted(hits.items())}
 
 
+def other_evaluation(dirs: dict[int, Path], ids: list[str], mismatch: str) -> np.ndarray | None:
+    """Success (seeds x episodes) of other evaluations of the same runs, one folder a seed, in
+    the order of ``ids``; None while a seed has none; ``mismatch`` is the error where a folder
+    played other episodes than ``ids``."""
+    from evaluate.stats import aligned
+
+    if not all((d / "metrics.json").exists() for d in dirs.values()):
+        return None
+    got, x = aligned({sd: success_of(episodes_of(d)) for sd, d in dirs.items()})
+    if got != ids:
+        raise SystemExit(mismatch)
+    return x
+
+
 def summarise(
     results: dict,
     work: Path,
@@ -334,38 +348,29 @@ def summarise(
                 "test_success_by_target": by_target(list(played.values())),
                 "train_scenes_success_by_target": by_target(list(played_train.values())),
             }
-            # Another checkpoint's rows: paired with the best checkpoint's evaluations of the
-            # same runs, where every seed has both.
-            if checkpoint != "best":
-                best = {sd: run_paths(work / arm, run_name(variant, sd)) for sd in seeds}
-                if all((b[k] / "metrics.json").exists() for b in best.values()
-                       for k in ("eval", "eval_train")):  # fmt: skip
-                    for key, full, full_ids, k in (("test", x, ids, "eval"),
-                                                   ("train_scenes", xt, ids_t, "eval_train")):  # fmt: skip
-                        ids_b, xb = aligned(
-                            {sd: success_of(episodes_of(b[k])) for sd, b in best.items()}
-                        )
-                        if ids_b != full_ids:
-                            raise SystemExit(f"{arm} {variant}: best and {checkpoint} checkpoints "
-                                             f"played other {key} episodes")  # fmt: skip
+            # Other evaluations of the same runs, where every seed has one: another
+            # checkpoint's rows paired with the best checkpoint's, and with an input zeroed in
+            # every step, paired with every input.
+            splits = (("test", x, "eval", "test"), ("train_scenes", xt, "eval_train", "train"))
+            for key, full, k, split in splits:
+                ids_k = ids if key == "test" else ids_t
+                if checkpoint != "best":
+                    dirs = {sd: run_paths(work / arm, run_name(variant, sd))[k] for sd in seeds}
+                    xb = other_evaluation(dirs, ids_k, f"{arm} {variant}: best and {checkpoint} "
+                                          f"checkpoints played other {key} episodes")  # fmt: skip
+                    if xb is not None:
                         row[f"{key}_success_best_checkpoint"] = row_interval(xb, seed=0).as_list()
                         d = paired_difference(full, xb, seed=0)
                         row[f"{key}_success_minus_best_checkpoint"] = d.as_list()
-            # With an input zeroed in every step (where every seed has both evaluations):
-            # success, and the paired difference to the same runs with every input.
-            for i in withheld:
-                for split, full, full_ids in (("test", x, ids), ("train", xt, ids_t)):
+                for i in withheld:
                     dirs = {sd: without_path(work / arm, run_name(variant, sd), i, split)
                             for sd in seeds}  # fmt: skip
-                    if not all((d / "metrics.json").exists() for d in dirs.values()):
-                        continue
-                    ids_w, xw = aligned({sd: success_of(episodes_of(d)) for sd, d in dirs.items()})
-                    if ids_w != full_ids:
-                        raise SystemExit(f"{arm} {variant}: without {i}, other {split} episodes")
-                    key = "test" if split == "test" else "train_scenes"
-                    row[f"{key}_success_without_{i}"] = row_interval(xw, seed=0).as_list()
-                    d = paired_difference(xw, full, seed=0)
-                    row[f"{key}_success_without_{i}_minus_with"] = d.as_list()
+                    xw = other_evaluation(dirs, ids_k, f"{arm} {variant}: without {i}, other "
+                                          f"{split} episodes")  # fmt: skip
+                    if xw is not None:
+                        row[f"{key}_success_without_{i}"] = row_interval(xw, seed=0).as_list()
+                        d = paired_difference(xw, full, seed=0)
+                        row[f"{key}_success_without_{i}_minus_with"] = d.as_list()
             per_arm[arm]["variants"][variant] = row
     # Paired differences once every matrix is read, so they do not depend on which run came
     # first: each variant against its arm's baseline, and against itself in the first arm.
@@ -391,9 +396,8 @@ def summarise(
             pairs = [((arm_a, a), (arm_b, b))]
         for ka, kb in pairs:
             if ka not in matrices or kb not in matrices:
-                if arm_a is not None:
-                    print(f"--versus {'/'.join(ka)}:{'/'.join(kb)}: a row has no finished run; "
-                          "left out", file=sys.stderr)  # fmt: skip
+                print(f"--versus {'/'.join(ka)}:{'/'.join(kb)}: a row has no finished run; "
+                      "left out", file=sys.stderr)  # fmt: skip
                 continue
             (ids_a, xa), (ids_b, xb) = matrices[ka], matrices[kb]
             if ids_a != ids_b:

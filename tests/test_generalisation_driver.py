@@ -195,3 +195,61 @@ def test_arm_run_resumes_a_cut_run_before_evaluating(driver, tmp_path, monkeypat
     monkeypatch.setattr(driver, "run", fake_run)
     driver.arm_run(ws, {}, ["baseline"], [0], log=None, checkpoint=checkpoint)
     assert calls == ["profile", "train", "evaluate", "evaluate"]
+
+
+def _write_without(ws: Path, name: str, withheld: str, success: np.ndarray, ids: list[str]) -> None:
+    for split in ("test", "train"):
+        d = ws / "datasets" / f"eval_without_{withheld}" / split / name
+        d.mkdir(parents=True)
+        rows = [{"episode_id": i, "success": bool(s), "target": "Television"}
+                for i, s in zip(ids, success, strict=True)]  # fmt: skip
+        (d / "episodes.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+        (d / "metrics.json").write_text("{}")
+
+
+def test_withheld_input_rows_pair_with_every_input(driver, tmp_path):
+    rng = np.random.default_rng(6)
+    ids = [f"ep{i:03d}" for i in range(50)]
+    full = {"baseline": rng.random((2, 50)) < 0.3, "depth": rng.random((2, 50)) < 0.6}
+    _arm(tmp_path, X2, full, ids)
+    without = rng.random((2, 50)) < 0.2
+    for seed in (0, 1):
+        _write_without(tmp_path / X2, run_name("depth", seed), "depth", without[seed], ids)
+    # The baseline has a without-depth evaluation for seed 0 only: its row gets none.
+    _write_without(tmp_path / X2, run_name("baseline", 0), "depth", without[0], ids)
+    results = {X2: driver.finished(tmp_path / X2, ["baseline", "depth"], [0, 1])}
+    rows = driver.summarise(results, tmp_path, withheld=["depth"])[X2]["variants"]
+    for key in ("test", "train_scenes"):
+        got = rows["depth"][f"{key}_success_without_depth"][0]
+        assert got == pytest.approx(without.mean())
+        want = paired_difference(without.astype(float), full["depth"].astype(float), seed=0)
+        got = rows["depth"][f"{key}_success_without_depth_minus_with"]
+        assert got == pytest.approx(want.as_list())
+        assert f"{key}_success_without_depth" not in rows["baseline"]
+
+
+def test_withheld_input_rows_of_other_episodes_are_refused(driver, tmp_path):
+    rng = np.random.default_rng(7)
+    ids = [f"ep{i:03d}" for i in range(10)]
+    _arm(tmp_path, X2, {"depth": rng.random((1, 10)) < 0.5}, ids)
+    other = [i + "b" for i in ids]
+    _write_without(tmp_path / X2, run_name("depth", 0), "depth", rng.random(10) < 0.5, other)
+    results = {X2: driver.finished(tmp_path / X2, ["depth"], [0])}
+    with pytest.raises(SystemExit, match="without depth, other test episodes"):
+        driver.summarise(results, tmp_path, withheld=["depth"])
+
+
+def test_versus_pairs_without_a_finished_row_are_named(driver, tmp_path, capsys):
+    rng = np.random.default_rng(8)
+    ids = [f"ep{i:03d}" for i in range(10)]
+    _arm(tmp_path, X2, {"baseline": rng.random((1, 10)) < 0.5}, ids)
+    _arm(tmp_path, X3, {"baseline": rng.random((1, 10)) < 0.5,
+                        "depth": rng.random((1, 10)) < 0.5}, ids)  # fmt: skip
+    variants = ["baseline", "depth"]
+    results = {a: driver.finished(tmp_path / a, variants, [0]) for a in (X2, X3)}
+    versus = driver.parse_versus(["depth:baseline"], [X2, X3], variants)
+    summary = driver.summarise(results, tmp_path, versus)
+    assert "test_success_minus_baseline" in summary[X3]["variants"]["depth"]
+    err = capsys.readouterr().err
+    assert f"--versus {X2}/depth:{X2}/baseline: a row has no finished run" in err
+    assert f"{X3}/depth" not in err
