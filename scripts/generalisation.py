@@ -348,29 +348,29 @@ def summarise(
                 "test_success_by_target": by_target(list(played.values())),
                 "train_scenes_success_by_target": by_target(list(played_train.values())),
             }
-            # Other evaluations of the same runs, where every seed has one: another
-            # checkpoint's rows paired with the best checkpoint's, and with an input zeroed in
-            # every step, paired with every input.
-            splits = (("test", x, "eval", "test"), ("train_scenes", xt, "eval_train", "train"))
-            for key, full, k, split in splits:
-                ids_k = ids if key == "test" else ids_t
+            # Other evaluations of the same runs, where every seed has one, each with its paired
+            # difference: this checkpoint minus the best one; an input zeroed in every step
+            # minus every input.
+            splits = (("test", x, ids, "eval", "test"),
+                      ("train_scenes", xt, ids_t, "eval_train", "train"))  # fmt: skip
+            for key, full, full_ids, k, split in splits:
+                others = []  # (name, folders, difference's key, other evaluation first, error)
                 if checkpoint != "best":
                     dirs = {sd: run_paths(work / arm, run_name(variant, sd))[k] for sd in seeds}
-                    xb = other_evaluation(dirs, ids_k, f"{arm} {variant}: best and {checkpoint} "
-                                          f"checkpoints played other {key} episodes")  # fmt: skip
-                    if xb is not None:
-                        row[f"{key}_success_best_checkpoint"] = row_interval(xb, seed=0).as_list()
-                        d = paired_difference(full, xb, seed=0)
-                        row[f"{key}_success_minus_best_checkpoint"] = d.as_list()
+                    error = f"best and {checkpoint} checkpoints played other {key} episodes"
+                    others.append(("best_checkpoint", dirs, "minus_best_checkpoint", False, error))
                 for i in withheld:
                     dirs = {sd: without_path(work / arm, run_name(variant, sd), i, split)
                             for sd in seeds}  # fmt: skip
-                    xw = other_evaluation(dirs, ids_k, f"{arm} {variant}: without {i}, other "
-                                          f"{split} episodes")  # fmt: skip
-                    if xw is not None:
-                        row[f"{key}_success_without_{i}"] = row_interval(xw, seed=0).as_list()
-                        d = paired_difference(xw, full, seed=0)
-                        row[f"{key}_success_without_{i}_minus_with"] = d.as_list()
+                    others.append((f"without_{i}", dirs, f"without_{i}_minus_with", True,
+                                   f"without {i}, other {split} episodes"))  # fmt: skip
+                for name, dirs, diff, first_other, error in others:
+                    xo = other_evaluation(dirs, full_ids, f"{arm} {variant}: {error}")
+                    if xo is None:
+                        continue
+                    row[f"{key}_success_{name}"] = row_interval(xo, seed=0).as_list()
+                    a, b = (xo, full) if first_other else (full, xo)
+                    row[f"{key}_success_{diff}"] = paired_difference(a, b, seed=0).as_list()
             per_arm[arm]["variants"][variant] = row
     # Paired differences once every matrix is read, so they do not depend on which run came
     # first: each variant against its arm's baseline, and against itself in the first arm.

@@ -130,28 +130,44 @@ def test_bad_versus_pairs_say_what_is_wrong(driver, pair, message):
         driver.parse_versus([pair], [X2, X3], ["baseline", "depth"])
 
 
-@pytest.mark.parametrize("checkpoint", ["best", "last"])
-def test_arm_run_evaluates_the_named_checkpoint(driver, tmp_path, monkeypatch, checkpoint):
-    ws = tmp_path / X3
+def _prepared_arm(ws: Path, name: str, files: tuple[str, ...]) -> Path:
+    """An arm workspace with its scenes, rollouts and rgb caches made and run ``name``'s
+    ``files`` (under its model folder); returns that folder."""
     for d in ("scenes", "rollouts/test", "features/test/rgb"):
         (ws / "datasets" / d).mkdir(parents=True)
     (ws / "params.yaml").write_text("variants:\n  baseline:\n    inputs: [rgb]\n")
-    model = ws / "datasets" / "models" / "baseline-seed1"
+    model = ws / "datasets" / "models" / name
     (model / "checkpoints").mkdir(parents=True)
-    (model / "checkpoints" / "best.pt").write_bytes(b"")
-    (model / "metrics.json").write_text("{}")
+    for f in files:
+        (model / f).write_bytes(b"{}" if f.endswith(".json") else b"")
+    return model
+
+
+def _fake_runs(driver, monkeypatch, ws: Path, model: Path) -> list[list[str]]:
+    """Stand in for the driver's commands: ``train`` writes the run's metrics.json, ``evaluate``
+    its evaluation's; returns the list the commands are recorded in."""
     calls = []
 
     def fake_run(cmd, cwd, log):
         calls.append(cmd)
-        if "evaluate" in cmd:
+        if cmd[3] == "train":
+            (model / "metrics.json").write_text("{}")
+        elif cmd[3] == "evaluate":
             out = Path(cmd[cmd.index("--out") + 1]) if "--out" in cmd else None
-            out = out or ws / "datasets" / "eval" / "baseline-seed1"
+            out = out or ws / "datasets" / "eval" / model.name
             out.mkdir(parents=True)
             (out / "metrics.json").write_text("{}")
         return 0.0
 
     monkeypatch.setattr(driver, "run", fake_run)
+    return calls
+
+
+@pytest.mark.parametrize("checkpoint", ["best", "last"])
+def test_arm_run_evaluates_the_named_checkpoint(driver, tmp_path, monkeypatch, checkpoint):
+    ws = tmp_path / X3
+    model = _prepared_arm(ws, "baseline-seed1", ("checkpoints/best.pt", "metrics.json"))
+    calls = _fake_runs(driver, monkeypatch, ws, model)
     res = driver.arm_run(ws, {}, ["baseline"], [1], log=None, checkpoint=checkpoint)
     paths = driver.run_paths(ws, "baseline-seed1", checkpoint)
     assert res["runs"] == {"baseline": {1: {k: str(p) for k, p in paths.items()}}}
@@ -172,29 +188,11 @@ def test_arm_run_evaluates_the_named_checkpoint(driver, tmp_path, monkeypatch, c
 @pytest.mark.parametrize("checkpoint", ["best", "last"])
 def test_arm_run_resumes_a_cut_run_before_evaluating(driver, tmp_path, monkeypatch, checkpoint):
     ws = tmp_path / X3
-    for d in ("scenes", "rollouts/test", "features/test/rgb"):
-        (ws / "datasets" / d).mkdir(parents=True)
-    (ws / "params.yaml").write_text("variants:\n  baseline:\n    inputs: [rgb]\n")
-    model = ws / "datasets" / "models" / "baseline"
-    (model / "checkpoints").mkdir(parents=True)
-    for name in ("best.pt", "last.pt"):  # a run cut before its end: no metrics.json
-        (model / "checkpoints" / name).write_bytes(b"")
-    calls = []
-
-    def fake_run(cmd, cwd, log):
-        calls.append(cmd[3])
-        if cmd[3] == "train":
-            (model / "metrics.json").write_text("{}")
-        elif cmd[3] == "evaluate":
-            out = Path(cmd[cmd.index("--out") + 1]) if "--out" in cmd else None
-            out = out or ws / "datasets" / "eval" / "baseline"
-            out.mkdir(parents=True)
-            (out / "metrics.json").write_text("{}")
-        return 0.0
-
-    monkeypatch.setattr(driver, "run", fake_run)
+    # A run cut before its end: checkpoints, no metrics.json.
+    model = _prepared_arm(ws, "baseline", ("checkpoints/best.pt", "checkpoints/last.pt"))
+    calls = _fake_runs(driver, monkeypatch, ws, model)
     driver.arm_run(ws, {}, ["baseline"], [0], log=None, checkpoint=checkpoint)
-    assert calls == ["profile", "train", "evaluate", "evaluate"]
+    assert [c[3] for c in calls] == ["profile", "train", "evaluate", "evaluate"]
 
 
 def _write_without(ws: Path, name: str, withheld: str, success: np.ndarray, ids: list[str]) -> None:
