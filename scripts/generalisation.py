@@ -335,6 +335,8 @@ def summarise(
                 "seeds": sorted(seeds),
                 "train_success_final": [m["final"]["train_success"] for m in metrics],
                 "best_val_success": [m["best_val_success"] for m in metrics],
+                # Validation at the end of training (last.pt's): how far the best one is above.
+                "final_val_success": [m["final"]["val_success"] for m in metrics],
                 "train_scenes_success": train_eval.as_list(),
                 "test_success": test.as_list(),
                 "test_success_per_seed": x.mean(axis=1).tolist(),

@@ -41,7 +41,7 @@ def _write_run(
     m = ws / "datasets" / "models" / name
     m.mkdir(parents=True, exist_ok=True)
     (m / "metrics.json").write_text(
-        json.dumps({"final": {"train_success": 0.5}, "best_val_success": 0.4})
+        json.dumps({"final": {"train_success": 0.5, "val_success": 0.3}, "best_val_success": 0.4})
     )
 
 
@@ -104,6 +104,7 @@ def test_last_checkpoint_rows_pair_with_the_best_checkpoints(driver, tmp_path):
     assert sorted(results[X3]["runs"]["baseline"]) == [0, 1]
     row = driver.summarise(results, tmp_path, checkpoint="last")[X3]["variants"]["baseline"]
     assert row["seeds"] == [0, 1]
+    assert row["best_val_success"] == [0.4, 0.4] and row["final_val_success"] == [0.3, 0.3]
     assert row["test_success"][0] == pytest.approx(last["baseline"][:2].mean())
     assert row["test_success_best_checkpoint"][0] == pytest.approx(best["baseline"][:2].mean())
     want = paired_difference(last["baseline"][:2].astype(float), best["baseline"][:2].astype(float))
